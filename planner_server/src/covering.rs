@@ -1,0 +1,738 @@
+//! Stage 10: the covering ILP with multi-view and distance constraints, and the β search.
+//!
+//! ```text
+//! min Σ x_v   s.t.  x_v ∈ {0,1};  Σ_v I(p,v) x_v ≥ ⌈α C(p)⌉ ∀ constrained p;
+//!                   x_v + x_v' ≤ 1  whenever d(v,v') ≤ β · max(d_min(v), d_min(v'))
+//! ```
+//! (the public code's "either view's bound" rule). A point is constrained when more than
+//! `min_views` allowed candidates see it and at least as many as its requirement; the others are
+//! excluded, so the model is feasible at β = 0. Fixed views (already captured) are forced to 1
+//! and the distance rule is not applied between two fixed views.
+//! β is the largest value of {0, 1.0, 1.1, …, 10.0} that stays feasible. Feasibility is monotone
+//! in β (the conflict sets only grow), so any search that brackets the boundary finds the value
+//! the paper's binary search finds. This one needs few solver calls:
+//! 1. β-independent reduction: identical rows merged, dominated rows dropped (`S_p ⊆ S_q` and
+//!    `r_p ≥ r_q` make q redundant).
+//! 2. Per β, unit propagation (a row whose available views equal its need forces them on, which
+//!    forces their conflict neighbours off) proves many β infeasible without a solver.
+//! 3. A greedy construction finds feasible selections; a selection's own smallest spacing ratio
+//!    `min d(v,v') / max(d_min)` proves every grid β below it feasible at once.
+//! 4. HiGHS answers the remaining probes as pure feasibility problems, with the distance rule as
+//!    clique inequalities of the conflict graph (a much tighter relaxation than pairwise rows).
+//! 5. The final model at β* minimises Σx with the best known selection as a warm start and the
+//!    cut `Σx ≤ k − 1`: infeasibility proves the incumbent optimal; a time limit yields a gap.
+
+use std::time::Instant;
+
+use highs::{HighsModelStatus, RowProblem, Sense};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::visibility::Visibility;
+
+/// The β values searched: 0, then 1.0 to 10.0 in steps of 0.1.
+pub fn beta_grid() -> Vec<f64> {
+    std::iter::once(0.0).chain((10..=100).map(|k| f64::from(k) / 10.0)).collect()
+}
+
+/// A multi-view covering constraint on the reduced model.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct CoverRow {
+    /// Views that see the point (bitset over candidates).
+    pub views: Vec<u64>,
+    /// Required number of selected views.
+    pub need: u32,
+}
+
+/// A covering instance: rows, view geometry and fixed / allowed views.
+#[derive(Clone, Debug)]
+pub struct CoveringProblem {
+    /// Number of candidate views.
+    pub n_views: usize,
+    /// Words per bitset.
+    pub words: usize,
+    /// Reduced covering rows.
+    pub rows: Vec<CoverRow>,
+    /// Pairwise view distances, row-major `n × n`.
+    pub distances: Vec<f64>,
+    /// `d_min(v)`.
+    pub nearest: Vec<f64>,
+    /// Views forced on.
+    pub fixed: Vec<bool>,
+    /// Views that may be selected (reachable).
+    pub allowed: Vec<bool>,
+    /// Surface points that carry a constraint (before row reduction).
+    pub constrained_points: Vec<usize>,
+}
+
+/// Parameters of the covering stage.
+#[derive(Clone, Copy, Debug)]
+pub struct CoveringParams {
+    /// Points seen by at most this many allowed candidates are not constrained (public code: 20).
+    pub min_views: usize,
+    /// Wall-clock limit of each HiGHS call, seconds.
+    pub time_limit: f64,
+    /// Whether distance constraints are used (β search); `false` fixes β = 0.
+    pub distance_constraints: bool,
+    /// Greedy restarts per heuristic probe.
+    pub heuristic_restarts: usize,
+}
+
+impl Default for CoveringParams {
+    fn default() -> Self {
+        Self { min_views: 20, time_limit: 60.0, distance_constraints: true, heuristic_restarts: 12 }
+    }
+}
+
+/// How a β probe was decided.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ProbeMethod {
+    /// Unit propagation proved it infeasible.
+    Propagation,
+    /// The greedy heuristic found a selection.
+    Heuristic,
+    /// HiGHS decided it.
+    Highs,
+    /// HiGHS hit its time limit; treated as infeasible (β not certified).
+    TimeLimit,
+}
+
+/// One decided β value.
+#[derive(Clone, Debug, Serialize)]
+pub struct BetaProbe {
+    /// The β value.
+    pub beta: f64,
+    /// Whether it was found feasible.
+    pub feasible: bool,
+    /// How it was decided.
+    pub method: ProbeMethod,
+    /// Time spent, milliseconds.
+    pub ms: f64,
+}
+
+/// Result of the covering stage.
+#[derive(Clone, Debug, Serialize)]
+pub struct CoveringSolution {
+    /// Selected views, ascending.
+    pub selected: Vec<usize>,
+    /// The β used.
+    pub beta: f64,
+    /// Whether β is certified (every probe decided exactly).
+    pub beta_certified: bool,
+    /// Whether the selection is proven minimal at β.
+    pub optimal: bool,
+    /// Relative gap `(k − bound) / k` (0 when optimal).
+    pub gap: f64,
+    /// Number of constrained surface points.
+    pub constrained_points: usize,
+    /// Rows left after merging identical and dominated rows.
+    pub reduced_rows: usize,
+    /// The β probes in the order they were decided.
+    pub probes: Vec<BetaProbe>,
+    /// Milliseconds from the stage start until the final selection was known.
+    pub time_to_incumbent_ms: f64,
+    /// Milliseconds from the stage start until optimality was proven (or the limit hit).
+    pub time_to_proof_ms: f64,
+    /// Number of HiGHS solves.
+    pub solver_calls: usize,
+}
+
+/// Why covering failed.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CoveringError {
+    /// The model is infeasible even at β = 0 (only possible with fixed views conflicting with
+    /// requirements, or no allowed views).
+    #[error("the covering model is infeasible even without distance constraints")]
+    Infeasible,
+    /// HiGHS failed.
+    #[error("HiGHS failed: {0}")]
+    Solver(String),
+    /// Inputs disagree.
+    #[error("invalid covering input: {0}")]
+    Input(String),
+}
+
+fn bit(set: &[u64], i: usize) -> bool {
+    set[i / 64] & (1 << (i % 64)) != 0
+}
+
+fn set_bit(set: &mut [u64], i: usize) {
+    set[i / 64] |= 1 << (i % 64);
+}
+
+fn popcount(set: &[u64]) -> u32 {
+    set.iter().map(|w| w.count_ones()).sum()
+}
+
+fn ones(set: &[u64]) -> impl Iterator<Item = usize> + '_ {
+    set.iter().enumerate().flat_map(|(w, &word)| {
+        let mut bits = word;
+        std::iter::from_fn(move || {
+            if bits == 0 {
+                return None;
+            }
+            let b = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            Some(w * 64 + b)
+        })
+    })
+}
+
+impl CoveringProblem {
+    /// Builds the model from visibility and per-point requirements.
+    ///
+    /// `positions` are the candidate view positions; `allowed` masks unreachable views (they are
+    /// removed from every point's view set before the exclusion test); `fixed` views are forced on.
+    pub fn new(
+        vis: &Visibility,
+        requirements: &[u32],
+        positions: &[nalgebra::Point3<f64>],
+        allowed: &[bool],
+        fixed: &[usize],
+        min_views: usize,
+    ) -> Result<Self, CoveringError> {
+        let n = vis.n_views();
+        if positions.len() != n || allowed.len() != n || requirements.len() != vis.n_points() {
+            return Err(CoveringError::Input(format!(
+                "{} views, {} positions, {} allowed flags, {} points, {} requirements",
+                n,
+                positions.len(),
+                allowed.len(),
+                vis.n_points(),
+                requirements.len()
+            )));
+        }
+        let words = vis.words();
+        let mut fixed_mask = vec![false; n];
+        for &f in fixed {
+            if f >= n {
+                return Err(CoveringError::Input(format!("fixed view {f} does not exist ({n} views)")));
+            }
+            fixed_mask[f] = true;
+        }
+        let mut allowed_bits = vec![0u64; words];
+        for (v, &a) in allowed.iter().enumerate() {
+            if a || fixed_mask[v] {
+                set_bit(&mut allowed_bits, v);
+            }
+        }
+        let mut rows = Vec::new();
+        let mut constrained = Vec::new();
+        for (p, &need) in requirements.iter().enumerate() {
+            let views: Vec<u64> = vis.row(p).iter().zip(&allowed_bits).map(|(a, b)| a & b).collect();
+            let count = popcount(&views) as usize;
+            if need == 0 || count <= min_views || count < need as usize {
+                continue;
+            }
+            constrained.push(p);
+            rows.push(CoverRow { views, need });
+        }
+        let mut distances = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                distances[i * n + j] = (positions[i] - positions[j]).norm();
+            }
+        }
+        let nearest = (0..n)
+            .map(|i| (0..n).filter(|&j| j != i).map(|j| distances[i * n + j]).fold(f64::INFINITY, f64::min))
+            .collect();
+        let mut problem = Self {
+            n_views: n,
+            words,
+            rows,
+            distances,
+            nearest,
+            fixed: fixed_mask,
+            allowed: (0..n).map(|v| bit(&allowed_bits, v)).collect(),
+            constrained_points: constrained,
+        };
+        problem.reduce_rows();
+        Ok(problem)
+    }
+
+    /// Merges identical rows (keeping the largest need) and drops dominated rows.
+    fn reduce_rows(&mut self) {
+        use std::collections::HashMap;
+        let mut by_set: HashMap<Vec<u64>, u32> = HashMap::new();
+        for r in self.rows.drain(..) {
+            let e = by_set.entry(r.views).or_insert(0);
+            *e = (*e).max(r.need);
+        }
+        let mut rows: Vec<CoverRow> = by_set.into_iter().map(|(views, need)| CoverRow { views, need }).collect();
+        // Small sets first: a row can only be dominated by a row with fewer (or equal) views.
+        rows.sort_by(|a, b| popcount(&a.views).cmp(&popcount(&b.views)).then(b.need.cmp(&a.need)).then(a.views.cmp(&b.views)));
+        let mut kept: Vec<CoverRow> = Vec::with_capacity(rows.len());
+        for r in rows {
+            let dominated = kept.iter().any(|k| k.need >= r.need && k.views.iter().zip(&r.views).all(|(a, b)| a & !b == 0));
+            if !dominated {
+                kept.push(r);
+            }
+        }
+        self.rows = kept;
+    }
+
+    /// Distance between two views.
+    pub fn distance(&self, a: usize, b: usize) -> f64 {
+        self.distances[a * self.n_views + b]
+    }
+
+    /// Whether the distance rule at `beta` forbids selecting both views.
+    pub fn conflict(&self, a: usize, b: usize, beta: f64) -> bool {
+        if a == b || (self.fixed[a] && self.fixed[b]) || beta <= 0.0 {
+            return false;
+        }
+        self.distance(a, b) <= beta * self.nearest[a].max(self.nearest[b]) * (1.0 + 1e-9)
+    }
+
+    /// Index into `grid` of the largest β at which `selection` has no conflicting pair
+    /// (the selection's own proof of feasibility for every smaller grid value).
+    pub fn largest_beta_index(&self, selection: &[usize], grid: &[f64]) -> usize {
+        let mut k = grid.len() - 1;
+        while k > 0 && selection.iter().enumerate().any(|(i, &a)| selection[i + 1..].iter().any(|&b| self.conflict(a, b, grid[k]))) {
+            k -= 1;
+        }
+        k
+    }
+
+    /// Whether `selection` meets every row and (at `beta`) the distance rule.
+    pub fn is_feasible(&self, selection: &[usize], beta: f64) -> bool {
+        let mut sel = vec![0u64; self.words];
+        for &v in selection {
+            if v >= self.n_views || !self.allowed[v] {
+                return false;
+            }
+            set_bit(&mut sel, v);
+        }
+        if (0..self.n_views).any(|v| self.fixed[v] && !bit(&sel, v)) {
+            return false;
+        }
+        let rows_ok = self.rows.iter().all(|r| r.views.iter().zip(&sel).map(|(a, b)| (a & b).count_ones()).sum::<u32>() >= r.need);
+        let pairs_ok = selection.iter().enumerate().all(|(i, &a)| selection[i + 1..].iter().all(|&b| !self.conflict(a, b, beta)));
+        rows_ok && pairs_ok
+    }
+
+    /// Unit propagation at `beta`: `None` if infeasible, else the forced-on and forced-off sets.
+    fn propagate(&self, beta: f64) -> Option<(Vec<u64>, Vec<u64>)> {
+        let n = self.n_views;
+        let mut on = vec![0u64; self.words];
+        let mut off = vec![0u64; self.words];
+        for v in 0..n {
+            if !self.allowed[v] {
+                set_bit(&mut off, v);
+            }
+        }
+        let mut queue: Vec<usize> = (0..n).filter(|&v| self.fixed[v]).collect();
+        for &v in &queue {
+            set_bit(&mut on, v);
+        }
+        loop {
+            while let Some(v) = queue.pop() {
+                for u in 0..n {
+                    if self.conflict(v, u, beta) {
+                        if bit(&on, u) {
+                            return None;
+                        }
+                        set_bit(&mut off, u);
+                    }
+                }
+            }
+            let mut changed = false;
+            for r in &self.rows {
+                let mut avail_count = 0u32;
+                let mut on_count = 0u32;
+                for w in 0..self.words {
+                    let word = r.views[w] & !off[w];
+                    avail_count += word.count_ones();
+                    on_count += (word & on[w]).count_ones();
+                }
+                if avail_count < r.need {
+                    return None;
+                }
+                if avail_count == r.need && on_count < r.need {
+                    for w in 0..self.words {
+                        let new = r.views[w] & !off[w] & !on[w];
+                        on[w] |= new;
+                        let mut bits = new;
+                        while bits != 0 {
+                            queue.push(w * 64 + bits.trailing_zeros() as usize);
+                            bits &= bits - 1;
+                        }
+                    }
+                    changed = true;
+                }
+            }
+            if !changed && queue.is_empty() {
+                return Some((on, off));
+            }
+        }
+    }
+
+    /// Randomised greedy construction at `beta`, then redundant views pruned.
+    fn greedy(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>), rng: &mut ChaCha8Rng) -> Option<Vec<usize>> {
+        let n = self.n_views;
+        let (on, off) = forced;
+        let mut chosen = on.clone();
+        let mut blocked = off.clone();
+        for v in ones(on).collect::<Vec<_>>() {
+            for u in 0..n {
+                if self.conflict(v, u, beta) {
+                    set_bit(&mut blocked, u);
+                }
+            }
+        }
+        let mut score = vec![0.0f64; n];
+        loop {
+            score.iter_mut().for_each(|s| *s = 0.0);
+            let mut open = false;
+            let mut forced_pick = None;
+            for r in &self.rows {
+                let mut have = 0u32;
+                let mut avail = 0u32;
+                for w in 0..self.words {
+                    have += (r.views[w] & chosen[w]).count_ones();
+                    avail += (r.views[w] & !chosen[w] & !blocked[w]).count_ones();
+                }
+                if have >= r.need {
+                    continue;
+                }
+                open = true;
+                let deficit = r.need - have;
+                if avail < deficit {
+                    return None;
+                }
+                let slack = avail - deficit;
+                let weight = f64::from(deficit) / f64::from(slack + 1);
+                for w in 0..self.words {
+                    let mut bits = r.views[w] & !chosen[w] & !blocked[w];
+                    while bits != 0 {
+                        let v = w * 64 + bits.trailing_zeros() as usize;
+                        if slack == 0 && forced_pick.is_none() {
+                            forced_pick = Some(v);
+                        }
+                        score[v] += weight;
+                        bits &= bits - 1;
+                    }
+                }
+            }
+            if !open {
+                break;
+            }
+            let pick = match forced_pick {
+                Some(v) => v,
+                None => {
+                    // Penalise views whose pick would block useful neighbours.
+                    let mut best = None;
+                    let mut best_value = f64::NEG_INFINITY;
+                    for v in 0..n {
+                        if score[v] <= 0.0 {
+                            continue;
+                        }
+                        let penalty: f64 = (0..n).filter(|&u| u != v && score[u] > 0.0 && self.conflict(v, u, beta)).map(|u| score[u]).sum();
+                        let value = score[v] - 0.25 * penalty + rng.random::<f64>() * 1e-3 * score[v];
+                        if value > best_value {
+                            best_value = value;
+                            best = Some(v);
+                        }
+                    }
+                    best?
+                }
+            };
+            set_bit(&mut chosen, pick);
+            for u in 0..n {
+                if self.conflict(pick, u, beta) {
+                    set_bit(&mut blocked, u);
+                }
+            }
+        }
+        let mut selection: Vec<usize> = ones(&chosen).collect();
+        self.prune(&mut selection);
+        Some(selection)
+    }
+
+    /// Removes selected (non-fixed) views that no row needs, least useful first.
+    fn prune(&self, selection: &mut Vec<usize>) {
+        loop {
+            let mut sel = vec![0u64; self.words];
+            for &v in selection.iter() {
+                set_bit(&mut sel, v);
+            }
+            let mut removable = Vec::new();
+            for &v in selection.iter() {
+                if self.fixed[v] {
+                    continue;
+                }
+                let ok = self.rows.iter().all(|r| {
+                    if !bit(&r.views, v) {
+                        return true;
+                    }
+                    let have: u32 = r.views.iter().zip(&sel).map(|(a, b)| (a & b).count_ones()).sum();
+                    have > r.need
+                });
+                if ok {
+                    let slack: u32 = self.rows.iter().filter(|r| bit(&r.views, v)).map(|r| r.views.iter().zip(&sel).map(|(a, b)| (a & b).count_ones()).sum::<u32>() - r.need).sum();
+                    removable.push((slack, v));
+                }
+            }
+            let Some(&(_, v)) = removable.iter().max() else { return };
+            selection.retain(|&x| x != v);
+        }
+    }
+
+    fn heuristic(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>), restarts: usize, seed: u64) -> Option<Vec<usize>> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut best: Option<Vec<usize>> = None;
+        for _ in 0..restarts.max(1) {
+            if let Some(s) = self.greedy(beta, forced, &mut rng) {
+                if best.as_ref().is_none_or(|b| s.len() < b.len()) {
+                    best = Some(s);
+                }
+            }
+        }
+        best
+    }
+
+    /// Greedy clique cover of the conflict graph's edges among views not forced off.
+    fn conflict_cliques(&self, beta: f64, off: &[u64]) -> Vec<Vec<usize>> {
+        let n = self.n_views;
+        let free: Vec<usize> = (0..n).filter(|&v| !bit(off, v)).collect();
+        let mut covered = vec![false; n * n];
+        let mut cliques = Vec::new();
+        for (ia, &a) in free.iter().enumerate() {
+            for &b in &free[ia + 1..] {
+                if covered[a * n + b] || !self.conflict(a, b, beta) {
+                    continue;
+                }
+                let mut clique = vec![a, b];
+                // Grow with common neighbours, closest first (cliques are small caps).
+                let mut cands: Vec<usize> = free.iter().copied().filter(|&c| c != a && c != b && self.conflict(a, c, beta) && self.conflict(b, c, beta)).collect();
+                cands.sort_by(|&x, &y| (self.distance(a, x) + self.distance(b, x)).total_cmp(&(self.distance(a, y) + self.distance(b, y))));
+                for c in cands {
+                    if clique.iter().all(|&m| self.conflict(m, c, beta)) {
+                        clique.push(c);
+                    }
+                }
+                for (i, &x) in clique.iter().enumerate() {
+                    for &y in &clique[i + 1..] {
+                        covered[x * n + y] = true;
+                        covered[y * n + x] = true;
+                    }
+                }
+                cliques.push(clique);
+            }
+        }
+        cliques
+    }
+
+    /// Solves the model at `beta` with HiGHS. `minimise` selects the objective (else pure
+    /// feasibility); `cap` adds `Σx ≤ cap`; `start` is a warm start.
+    fn solve_highs(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>), minimise: bool, cap: Option<usize>, start: Option<&[usize]>, time_limit: f64) -> Result<HighsOutcome, CoveringError> {
+        let n = self.n_views;
+        let (on, off) = forced;
+        let mut pb = RowProblem::default();
+        let cols: Vec<highs::Col> = (0..n)
+            .map(|v| {
+                let cost = if minimise { 1.0 } else { 0.0 };
+                if bit(on, v) {
+                    pb.add_integer_column(cost, 1.0..=1.0)
+                } else if bit(off, v) {
+                    pb.add_integer_column(cost, 0.0..=0.0)
+                } else {
+                    pb.add_integer_column(cost, 0.0..=1.0)
+                }
+            })
+            .collect();
+        for r in &self.rows {
+            let terms: Vec<(highs::Col, f64)> = ones(&r.views).filter(|&v| !bit(off, v)).map(|v| (cols[v], 1.0)).collect();
+            pb.add_row(f64::from(r.need).., &terms);
+        }
+        for clique in self.conflict_cliques(beta, off) {
+            let terms: Vec<(highs::Col, f64)> = clique.iter().map(|&v| (cols[v], 1.0)).collect();
+            pb.add_row(..=1.0, &terms);
+        }
+        if let Some(cap) = cap {
+            let terms: Vec<(highs::Col, f64)> = cols.iter().map(|&c| (c, 1.0)).collect();
+            pb.add_row(..=cap as f64, &terms);
+        }
+        let mut model = pb.optimise(Sense::Minimise);
+        for (name, value) in [("mip_rel_gap", 0.0), ("mip_abs_gap", 0.0), ("time_limit", time_limit.max(0.001))] {
+            model.try_set_option(name, value).map_err(|e| CoveringError::Solver(format!("{name}: {e:?}")))?;
+        }
+        let _ = model.try_set_option("threads", 1);
+        let _ = model.try_set_option("random_seed", 0);
+        if let Some(start) = start {
+            let mut x = vec![0.0; n];
+            for &v in start {
+                x[v] = 1.0;
+            }
+            // A rejected warm start only costs time.
+            let _ = model.try_set_solution(Some(&x), None, None, None);
+        }
+        let solved = model.try_solve().map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
+        let selection = |s: &highs::SolvedModel| -> Vec<usize> {
+            s.get_solution().columns().iter().enumerate().filter(|(_, &x)| x > 0.5).map(|(v, _)| v).collect()
+        };
+        Ok(match solved.status() {
+            HighsModelStatus::Optimal => HighsOutcome::Solved(selection(&solved)),
+            HighsModelStatus::Infeasible => HighsOutcome::Infeasible,
+            HighsModelStatus::ReachedTimeLimit => {
+                let has_solution = solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
+                let bound = solved.double_info_value(c"mip_dual_bound").unwrap_or(0.0);
+                HighsOutcome::TimeLimit { selection: has_solution.then(|| selection(&solved)), bound }
+            }
+            other => return Err(CoveringError::Solver(format!("unexpected status {other:?}"))),
+        })
+    }
+
+    /// The whole stage: β search (if enabled) and the final minimisation.
+    pub fn solve(&self, params: &CoveringParams) -> Result<CoveringSolution, CoveringError> {
+        let t0 = Instant::now();
+        let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
+        let grid = if params.distance_constraints { beta_grid() } else { vec![0.0] };
+        let mut probes = Vec::new();
+        let mut calls = 0usize;
+        let mut certified = true;
+        let forced0 = self.propagate(0.0).ok_or(CoveringError::Infeasible)?;
+        let mut best = self.heuristic(0.0, &forced0, params.heuristic_restarts, 0);
+        if best.is_none() {
+            calls += 1;
+            match self.solve_highs(0.0, &forced0, false, None, None, params.time_limit)? {
+                HighsOutcome::Solved(s) => best = Some(s),
+                _ => return Err(CoveringError::Infeasible),
+            }
+        }
+        let mut best = best.ok_or(CoveringError::Infeasible)?;
+        let mut t_incumbent = ms(t0);
+        let mut lo = self.largest_beta_index(&best, &grid);
+        // Smallest grid index known infeasible (grid.len() = none known).
+        let mut hi = grid.len();
+        // Propagation bound by bisection (propagation infeasibility is monotone in β too).
+        {
+            let (mut a, mut b) = (lo, grid.len());
+            while b - a > 1 {
+                let mid = (a + b) / 2;
+                let t = Instant::now();
+                if self.propagate(grid[mid]).is_none() {
+                    b = mid;
+                    probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::Propagation, ms: ms(t) });
+                } else {
+                    a = mid;
+                }
+            }
+            hi = hi.min(b);
+        }
+        // Heuristic bisection: raise lo as far as greedy selections prove.
+        {
+            let (mut a, mut b) = (lo, hi);
+            while b - a > 1 {
+                let mid = (a + b) / 2;
+                let t = Instant::now();
+                let found = self.propagate(grid[mid]).and_then(|f| self.heuristic(grid[mid], &f, params.heuristic_restarts, mid as u64));
+                match found {
+                    Some(s) => {
+                        let k = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
+                        probes.push(BetaProbe { beta: grid[mid], feasible: true, method: ProbeMethod::Heuristic, ms: ms(t) });
+                        a = k;
+                        if k > lo {
+                            lo = k;
+                            best = s;
+                            t_incumbent = ms(t0);
+                        }
+                    }
+                    None => b = mid,
+                }
+            }
+        }
+        // Exact probes: first just above lo (usually the boundary), then bisection.
+        let mut first = true;
+        while hi - lo > 1 {
+            let mid = if first { lo + 1 } else { (lo + hi) / 2 };
+            first = false;
+            let t = Instant::now();
+            let Some(forced) = self.propagate(grid[mid]) else {
+                hi = mid;
+                probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::Propagation, ms: ms(t) });
+                continue;
+            };
+            calls += 1;
+            match self.solve_highs(grid[mid], &forced, false, None, None, params.time_limit)? {
+                HighsOutcome::Solved(s) => {
+                    probes.push(BetaProbe { beta: grid[mid], feasible: true, method: ProbeMethod::Highs, ms: ms(t) });
+                    lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
+                    best = s;
+                    t_incumbent = ms(t0);
+                }
+                HighsOutcome::Infeasible => {
+                    probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::Highs, ms: ms(t) });
+                    hi = mid;
+                }
+                HighsOutcome::TimeLimit { selection: Some(s), .. } => {
+                    probes.push(BetaProbe { beta: grid[mid], feasible: true, method: ProbeMethod::Highs, ms: ms(t) });
+                    lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
+                    best = s;
+                    t_incumbent = ms(t0);
+                }
+                HighsOutcome::TimeLimit { selection: None, .. } => {
+                    probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::TimeLimit, ms: ms(t) });
+                    certified = false;
+                    hi = mid;
+                }
+            }
+        }
+        let beta = grid[lo];
+        let forced = self.propagate(beta).ok_or_else(|| CoveringError::Solver("feasible β failed propagation".into()))?;
+        // A better start for the final model: the heuristic at β* itself.
+        if let Some(s) = self.heuristic(beta, &forced, params.heuristic_restarts, 99) {
+            if s.len() < best.len() {
+                best = s;
+                t_incumbent = ms(t0);
+            }
+        }
+        if !self.is_feasible(&best, beta) {
+            return Err(CoveringError::Solver("incumbent violates the model".into()));
+        }
+        // Final: is there a selection with fewer views?
+        let (optimal, gap) = if best.len() <= popcount(&forced.0) as usize {
+            (true, 0.0)
+        } else {
+            calls += 1;
+            match self.solve_highs(beta, &forced, true, Some(best.len() - 1), Some(&best), params.time_limit)? {
+                HighsOutcome::Infeasible => (true, 0.0),
+                HighsOutcome::Solved(s) => {
+                    best = s;
+                    t_incumbent = ms(t0);
+                    (true, 0.0)
+                }
+                HighsOutcome::TimeLimit { selection, bound } => {
+                    if let Some(s) = selection.filter(|s| s.len() < best.len()) {
+                        best = s;
+                        t_incumbent = ms(t0);
+                    }
+                    let k = best.len() as f64;
+                    (false, ((k - bound.ceil().max(0.0)) / k).max(0.0))
+                }
+            }
+        };
+        best.sort_unstable();
+        Ok(CoveringSolution {
+            selected: best,
+            beta,
+            beta_certified: certified,
+            optimal,
+            gap,
+            constrained_points: self.constrained_points.len(),
+            reduced_rows: self.rows.len(),
+            probes,
+            time_to_incumbent_ms: t_incumbent,
+            time_to_proof_ms: ms(t0),
+            solver_calls: calls,
+        })
+    }
+}
+
+enum HighsOutcome {
+    Solved(Vec<usize>),
+    Infeasible,
+    TimeLimit { selection: Option<Vec<usize>>, bound: f64 },
+}

@@ -1,0 +1,254 @@
+//! `planner_server`: the offline planner (`plan`), the stage benchmark (`bench`).
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use planner_server::plan::{plan_mesh, Plan, PlanConfig};
+use planner_server::planners::PlannerKind;
+use protocol::assets::{self, UpAxis};
+
+#[derive(Parser)]
+#[command(name = "planner_server", version, about = "DM-OSVP++ one-shot view planning")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Plan the views and path for one mesh, offline.
+    Plan(PlanArgs),
+    /// Time every stage on the asset objects and print a table.
+    Bench(BenchArgs),
+}
+
+#[derive(Args)]
+struct PlannerFlags {
+    /// Multi-view constraint α.
+    #[arg(long, default_value_t = 6.0)]
+    alpha: f64,
+    /// Planner variant: setraw, setraw-uni, setraw-uni-com, uni-com, uniform, random.
+    #[arg(long, default_value = "setraw-uni-com")]
+    planner: PlannerKind,
+    /// Candidate views on the hemisphere.
+    #[arg(long, default_value_t = 144)]
+    views: usize,
+    /// View sphere radius / object size.
+    #[arg(long, default_value_t = 3.0)]
+    radius_factor: f64,
+    /// Voxels per axis.
+    #[arg(long, default_value_t = 50)]
+    grid: usize,
+    /// Surface samples drawn from the mesh.
+    #[arg(long, default_value_t = 500_000)]
+    samples: usize,
+    /// Points seen by at most this many candidates carry no constraint (public code: 20).
+    #[arg(long, default_value_t = 20)]
+    min_views: usize,
+    /// N for the uniform and random planners.
+    #[arg(long)]
+    num_views: Option<usize>,
+    /// Seed for sampling and the random planner.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Time limit per solver call, seconds.
+    #[arg(long, default_value_t = 60.0)]
+    time_limit: f64,
+    /// Back-face test angle in degrees; 0 turns the test off.
+    #[arg(long, default_value_t = 90.0)]
+    max_incidence: f64,
+}
+
+impl PlannerFlags {
+    fn config(&self) -> PlanConfig {
+        PlanConfig {
+            alpha: self.alpha,
+            planner: self.planner,
+            views: self.views,
+            radius_factor: self.radius_factor,
+            grid: self.grid,
+            samples: self.samples,
+            min_views: self.min_views,
+            num_views: self.num_views,
+            seed: self.seed,
+            time_limit: self.time_limit,
+            max_incidence_deg: (self.max_incidence > 0.0).then_some(self.max_incidence),
+            ..PlanConfig::default()
+        }
+    }
+}
+
+#[derive(Args)]
+struct PlanArgs {
+    /// Mesh file (OBJ, PLY, GLB/glTF, URDF) or the name of a fetched asset object.
+    #[arg(long)]
+    mesh: String,
+    #[command(flatten)]
+    flags: PlannerFlags,
+    /// Start view index (default: the candidate nearest (0, −0.866, 0.5)).
+    #[arg(long)]
+    start_view: Option<usize>,
+    /// Views already captured, fixed into the selection.
+    #[arg(long, value_delimiter = ',')]
+    fixed_views: Vec<usize>,
+    /// Up axis of the mesh file (asset names know theirs).
+    #[arg(long, value_parser = ["z", "y"])]
+    up: Option<String>,
+    /// Keep the mesh's own coordinates instead of normalising (centroid to origin, radius 1).
+    #[arg(long)]
+    no_normalize: bool,
+    /// Output plan.json.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Asset objects (names) or mesh files.
+    #[arg(long, value_delimiter = ',', default_value = "duck,soccerball,mug,jenga,tray,blob0")]
+    objects: Vec<String>,
+    /// α values.
+    #[arg(long, value_delimiter = ',', default_value = "1,6,10")]
+    alphas: Vec<f64>,
+    /// Repetitions per case (the median is reported).
+    #[arg(long, default_value_t = 3)]
+    runs: usize,
+    /// Worker threads (1 = the one-core figure).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[command(flatten)]
+    flags: PlannerFlags,
+}
+
+fn load(name: &str, up: Option<&str>) -> Result<(protocol::Mesh, UpAxis)> {
+    let (path, default_up) = assets::resolve(name).map_err(anyhow::Error::msg)?;
+    let up = match up {
+        Some("y") => UpAxis::Y,
+        Some(_) => UpAxis::Z,
+        None => default_up,
+    };
+    let mesh = protocol::mesh_io::load_mesh(&path).with_context(|| format!("loading {}", path.display()))?;
+    Ok((mesh, up))
+}
+
+fn run_plan(args: PlanArgs) -> Result<()> {
+    let (mesh, up) = load(&args.mesh, args.up.as_deref())?;
+    let mut cfg = args.flags.config();
+    cfg.start_view = args.start_view;
+    cfg.fixed_views = args.fixed_views;
+    let plan = plan_mesh(&mesh, up.z_up_from_model(), !args.no_normalize, &cfg)?;
+    let json = serde_json::to_string_pretty(&plan)?;
+    write_atomically(&args.out, json.as_bytes())?;
+    print_summary(&plan);
+    Ok(())
+}
+
+fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))?;
+    Ok(())
+}
+
+fn print_summary(plan: &Plan) {
+    let t = &plan.timings_ms;
+    println!("view space: {} candidates, min separation {:.2}°", plan.candidates.len(), plan.view_min_separation_deg);
+    println!(
+        "planner {} α={} β={:.1}: {} views selected, movement cost {:.3}, {} surface points ({} constrained)",
+        plan.planner,
+        plan.alpha,
+        plan.beta,
+        plan.selected.len(),
+        plan.movement_cost,
+        plan.surface_points,
+        plan.constrained_points
+    );
+    println!(
+        "time [ms]: surface {:.1}, visibility {:.1}, complexity {:.1}, covering {:.1}, path {:.1}, total {:.1} (view space {:.1})",
+        t.surface, t.visibility, t.complexity, t.covering, t.path, t.total, t.view_space
+    );
+    println!(
+        "optimality: covering gap {}, path gap {} ({}), β certified: {}",
+        plan.optimality.covering_gap, plan.optimality.path_gap, plan.optimality.path_method, plan.optimality.beta_certified
+    );
+    if let Some(c) = &plan.covering {
+        println!("covering: incumbent at {:.1} ms, proof at {:.1} ms, {} HiGHS calls, {} rows after reduction", c.time_to_incumbent_ms, c.time_to_proof_ms, c.solver_calls, c.reduced_rows);
+    }
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) }
+}
+
+fn run_bench(args: BenchArgs) -> Result<()> {
+    if args.runs == 0 {
+        bail!("--runs must be at least 1");
+    }
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads.max(1)).build()?;
+    let cases = args.objects.len() * args.alphas.len();
+    let bar = indicatif::ProgressBar::new((cases * args.runs) as u64);
+    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    let mut rows = Vec::new();
+    // Warm the per-process view-space cache so it is not charged to the first case.
+    let t_vs = Instant::now();
+    planner_server::view_space::hemisphere_directions(args.flags.views)?;
+    let view_space_ms = t_vs.elapsed().as_secs_f64() * 1e3;
+    for object in &args.objects {
+        let (mesh, up) = load(object, None)?;
+        for &alpha in &args.alphas {
+            let mut cfg = args.flags.config();
+            cfg.alpha = alpha;
+            let mut samples: Vec<Plan> = Vec::new();
+            for _ in 0..args.runs {
+                bar.set_message(format!("{object} α={alpha}"));
+                let plan = pool.install(|| plan_mesh(&mesh, up.z_up_from_model(), true, &cfg))?;
+                samples.push(plan);
+                bar.inc(1);
+            }
+            rows.push((object.clone(), alpha, samples));
+        }
+    }
+    bar.finish_and_clear();
+    println!("Stage medians over {} runs, {} thread(s), planner {}, {} views, grid {}³ (view space solved once per process: {:.0} ms)\n", args.runs, args.threads, args.flags.planner, args.flags.views, args.flags.grid, view_space_ms);
+    println!("| object | α | points | constrained | views | β | move cost | surface ms | visibility ms | complexity ms | covering ms | incumbent ms | proof ms | path ms | total ms | cov gap | path gap |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for (object, alpha, samples) in &rows {
+        let med = |f: &dyn Fn(&Plan) -> f64| median(&mut samples.iter().map(f).collect::<Vec<_>>());
+        let p = &samples[0];
+        println!(
+            "| {object} | {alpha} | {} | {} | {} | {:.1} | {:.2} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} |",
+            p.surface_points,
+            p.constrained_points,
+            p.selected.len(),
+            p.beta,
+            p.movement_cost,
+            med(&|p| p.timings_ms.surface),
+            med(&|p| p.timings_ms.visibility),
+            med(&|p| p.timings_ms.complexity),
+            med(&|p| p.timings_ms.covering),
+            med(&|p| p.covering.as_ref().map_or(f64::NAN, |c| c.time_to_incumbent_ms)),
+            med(&|p| p.covering.as_ref().map_or(f64::NAN, |c| c.time_to_proof_ms)),
+            med(&|p| p.timings_ms.path),
+            med(&|p| p.timings_ms.total),
+            p.optimality.covering_gap,
+            p.optimality.path_gap,
+        );
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Plan(args) => run_plan(args),
+        Command::Bench(args) => run_bench(args),
+    }
+}

@@ -1,0 +1,503 @@
+//! Stage 11: the global path — the shortest open Hamiltonian path over the selected views from
+//! the start view (free end), with collision-free local paths as edge costs.
+//!
+//! Local path between two views around the object's safety sphere (centre `c`, radius `r`):
+//! the straight segment if it misses the sphere, else the shortest path that wraps it: tangent
+//! segment, minor great-circle arc in the plane through both points and `c`, tangent segment
+//! (`line–arc–line`). Its length is closed-form.
+//!
+//! Exactness: paths over ≤ 13 views are solved by Held–Karp dynamic programming; larger ones as a
+//! symmetric TSP with a zero-cost dummy node joined to the start (forcing the tour to open there)
+//! in HiGHS: degree constraints, subtour-elimination cuts separated on the LP relaxation (minimum
+//! cuts by Stoer–Wagner) until none is violated, then integer solves with component cuts until the
+//! integer solution is one tour. The best heuristic tour (nearest neighbour + 2-opt + Or-opt)
+//! seeds the solver; the LP bound closes the gap when the heuristic is already optimal.
+
+use std::time::Instant;
+
+use highs::{HighsModelStatus, RowProblem, Sense};
+use nalgebra::{Point3, Vector3};
+use serde::Serialize;
+
+/// Length of the collision-free local path from `a` to `b` around the sphere.
+pub fn local_path_length(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>, radius: f64) -> f64 {
+    let (da, db) = ((a - center).norm(), (b - center).norm());
+    if radius <= 0.0 || !segment_hits_sphere(a, b, center, radius) || da <= radius || db <= radius {
+        return (b - a).norm();
+    }
+    let theta = protocol::geometry::angle_between(&(a - center), &(b - center));
+    let ta = (da * da - radius * radius).sqrt();
+    let tb = (db * db - radius * radius).sqrt();
+    let arc = theta - (radius / da).acos() - (radius / db).acos();
+    ta + tb + radius * arc.max(0.0)
+}
+
+/// Whether the open segment `a → b` passes strictly inside the sphere.
+pub fn segment_hits_sphere(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>, radius: f64) -> bool {
+    let d = b - a;
+    let len2 = d.norm_squared();
+    let t = if len2 > 0.0 { ((center - a).dot(&d) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    (a + d * t - center).norm() < radius - 1e-12
+}
+
+/// Waypoints of the local path (the two end points, plus the tangent points and arc samples
+/// `max_arc_step` radians apart when the path wraps the sphere).
+pub fn local_path_points(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>, radius: f64, max_arc_step: f64) -> Vec<Point3<f64>> {
+    let (da, db) = ((a - center).norm(), (b - center).norm());
+    if radius <= 0.0 || !segment_hits_sphere(a, b, center, radius) || da <= radius || db <= radius {
+        return vec![*a, *b];
+    }
+    let ua = (a - center) / da;
+    let ub = (b - center) / db;
+    // Orthonormal basis of the plane through a, b and the centre.
+    let normal = ua.cross(&ub).try_normalize(1e-12).unwrap_or_else(|| ua.cross(&Vector3::z()).try_normalize(1e-12).unwrap_or_else(|| ua.cross(&Vector3::x()).normalize()));
+    let e1 = ua;
+    let e2 = normal.cross(&e1);
+    let theta = if ua.cross(&ub).norm() < 1e-12 { std::f64::consts::PI } else { protocol::geometry::angle_between(&ua, &ub) };
+    let start = (radius / da).acos();
+    let end = theta - (radius / db).acos();
+    let steps = (((end - start) / max_arc_step.max(1e-3)).ceil() as usize).max(1);
+    let mut pts = vec![*a];
+    for k in 0..=steps {
+        let phi = start + (end - start) * k as f64 / steps as f64;
+        pts.push(center + (e1 * phi.cos() + e2 * phi.sin()) * radius);
+    }
+    pts.push(*b);
+    pts
+}
+
+/// Result of the path stage.
+#[derive(Clone, Debug, Serialize)]
+pub struct PathSolution {
+    /// Visiting order as indices into the node list, first = start.
+    pub order: Vec<usize>,
+    /// Total length.
+    pub cost: f64,
+    /// Relative gap to the proven lower bound (0 when optimal).
+    pub gap: f64,
+    /// How the path was solved.
+    pub method: &'static str,
+}
+
+/// Why the path failed.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PathError {
+    /// Bad inputs.
+    #[error("invalid path input: {0}")]
+    Input(String),
+    /// HiGHS failed.
+    #[error("HiGHS failed: {0}")]
+    Solver(String),
+}
+
+/// Shortest open Hamiltonian path over all nodes of the symmetric cost matrix `cost`
+/// (row-major `n × n`), starting at `start`, with a free end.
+pub fn shortest_open_path(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<PathSolution, PathError> {
+    if cost.len() != n * n || start >= n || cost.iter().any(|c| !c.is_finite() || *c < 0.0) {
+        return Err(PathError::Input(format!("{} costs for {n} nodes, start {start}", cost.len())));
+    }
+    if n <= 2 {
+        let order: Vec<usize> = std::iter::once(start).chain((0..n).filter(|&i| i != start)).collect();
+        let c = path_cost(cost, n, &order);
+        return Ok(PathSolution { order, cost: c, gap: 0.0, method: "trivial" });
+    }
+    if n <= 13 {
+        return Ok(held_karp(cost, n, start));
+    }
+    tsp_highs(cost, n, start, time_limit)
+}
+
+/// Length of a path given as an order.
+pub fn path_cost(cost: &[f64], n: usize, order: &[usize]) -> f64 {
+    order.windows(2).map(|w| cost[w[0] * n + w[1]]).sum()
+}
+
+fn held_karp(cost: &[f64], n: usize, start: usize) -> PathSolution {
+    // dp[mask][j]: shortest path from start through `mask` (bits over the other nodes) ending at j.
+    let others: Vec<usize> = (0..n).filter(|&i| i != start).collect();
+    let m = others.len();
+    let full = 1usize << m;
+    let mut dp = vec![f64::INFINITY; full * m];
+    let mut parent = vec![u8::MAX; full * m];
+    for (j, &o) in others.iter().enumerate() {
+        dp[(1 << j) * m + j] = cost[start * n + o];
+    }
+    for mask in 1..full {
+        for j in 0..m {
+            let cur = dp[mask * m + j];
+            if mask & (1 << j) == 0 || !cur.is_finite() {
+                continue;
+            }
+            for k in 0..m {
+                if mask & (1 << k) != 0 {
+                    continue;
+                }
+                let next = mask | (1 << k);
+                let c = cur + cost[others[j] * n + others[k]];
+                if c < dp[next * m + k] {
+                    dp[next * m + k] = c;
+                    parent[next * m + k] = j as u8;
+                }
+            }
+        }
+    }
+    let last = full - 1;
+    let (mut j, best) = (0..m).map(|j| (j, dp[last * m + j])).fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+    let mut order = Vec::with_capacity(n);
+    let mut mask = last;
+    loop {
+        order.push(others[j]);
+        let p = parent[mask * m + j];
+        mask &= !(1 << j);
+        if p == u8::MAX {
+            break;
+        }
+        j = p as usize;
+    }
+    order.push(start);
+    order.reverse();
+    PathSolution { order, cost: best, gap: 0.0, method: "held-karp" }
+}
+
+/// Nearest neighbour from the start, then 2-opt and Or-opt moves on the open path.
+pub fn heuristic_path(cost: &[f64], n: usize, start: usize) -> Vec<usize> {
+    let mut order = vec![start];
+    let mut used = vec![false; n];
+    used[start] = true;
+    for _ in 1..n {
+        let last = *order.last().unwrap_or(&start);
+        let next = (0..n).filter(|&j| !used[j]).min_by(|&a, &b| cost[last * n + a].total_cmp(&cost[last * n + b]));
+        let Some(next) = next else { break };
+        used[next] = true;
+        order.push(next);
+    }
+    let c = |a: usize, b: usize| cost[a * n + b];
+    let mut improved = true;
+    while improved {
+        improved = false;
+        // 2-opt: reverse order[i..=j] (the end is free, so j may be the last node).
+        for i in 1..n - 1 {
+            for j in i + 1..n {
+                let before = c(order[i - 1], order[i]) + if j + 1 < n { c(order[j], order[j + 1]) } else { 0.0 };
+                let after = c(order[i - 1], order[j]) + if j + 1 < n { c(order[i], order[j + 1]) } else { 0.0 };
+                if after + 1e-12 < before {
+                    order[i..=j].reverse();
+                    improved = true;
+                }
+            }
+        }
+        // Or-opt: move a segment of 1–3 nodes elsewhere.
+        for len in 1..=3usize {
+            let mut i = 1;
+            while i + len <= n {
+                let seg: Vec<usize> = order[i..i + len].to_vec();
+                let mut rest: Vec<usize> = order[..i].to_vec();
+                rest.extend_from_slice(&order[i + len..]);
+                let base = path_cost(cost, n, &order);
+                let mut best = (base, None);
+                for pos in 1..=rest.len() {
+                    for rev in [false, true] {
+                        let mut cand = rest[..pos].to_vec();
+                        if rev {
+                            cand.extend(seg.iter().rev());
+                        } else {
+                            cand.extend_from_slice(&seg);
+                        }
+                        cand.extend_from_slice(&rest[pos..]);
+                        let cc = path_cost(cost, n, &cand);
+                        if cc + 1e-12 < best.0 {
+                            best = (cc, Some(cand));
+                        }
+                    }
+                }
+                if let (_, Some(cand)) = best {
+                    order = cand;
+                    improved = true;
+                }
+                i += 1;
+            }
+        }
+    }
+    order
+}
+
+/// Global minimum cut of a small dense weighted graph (Stoer–Wagner): `(weight, one side)`.
+fn min_cut(w: &[f64], n: usize) -> (f64, Vec<usize>) {
+    let mut groups: Vec<Vec<usize>> = (0..n).map(|i| vec![i]).collect();
+    let mut weights = w.to_vec();
+    let mut active: Vec<usize> = (0..n).collect();
+    let mut best = (f64::INFINITY, Vec::new());
+    while active.len() > 1 {
+        // Maximum-adjacency ordering of the active (merged) vertices.
+        let mut in_a = vec![false; n];
+        let mut key = vec![0.0f64; n];
+        let mut order = Vec::with_capacity(active.len());
+        for _ in 0..active.len() {
+            let next = active.iter().copied().filter(|&v| !in_a[v]).max_by(|&a, &b| key[a].total_cmp(&key[b]));
+            let Some(next) = next else { break };
+            in_a[next] = true;
+            order.push(next);
+            for &v in &active {
+                if !in_a[v] {
+                    key[v] += weights[next * n + v];
+                }
+            }
+        }
+        let (s, t) = (order[order.len() - 2], order[order.len() - 1]);
+        if key[t] < best.0 {
+            best = (key[t], groups[t].clone());
+        }
+        let moved = std::mem::take(&mut groups[t]);
+        groups[s].extend(moved);
+        for &v in &active {
+            if v != s {
+                weights[s * n + v] += weights[t * n + v];
+                weights[v * n + s] = weights[s * n + v];
+            }
+        }
+        active.retain(|&v| v != t);
+    }
+    best
+}
+
+fn components(adj: &[f64], n: usize, threshold: f64) -> Vec<Vec<usize>> {
+    let mut seen = vec![false; n];
+    let mut out = Vec::new();
+    for s in 0..n {
+        if seen[s] {
+            continue;
+        }
+        let mut comp = vec![s];
+        seen[s] = true;
+        let mut k = 0;
+        while k < comp.len() {
+            let u = comp[k];
+            for v in 0..n {
+                if !seen[v] && adj[u * n + v] > threshold {
+                    seen[v] = true;
+                    comp.push(v);
+                }
+            }
+            k += 1;
+        }
+        out.push(comp);
+    }
+    out
+}
+
+fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<PathSolution, PathError> {
+    let t0 = Instant::now();
+    let heuristic = heuristic_path(cost, n, start);
+    let heuristic_cost = path_cost(cost, n, &heuristic);
+    // Nodes 0..n plus dummy node n; edge (i, j) for i < j.
+    let m = n + 1;
+    let edges: Vec<(usize, usize)> = (0..m).flat_map(|i| (i + 1..m).map(move |j| (i, j))).collect();
+    let edge_cost = |&(i, j): &(usize, usize)| if j == n { 0.0 } else { cost[i * n + j] };
+    let mut cuts: Vec<Vec<usize>> = Vec::new();
+    let build = |integer: bool, cuts: &[Vec<usize>]| {
+        let mut pb = RowProblem::default();
+        let cols: Vec<highs::Col> = edges
+            .iter()
+            .map(|e| {
+                let c = edge_cost(e);
+                let fixed_open = e.1 == n && e.0 == start;
+                let bounds = if fixed_open { 1.0..=1.0 } else { 0.0..=1.0 };
+                if integer { pb.add_integer_column(c, bounds) } else { pb.add_column(c, bounds) }
+            })
+            .collect();
+        for v in 0..m {
+            let terms: Vec<(highs::Col, f64)> = edges.iter().enumerate().filter(|(_, e)| e.0 == v || e.1 == v).map(|(k, _)| (cols[k], 1.0)).collect();
+            pb.add_row(2.0..=2.0, &terms);
+        }
+        for s in cuts {
+            let mut inside = vec![false; m];
+            for &v in s {
+                inside[v] = true;
+            }
+            let terms: Vec<(highs::Col, f64)> = edges.iter().enumerate().filter(|(_, e)| inside[e.0] != inside[e.1]).map(|(k, _)| (cols[k], 1.0)).collect();
+            pb.add_row(2.0.., &terms);
+        }
+        pb
+    };
+    let remaining = |t0: Instant| (time_limit - t0.elapsed().as_secs_f64()).max(0.01);
+    let solve = |pb: RowProblem, t0: Instant| -> Result<(HighsModelStatus, Vec<f64>, f64), PathError> {
+        let mut model = pb.optimise(Sense::Minimise);
+        for (name, value) in [("mip_rel_gap", 0.0), ("mip_abs_gap", 1e-9), ("time_limit", remaining(t0))] {
+            model.try_set_option(name, value).map_err(|e| PathError::Solver(format!("{name}: {e:?}")))?;
+        }
+        let _ = model.try_set_option("threads", 1);
+        let solved = model.try_solve().map_err(|e| PathError::Solver(format!("{e:?}")))?;
+        let status = solved.status();
+        let x = solved.get_solution().columns().to_vec();
+        let bound = solved.double_info_value(c"mip_dual_bound").unwrap_or(solved.objective_value());
+        Ok((status, x, bound))
+    };
+    let support = |x: &[f64]| {
+        let mut adj = vec![0.0; m * m];
+        for (k, &(i, j)) in edges.iter().enumerate() {
+            adj[i * m + j] = x[k];
+            adj[j * m + i] = x[k];
+        }
+        adj
+    };
+    // LP rounds with fractional subtour cuts.
+    let mut lp_bound = 0.0;
+    for _ in 0..200 {
+        let (status, x, _) = solve(build(false, &cuts), t0)?;
+        if status != HighsModelStatus::Optimal {
+            break;
+        }
+        lp_bound = edges.iter().zip(&x).map(|(e, v)| edge_cost(e) * v).sum();
+        if lp_bound >= heuristic_cost - 1e-9 {
+            return Ok(PathSolution { order: heuristic, cost: heuristic_cost, gap: 0.0, method: "heuristic+lp-bound" });
+        }
+        let adj = support(&x);
+        let comps = components(&adj, m, 1e-6);
+        let mut added = false;
+        if comps.len() > 1 {
+            for c in comps {
+                cuts.push(c);
+            }
+            added = true;
+        } else {
+            let (w, side) = min_cut(&adj, m);
+            if w < 2.0 - 1e-6 {
+                cuts.push(side);
+                added = true;
+            }
+        }
+        if !added {
+            break;
+        }
+    }
+    // Integer rounds with component cuts.
+    loop {
+        if t0.elapsed().as_secs_f64() >= time_limit {
+            let gap = ((heuristic_cost - lp_bound) / heuristic_cost.max(1e-12)).max(0.0);
+            return Ok(PathSolution { order: heuristic, cost: heuristic_cost, gap, method: "heuristic (time limit)" });
+        }
+        let (status, x, bound) = solve(build(true, &cuts), t0)?;
+        match status {
+            HighsModelStatus::Optimal => {}
+            HighsModelStatus::ReachedTimeLimit => {
+                let gap = ((heuristic_cost - bound.max(lp_bound)) / heuristic_cost.max(1e-12)).max(0.0);
+                return Ok(PathSolution { order: heuristic, cost: heuristic_cost, gap, method: "heuristic (time limit)" });
+            }
+            other => return Err(PathError::Solver(format!("unexpected status {other:?}"))),
+        }
+        let adj = support(&x);
+        let comps = components(&adj, m, 0.5);
+        if comps.len() > 1 {
+            cuts.extend(comps);
+            continue;
+        }
+        // One tour through the dummy: read the path from start, leaving the dummy last.
+        let mut order = vec![start];
+        let mut prev = n;
+        let mut cur = start;
+        while order.len() < n {
+            let next = (0..m).find(|&v| v != prev && v != cur && adj[cur * m + v] > 0.5 && v != n && !order.contains(&v));
+            let Some(next) = next else { break };
+            order.push(next);
+            prev = cur;
+            cur = next;
+        }
+        if order.len() != n {
+            return Err(PathError::Solver("integer tour could not be read".into()));
+        }
+        let c = path_cost(cost, n, &order);
+        let (order, c) = if heuristic_cost < c { (heuristic, heuristic_cost) } else { (order, c) };
+        return Ok(PathSolution { order, cost: c, gap: 0.0, method: "highs-tsp" });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn brute_force(cost: &[f64], n: usize, start: usize) -> f64 {
+        fn rec(cost: &[f64], n: usize, cur: usize, used: &mut Vec<bool>, depth: usize, acc: f64, best: &mut f64) {
+            if depth == n {
+                *best = best.min(acc);
+                return;
+            }
+            for v in 0..n {
+                if !used[v] {
+                    used[v] = true;
+                    rec(cost, n, v, used, depth + 1, acc + cost[cur * n + v], best);
+                    used[v] = false;
+                }
+            }
+        }
+        let mut used = vec![false; n];
+        used[start] = true;
+        let mut best = f64::INFINITY;
+        rec(cost, n, start, &mut used, 1, 0.0, &mut best);
+        best
+    }
+
+    fn sphere_instance(n: usize, seed: u64) -> Vec<f64> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let pts: Vec<Point3<f64>> = (0..n)
+            .map(|_| {
+                let v = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() * 0.5).normalize() * 3.0;
+                Point3::from(v)
+            })
+            .collect();
+        let c = Point3::origin();
+        (0..n * n).map(|k| local_path_length(&pts[k / n], &pts[k % n], &c, 1.2)).collect()
+    }
+
+    #[test]
+    fn line_arc_line_matches_the_closed_form() {
+        // Antipodal points at distance 3 around a sphere of radius 1: two tangents √8 each and
+        // an arc of π − 2 acos(1/3).
+        let a = Point3::new(3.0, 0.0, 0.0);
+        let b = Point3::new(-3.0, 0.0, 0.0);
+        let expected = 2.0 * 8f64.sqrt() + (std::f64::consts::PI - 2.0 * (1.0f64 / 3.0).acos());
+        assert!((local_path_length(&a, &b, &Point3::origin(), 1.0) - expected).abs() < 1e-12);
+        // The waypoint polyline approaches the same length and never enters the sphere.
+        let pts = local_path_points(&a, &Point3::new(0.0, 3.0, 0.0), &Point3::origin(), 2.5, 0.001);
+        let len: f64 = pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+        let exact = local_path_length(&a, &Point3::new(0.0, 3.0, 0.0), &Point3::origin(), 2.5);
+        assert!((len - exact).abs() < 1e-5, "{len} vs {exact}");
+        for w in pts.windows(2) {
+            assert!(!segment_hits_sphere(&w[0], &w[1], &Point3::origin(), 2.5 - 1e-6));
+        }
+        // A segment that misses the sphere is straight.
+        let c = Point3::new(3.0, 1.0, 0.0);
+        assert!((local_path_length(&a, &c, &Point3::origin(), 1.0) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn exact_paths_match_brute_force() {
+        for n in 3..=9 {
+            for seed in 0..4 {
+                let cost = sphere_instance(n, seed * 31 + n as u64);
+                let start = (seed as usize) % n;
+                let sol = shortest_open_path(&cost, n, start, 10.0).expect("solves");
+                assert_eq!(sol.order[0], start);
+                assert_eq!(sol.order.len(), n);
+                let brute = brute_force(&cost, n, start);
+                assert!((sol.cost - brute).abs() < 1e-9, "n={n}: {} vs {}", sol.cost, brute);
+                // The TSP route must agree with the DP on the same instances.
+                let ilp = tsp_highs(&cost, n, start, 10.0).expect("solves");
+                assert!((ilp.cost - brute).abs() < 1e-6, "ILP n={n}: {} vs {}", ilp.cost, brute);
+            }
+        }
+    }
+
+    #[test]
+    fn large_paths_are_certified() {
+        for n in [20, 40, 60] {
+            let cost = sphere_instance(n, n as u64);
+            let sol = shortest_open_path(&cost, n, 0, 30.0).expect("solves");
+            assert_eq!(sol.gap, 0.0, "{}", sol.method);
+            let mut seen = sol.order.clone();
+            seen.sort_unstable();
+            assert_eq!(seen, (0..n).collect::<Vec<_>>());
+            assert!(sol.cost <= path_cost(&cost, n, &heuristic_path(&cost, n, 0)) + 1e-9);
+        }
+    }
+}

@@ -1,0 +1,314 @@
+//! Stage 8: which candidate views see which surface points, `I(p, v)`.
+//!
+//! A point is seen by a view when
+//! 1. its voxel centre projects inside the image (the FOV test),
+//! 2. the ray from the camera centre to the voxel centre meets no other occupied voxel first
+//!    (exact 3-D DDA through the lattice, the equivalent of OctoMap's `castRay` from the camera
+//!    counting the first occupied voxel hit), and
+//! 3. (back-face policy, on by default) the point's outward mesh normal faces the camera:
+//!    the angle between the normal and the direction to the camera is below
+//!    `max_incidence` (default 90°). Points whose normal is undefined (samples from opposite
+//!    sides of a thin sheet in one voxel) skip this test.
+//!
+//! The back-face test is the documented improvement over `castRay`: on a closed shell the inner
+//! layer of voxels is seen through gaps between the outer layer's voxel corners by grazing rays;
+//! those sightings are not real (a camera sees the outside of a surface) and the test removes them.
+
+use nalgebra::{Point3, Vector3};
+use protocol::{Camera, Intrinsics};
+
+use crate::surface_set::SurfaceSet;
+use crate::view_space::ViewSpace;
+
+/// Visibility parameters.
+#[derive(Clone, Copy, Debug)]
+pub struct VisibilityParams {
+    /// Camera intrinsics for the FOV test.
+    pub intrinsics: Intrinsics,
+    /// Largest angle between a point's outward normal and its direction to the camera for the
+    /// point to count as seen; `None` disables the back-face test (pure `castRay` behaviour).
+    pub max_incidence: Option<f64>,
+}
+
+impl Default for VisibilityParams {
+    fn default() -> Self {
+        Self { intrinsics: Intrinsics::default(), max_incidence: Some(std::f64::consts::FRAC_PI_2) }
+    }
+}
+
+/// The indicator `I(p, v)` as one bit row per point.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Visibility {
+    n_views: usize,
+    n_points: usize,
+    words: usize,
+    bits: Vec<u64>,
+}
+
+impl Visibility {
+    /// An all-zero matrix.
+    pub fn new(n_points: usize, n_views: usize) -> Self {
+        let words = n_views.div_ceil(64).max(1);
+        Self { n_views, n_points, words, bits: vec![0; words * n_points] }
+    }
+
+    /// Number of views (columns).
+    pub fn n_views(&self) -> usize {
+        self.n_views
+    }
+
+    /// Number of points (rows).
+    pub fn n_points(&self) -> usize {
+        self.n_points
+    }
+
+    /// 64-bit words per row.
+    pub fn words(&self) -> usize {
+        self.words
+    }
+
+    /// Marks `view` as seeing `point`.
+    pub fn set(&mut self, point: usize, view: usize) {
+        self.bits[point * self.words + view / 64] |= 1u64 << (view % 64);
+    }
+
+    /// `I(point, view)`.
+    pub fn sees(&self, point: usize, view: usize) -> bool {
+        self.bits[point * self.words + view / 64] & (1u64 << (view % 64)) != 0
+    }
+
+    /// The bit row of a point.
+    pub fn row(&self, point: usize) -> &[u64] {
+        &self.bits[point * self.words..(point + 1) * self.words]
+    }
+
+    /// Number of views that see a point.
+    pub fn count(&self, point: usize) -> usize {
+        self.row(point).iter().map(|w| w.count_ones() as usize).sum()
+    }
+
+    /// The views that see a point, ascending.
+    pub fn views_of(&self, point: usize) -> Vec<usize> {
+        let mut out = Vec::new();
+        for (w, &word) in self.row(point).iter().enumerate() {
+            let mut bits = word;
+            while bits != 0 {
+                out.push(w * 64 + bits.trailing_zeros() as usize);
+                bits &= bits - 1;
+            }
+        }
+        out
+    }
+
+    /// The points a view sees, ascending.
+    pub fn points_of(&self, view: usize) -> Vec<usize> {
+        (0..self.n_points).filter(|&p| self.sees(p, view)).collect()
+    }
+}
+
+/// Computes `I(p, v)` for every surface point and candidate view.
+pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParams) -> Visibility {
+    use rayon::prelude::*;
+    let occupancy = Occupancy::new(surface);
+    let cos_limit = params.max_incidence.map(f64::cos);
+    let columns: Vec<Vec<u32>> = views
+        .views
+        .par_iter()
+        .map(|view| {
+            let camera = Camera { intrinsics: params.intrinsics, world_from_camera: view.world_from_camera };
+            let eye = view.position;
+            let mut seen = Vec::new();
+            for (i, p) in surface.points.iter().enumerate() {
+                let to_camera = eye - p.position;
+                if let Some(cos_limit) = cos_limit {
+                    if p.normal != Vector3::zeros() && p.normal.dot(&to_camera) <= cos_limit * to_camera.norm() {
+                        continue;
+                    }
+                }
+                if camera.project_world(&p.position).is_none() {
+                    continue;
+                }
+                if occupancy.first_hit(&eye, &p.position) == Some(surface.grid.linear(p.key)) {
+                    seen.push(i as u32);
+                }
+            }
+            seen
+        })
+        .collect();
+    let mut vis = Visibility::new(surface.len(), views.len());
+    for (v, pts) in columns.iter().enumerate() {
+        for &p in pts {
+            vis.set(p as usize, v);
+        }
+    }
+    vis
+}
+
+/// Occupied-voxel bitset for fast ray traversal.
+struct Occupancy<'a> {
+    surface: &'a SurfaceSet,
+    bits: Vec<u64>,
+}
+
+impl<'a> Occupancy<'a> {
+    fn new(surface: &'a SurfaceSet) -> Self {
+        let mut bits = vec![0u64; surface.grid.len().div_ceil(64)];
+        for p in &surface.points {
+            let li = surface.grid.linear(p.key);
+            bits[li / 64] |= 1 << (li % 64);
+        }
+        Self { surface, bits }
+    }
+
+    fn occupied(&self, li: usize) -> bool {
+        self.bits[li / 64] & (1 << (li % 64)) != 0
+    }
+
+    /// Linear index of the first occupied voxel on the segment from `from` to `to` (inclusive of
+    /// the voxel containing `to`), by Amanatides–Woo traversal.
+    fn first_hit(&self, from: &Point3<f64>, to: &Point3<f64>) -> Option<usize> {
+        let g = &self.surface.grid;
+        let dir = to - from;
+        // Clip the segment to the grid box.
+        let mut t0: f64 = 0.0;
+        let mut t1: f64 = 1.0;
+        for a in 0..3 {
+            let lo = g.origin[a];
+            let hi = lo + g.voxel_size * g.dims[a] as f64;
+            if dir[a].abs() < 1e-15 {
+                if from[a] < lo || from[a] > hi {
+                    return None;
+                }
+            } else {
+                let ta = (lo - from[a]) / dir[a];
+                let tb = (hi - from[a]) / dir[a];
+                t0 = t0.max(ta.min(tb));
+                t1 = t1.min(ta.max(tb));
+            }
+        }
+        if t0 > t1 {
+            return None;
+        }
+        let start = from + dir * t0;
+        let mut key = [0i64; 3];
+        let mut step = [0i64; 3];
+        let mut t_max = [f64::INFINITY; 3];
+        let mut t_delta = [f64::INFINITY; 3];
+        for a in 0..3 {
+            let f = ((start[a] - g.origin[a]) / g.voxel_size).floor();
+            key[a] = (f as i64).clamp(0, g.dims[a] as i64 - 1);
+            if dir[a] > 0.0 {
+                step[a] = 1;
+                let boundary = g.origin[a] + (key[a] + 1) as f64 * g.voxel_size;
+                t_max[a] = (boundary - from[a]) / dir[a];
+                t_delta[a] = g.voxel_size / dir[a];
+            } else if dir[a] < 0.0 {
+                step[a] = -1;
+                let boundary = g.origin[a] + key[a] as f64 * g.voxel_size;
+                t_max[a] = (boundary - from[a]) / dir[a];
+                t_delta[a] = -g.voxel_size / dir[a];
+            }
+        }
+        let stride = [g.dims[1] * g.dims[2], g.dims[2], 1];
+        loop {
+            let li = key[0] as usize * stride[0] + key[1] as usize * stride[1] + key[2] as usize;
+            if self.occupied(li) {
+                return Some(li);
+            }
+            // Advance along the axis whose boundary comes first.
+            let a = if t_max[0] < t_max[1] {
+                if t_max[0] < t_max[2] { 0 } else { 2 }
+            } else if t_max[1] < t_max[2] {
+                1
+            } else {
+                2
+            };
+            if t_max[a] > t1 + 1e-12 {
+                return None;
+            }
+            key[a] += step[a];
+            if key[a] < 0 || key[a] >= g.dims[a] as i64 {
+                return None;
+            }
+            t_max[a] += t_delta[a];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::surface_set::SurfaceParams;
+    use protocol::shapes;
+
+    fn cube_case() -> (SurfaceSet, ViewSpace) {
+        let mesh = shapes::cuboid([1.0, 1.0, 1.0]);
+        let surface = SurfaceSet::from_mesh(&mesh, Point3::origin(), 0.75, &SurfaceParams { grid: 15, samples: 100_000, seed: 3 }).expect("ok");
+        // Three views straight down the +x, +y and +z axes.
+        let dirs = [Vector3::x(), Vector3::y(), Vector3::z()];
+        (surface, ViewSpace::from_directions(Point3::origin(), 4.0, &dirs))
+    }
+
+    #[test]
+    fn an_axis_view_of_a_cube_sees_exactly_the_facing_side() {
+        let (surface, views) = cube_case();
+        let vis = compute(&surface, &views, &VisibilityParams::default());
+        for (v, axis) in [(0usize, 0usize), (1, 1), (2, 2)] {
+            let seen = vis.points_of(v);
+            // The facing side is the 11×11 layer of voxels at key 12 on that axis.
+            assert_eq!(seen.len(), 121, "view {v}");
+            assert!(seen.iter().all(|&p| surface.points[p].key[axis] == 12));
+        }
+    }
+
+    #[test]
+    fn without_the_back_face_test_an_axis_view_still_sees_only_the_outer_layer() {
+        let (surface, views) = cube_case();
+        let vis = compute(&surface, &views, &VisibilityParams { max_incidence: None, ..Default::default() });
+        // Head-on rays hit the outer layer first; the remaining side voxels of the shell are hit
+        // along their own rows (the shell's side walls at the rim).
+        for v in 0..3 {
+            let seen = vis.points_of(v);
+            assert!(seen.len() >= 121, "{}", seen.len());
+            assert!(seen.iter().all(|&p| surface.points[p].key[v] >= 2));
+        }
+    }
+
+    #[test]
+    fn a_sphere_hides_the_one_behind_it() {
+        // Small sphere at the origin, big sphere behind it along −x, camera on +x.
+        let mut mesh = shapes::uv_sphere(Point3::new(0.3, 0.0, 0.0), 0.2, 32, 16, [1.0, 0.0, 0.0]);
+        mesh.append(&shapes::uv_sphere(Point3::new(-0.4, 0.0, 0.0), 0.3, 32, 16, [0.0, 0.0, 1.0]));
+        let surface = SurfaceSet::from_mesh(&mesh, Point3::origin(), 1.0, &SurfaceParams { grid: 40, samples: 200_000, seed: 5 }).expect("ok");
+        let views = ViewSpace::from_directions(Point3::origin(), 5.0, &[Vector3::x(), -Vector3::x(), Vector3::z()]);
+        let vis = compute(&surface, &views, &VisibilityParams::default());
+        let is_back = |p: usize| surface.points[p].position.x < -0.05;
+        let behind_centre = |p: usize| {
+            let q = surface.points[p].position;
+            is_back(p) && q.y.hypot(q.z) < 0.08
+        };
+        // From +x the centre of the back sphere is hidden by the front one...
+        assert!(!vis.points_of(0).iter().any(|&p| behind_centre(p)));
+        // ...but its rim is seen around it, and from −x it is seen in full.
+        assert!(vis.points_of(0).iter().any(|&p| is_back(p)));
+        assert!(vis.points_of(1).iter().any(|&p| behind_centre(p)));
+        // From −x nothing of the front sphere's far (+x) side is seen.
+        assert!(!vis.points_of(1).iter().any(|&p| surface.points[p].position.x > 0.35));
+    }
+
+    #[test]
+    fn the_fov_test_drops_points_outside_the_image() {
+        let (surface, _) = cube_case();
+        // A camera close to the +x face sees only the part of it inside its narrow view.
+        let views = ViewSpace::from_directions(Point3::origin(), 1.0, &[Vector3::x()]);
+        let narrow = VisibilityParams { intrinsics: Intrinsics::from_fov(64, 64, 20f64.to_radians()), ..Default::default() };
+        let vis = compute(&surface, &views, &narrow);
+        let seen = vis.points_of(0);
+        assert!(!seen.is_empty() && seen.len() < 121 / 2, "{}", seen.len());
+        for &p in &seen {
+            let q = surface.points[p].position;
+            // tan(10°) × distance 0.5 ≈ 0.088 plus one voxel.
+            assert!(q.y.abs() < 0.2 && q.z.abs() < 0.2);
+        }
+    }
+}

@@ -1,0 +1,19 @@
+//! The osvp fleet's shared vocabulary.
+//!
+//! Everything two parties of the fleet must agree on lives here and only here: poses and their
+//! naming (`a_from_b`), camera models and the OpenCV/OpenGL conventions, images, coloured meshes and
+//! how they are read from files, and the names of the everyday objects the simulator uses.
+//! There is no runtime and no network code in this crate.
+
+pub mod assets;
+pub mod camera;
+pub mod geometry;
+pub mod image;
+pub mod mesh;
+pub mod mesh_io;
+pub mod shapes;
+
+pub use camera::{Camera, Intrinsics};
+pub use geometry::{look_at, Matrix4RowMajor};
+pub use image::{Mask, RgbImage};
+pub use mesh::{Material, Mesh, Texture};
