@@ -2,9 +2,11 @@
 //!
 //! A point is seen by a view when
 //! 1. its voxel centre projects inside the image (the FOV test),
-//! 2. the ray from the camera centre to the voxel centre meets no other occupied voxel first
-//!    (exact 3-D DDA through the lattice, the equivalent of OctoMap's `castRay` from the camera
-//!    counting the first occupied voxel hit), and
+//! 2. it is the first occupied voxel that some ray from the camera meets: one ray is cast from
+//!    the camera centre towards every surface voxel inside the image (exact 3-D DDA through the
+//!    lattice) and the first occupied voxel each ray meets counts as seen — the public code's use
+//!    of OctoMap's `castRay` (a voxel whose own centre ray clips a neighbour's corner is still
+//!    seen when a ray towards a voxel behind it reaches it first), and
 //! 3. (back-face policy, on by default) the point's outward mesh normal faces the camera:
 //!    the angle between the normal and the direction to the camera is below
 //!    `max_incidence` (default 90°). Points whose normal is undefined (samples from opposite
@@ -117,20 +119,28 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
         .map(|view| {
             let camera = Camera { intrinsics: params.intrinsics, world_from_camera: view.world_from_camera };
             let eye = view.position;
+            let mut hit = vec![false; surface.len()];
+            for p in &surface.points {
+                // The hit voxel lies on the same ray, so it projects to the same pixel.
+                if camera.project_world(&p.position).is_none() {
+                    continue;
+                }
+                if let Some(li) = occupancy.first_hit(&eye, &p.position) {
+                    hit[surface.index[li] as usize] = true;
+                }
+            }
             let mut seen = Vec::new();
             for (i, p) in surface.points.iter().enumerate() {
-                let to_camera = eye - p.position;
+                if !hit[i] {
+                    continue;
+                }
                 if let Some(cos_limit) = cos_limit {
+                    let to_camera = eye - p.position;
                     if p.normal != Vector3::zeros() && p.normal.dot(&to_camera) <= cos_limit * to_camera.norm() {
                         continue;
                     }
                 }
-                if camera.project_world(&p.position).is_none() {
-                    continue;
-                }
-                if occupancy.first_hit(&eye, &p.position) == Some(surface.grid.linear(p.key)) {
-                    seen.push(i as u32);
-                }
+                seen.push(i as u32);
             }
             seen
         })
