@@ -69,14 +69,22 @@ fn neighbourhood(surface: &SurfaceSet, i: usize, offsets: &[[i64; 3]], out: &mut
     out.clear();
     let k = surface.points[i].key;
     for o in offsets {
-        if let Some(j) = surface.point_at([i64::from(k[0]) + o[0], i64::from(k[1]) + o[1], i64::from(k[2]) + o[2]]) {
+        if let Some(j) = surface.point_at([
+            i64::from(k[0]) + o[0],
+            i64::from(k[1]) + o[1],
+            i64::from(k[2]) + o[2],
+        ]) {
             out.push(j);
         }
     }
 }
 
 /// PCA normals over the radius neighbourhood, flipped towards `viewpoint`.
-pub fn pca_normals(surface: &SurfaceSet, radius_voxels: f64, viewpoint: &Point3<f64>) -> Vec<[f32; 3]> {
+pub fn pca_normals(
+    surface: &SurfaceSet,
+    radius_voxels: f64,
+    viewpoint: &Point3<f64>,
+) -> Vec<[f32; 3]> {
     let offsets = neighbour_offsets(radius_voxels);
     let mut nb = Vec::new();
     (0..surface.len())
@@ -86,14 +94,23 @@ pub fn pca_normals(surface: &SurfaceSet, radius_voxels: f64, viewpoint: &Point3<
             if nb.len() < 3 {
                 return [f32::NAN; 3];
             }
-            let mean = nb.iter().fold(Vector3::zeros(), |acc, &j| acc + surface.points[j].position.coords) / nb.len() as f64;
+            let mean = nb.iter().fold(Vector3::zeros(), |acc, &j| {
+                acc + surface.points[j].position.coords
+            }) / nb.len() as f64;
             let mut cov = Matrix3::zeros();
             for &j in &nb {
                 let d = surface.points[j].position.coords - mean;
                 cov += d * d.transpose();
             }
             let eig = SymmetricEigen::new(cov);
-            let (k, _) = eig.eigenvalues.iter().enumerate().fold((0, f64::INFINITY), |best, (k, &v)| if v < best.1 { (k, v) } else { best });
+            let (k, _) =
+                eig.eigenvalues
+                    .iter()
+                    .enumerate()
+                    .fold(
+                        (0, f64::INFINITY),
+                        |best, (k, &v)| if v < best.1 { (k, v) } else { best },
+                    );
             let mut n: Vector3<f64> = eig.eigenvectors.column(k).into();
             if n.dot(&(viewpoint - p)) < 0.0 {
                 n = -n;
@@ -111,7 +128,11 @@ fn dot4(a: [f32; 3], b: [f32; 3]) -> f32 {
 
 #[inline]
 fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 #[inline]
@@ -121,7 +142,14 @@ fn bin5(value: f64) -> u8 {
 
 /// PCL's pair bins for the ordered pair `(a, b)`: `(geometric bin, colour bin − 125)`, or `None`
 /// where PCL skips the pair.
-pub fn pair_bins(pa: [f32; 3], na: [f32; 3], ca: [u8; 3], pb: [f32; 3], nb: [f32; 3], cb: [u8; 3]) -> Option<(u8, u8)> {
+pub fn pair_bins(
+    pa: [f32; 3],
+    na: [f32; 3],
+    ca: [u8; 3],
+    pb: [f32; 3],
+    nb: [f32; 3],
+    cb: [u8; 3],
+) -> Option<(u8, u8)> {
     let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
     let f4 = dot4(d, d).sqrt();
     if f4 == 0.0 {
@@ -138,8 +166,16 @@ pub fn pair_bins(pa: [f32; 3], na: [f32; 3], ca: [u8; 3], pb: [f32; 3], nb: [f32
     let f2 = dot4(v, nb);
     let f1 = dot4(w, nb).atan2(dot4(na, nb));
     let ratio = |x: u8, y: u8| -> f32 {
-        let r = if y != 0 { f32::from(x) / f32::from(y) } else { 1.0 };
-        if r > 1.0 { -1.0 / r } else { r }
+        let r = if y != 0 {
+            f32::from(x) / f32::from(y)
+        } else {
+            1.0
+        };
+        if r > 1.0 {
+            -1.0 / r
+        } else {
+            r
+        }
     };
     let d_pi = f64::from(1.0f32 / (2.0f32 * std::f32::consts::PI));
     let i1 = bin5((f64::from(f1) + std::f64::consts::PI) * d_pi);
@@ -164,13 +200,19 @@ impl PairCache {
         // Two neighbours of one query are less than 2r apart.
         let reach = (2.0 * radius).ceil() as i64;
         let side = (2 * reach + 1) as usize;
-        Self { reach, side, entries: vec![NOT_COMPUTED; points * side * side * side] }
+        Self {
+            reach,
+            side,
+            entries: vec![NOT_COMPUTED; points * side * side * side],
+        }
     }
 
     fn slot(&self, a: usize, off: [i64; 3]) -> usize {
         let s = self.side;
         let r = self.reach;
-        a * s * s * s + ((off[0] + r) as usize * s + (off[1] + r) as usize) * s + (off[2] + r) as usize
+        a * s * s * s
+            + ((off[0] + r) as usize * s + (off[1] + r) as usize) * s
+            + (off[2] + r) as usize
     }
 }
 
@@ -181,7 +223,13 @@ struct FloatCloud {
     colors: Vec<[u8; 3]>,
 }
 
-fn histogram_into(surface: &SurfaceSet, cloud: &FloatCloud, nb: &[usize], cache: &mut PairCache, hist: &mut [u32; 250]) {
+fn histogram_into(
+    surface: &SurfaceSet,
+    cloud: &FloatCloud,
+    nb: &[usize],
+    cache: &mut PairCache,
+    hist: &mut [u32; 250],
+) {
     hist.fill(0);
     for &a in nb {
         let ka = surface.points[a].key;
@@ -194,7 +242,14 @@ fn histogram_into(surface: &SurfaceSet, cloud: &FloatCloud, nb: &[usize], cache:
             let slot = cache.slot(a, off);
             let mut entry = cache.entries[slot];
             if entry == NOT_COMPUTED {
-                entry = match pair_bins(cloud.positions[a], cloud.normals[a], cloud.colors[a], cloud.positions[b], cloud.normals[b], cloud.colors[b]) {
+                entry = match pair_bins(
+                    cloud.positions[a],
+                    cloud.normals[a],
+                    cloud.colors[a],
+                    cloud.positions[b],
+                    cloud.normals[b],
+                    cloud.colors[b],
+                ) {
                     Some((g, c)) => u16::from(g) | (u16::from(c) << 8),
                     None => SKIPPED,
                 };
@@ -214,15 +269,24 @@ fn entropy(counts: &[u32]) -> f64 {
         return 0.0;
     }
     let t = total as f64;
-    -counts.iter().filter(|&&c| c > 0).map(|&c| {
-        let q = f64::from(c) / t;
-        q * q.ln()
-    }).sum::<f64>()
+    -counts
+        .iter()
+        .filter(|&&c| c > 0)
+        .map(|&c| {
+            let q = f64::from(c) / t;
+            q * q.ln()
+        })
+        .sum::<f64>()
 }
 
 /// PFHRGB pair counts (250 bins) for the given query points, with the given normals.
 /// PCL's histogram values are these counts × `100 / (k (k − 1) / 2)`.
-pub fn pfhrgb_counts(surface: &SurfaceSet, normals: &[[f32; 3]], radius_voxels: f64, queries: &[usize]) -> Vec<[u32; 250]> {
+pub fn pfhrgb_counts(
+    surface: &SurfaceSet,
+    normals: &[[f32; 3]],
+    radius_voxels: f64,
+    queries: &[usize],
+) -> Vec<[u32; 250]> {
     let cloud = float_cloud(surface, normals);
     let offsets = neighbour_offsets(radius_voxels);
     let mut cache = PairCache::new(surface.len(), radius_voxels);
@@ -240,14 +304,28 @@ pub fn pfhrgb_counts(surface: &SurfaceSet, normals: &[[f32; 3]], radius_voxels: 
 
 fn float_cloud(surface: &SurfaceSet, normals: &[[f32; 3]]) -> FloatCloud {
     FloatCloud {
-        positions: surface.points.iter().map(|p| [p.position.x as f32, p.position.y as f32, p.position.z as f32]).collect(),
+        positions: surface
+            .points
+            .iter()
+            .map(|p| {
+                [
+                    p.position.x as f32,
+                    p.position.y as f32,
+                    p.position.z as f32,
+                ]
+            })
+            .collect(),
         normals: normals.to_vec(),
         colors: surface.points.iter().map(|p| p.color).collect(),
     }
 }
 
 /// Complexity with the given normals (e.g. from a golden file).
-pub fn complexity_with_normals(surface: &SurfaceSet, normals: Vec<[f32; 3]>, params: &ComplexityParams) -> Complexity {
+pub fn complexity_with_normals(
+    surface: &SurfaceSet,
+    normals: Vec<[f32; 3]>,
+    params: &ComplexityParams,
+) -> Complexity {
     let cloud = float_cloud(surface, &normals);
     let offsets = neighbour_offsets(params.radius_voxels);
     let mut cache = PairCache::new(surface.len(), params.radius_voxels);
@@ -265,12 +343,29 @@ pub fn complexity_with_normals(surface: &SurfaceSet, normals: Vec<[f32; 3]>, par
         })
         .collect();
     let max = raw.iter().copied().fold(0.0, f64::max);
-    let normalized = raw.iter().map(|&r| if max > 0.0 { (r / max).max(MIN_COMPLEXITY) } else { 1.0 }).collect();
-    Complexity { normals, raw, normalized }
+    let normalized = raw
+        .iter()
+        .map(|&r| {
+            if max > 0.0 {
+                (r / max).max(MIN_COMPLEXITY)
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    Complexity {
+        normals,
+        raw,
+        normalized,
+    }
 }
 
 /// Stage 9 on a surface set: PCA normals flipped towards `center`, then PFHRGB entropy.
-pub fn complexity(surface: &SurfaceSet, center: &Point3<f64>, params: &ComplexityParams) -> Complexity {
+pub fn complexity(
+    surface: &SurfaceSet,
+    center: &Point3<f64>,
+    params: &ComplexityParams,
+) -> Complexity {
     let normals = pca_normals(surface, params.radius_voxels, center);
     complexity_with_normals(surface, normals, params)
 }
@@ -300,40 +395,93 @@ mod tests {
     #[test]
     fn flat_uniform_patch_is_simple_and_noisy_multicolour_patch_is_complex() {
         let flat = patch(|_, _| [200, 100, 50], |_, _| 0);
-        let c_flat = complexity(&flat, &Point3::new(0.0, 0.0, -1.0), &ComplexityParams::default());
+        let c_flat = complexity(
+            &flat,
+            &Point3::new(0.0, 0.0, -1.0),
+            &ComplexityParams::default(),
+        );
         // Flat: every pair has the same normal; colour ratios are all 1.
         let centre = flat.point_at([25, 25, 25]).expect("centre");
         assert!(c_flat.raw[centre] < 1.0, "{}", c_flat.raw[centre]);
         let colour_hist = pfhrgb_counts(&flat, &c_flat.normals, 2.5, &[centre]);
-        assert_eq!(colour_hist[0][125..].iter().filter(|&&c| c > 0).count(), 1, "one colour bin");
+        assert_eq!(
+            colour_hist[0][125..].iter().filter(|&&c| c > 0).count(),
+            1,
+            "one colour bin"
+        );
 
         // Hash-like pseudo-random colours and heights.
         let h = |x: i64, y: i64| ((x * 73856093) ^ (y * 19349663)).rem_euclid(1000);
-        let noisy = patch(|x, y| { let v = h(x, y); [(v * 7 % 256) as u8, (v * 13 % 256) as u8, (v * 29 % 256) as u8] }, |x, y| h(x, y) % 3 - 1);
-        let c_noisy = complexity(&noisy, &Point3::new(0.0, 0.0, -1.0), &ComplexityParams::default());
-        let centre_noisy = noisy.points.iter().position(|p| p.key[0] == 25 && p.key[1] == 25).expect("centre");
-        assert!(c_noisy.raw[centre_noisy] > c_flat.raw[centre] + 3.0, "{} vs {}", c_noisy.raw[centre_noisy], c_flat.raw[centre]);
+        let noisy = patch(
+            |x, y| {
+                let v = h(x, y);
+                [
+                    (v * 7 % 256) as u8,
+                    (v * 13 % 256) as u8,
+                    (v * 29 % 256) as u8,
+                ]
+            },
+            |x, y| h(x, y) % 3 - 1,
+        );
+        let c_noisy = complexity(
+            &noisy,
+            &Point3::new(0.0, 0.0, -1.0),
+            &ComplexityParams::default(),
+        );
+        let centre_noisy = noisy
+            .points
+            .iter()
+            .position(|p| p.key[0] == 25 && p.key[1] == 25)
+            .expect("centre");
+        assert!(
+            c_noisy.raw[centre_noisy] > c_flat.raw[centre] + 3.0,
+            "{} vs {}",
+            c_noisy.raw[centre_noisy],
+            c_flat.raw[centre]
+        );
         assert!(c_noisy.normalized.iter().all(|&c| c > 0.0 && c <= 1.0));
     }
 
     #[test]
     fn hand_computed_pair() {
         // a at origin with normal +z, b one voxel along +x with the same normal and colours 2:1.
-        let (g, c) = pair_bins([0.0; 3], [0.0, 0.0, 1.0], [100, 50, 0], [0.04, 0.0, 0.0], [0.0, 0.0, 1.0], [50, 100, 0]).expect("defined");
+        let (g, c) = pair_bins(
+            [0.0; 3],
+            [0.0, 0.0, 1.0],
+            [100, 50, 0],
+            [0.04, 0.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [50, 100, 0],
+        )
+        .expect("defined");
         // f3 = n·d/|d| = 0 → bin 2; v = d × n = (0, −0.04·1, 0) → (0,−1,0); f2 = v·n_b = 0 → bin 2;
         // w = n × v = (1, 0, 0); f1 = atan2(0, 1) = 0 → bin ⌊5·0.5⌋ = 2.
         assert_eq!(g, 2 + 5 * 2 + 25 * 2);
         // R: 100/50 = 2 > 1 → −0.5 → bin ⌊5·0.25⌋ = 1; G: 0.5 → bin 3; B: 0/0 → 1.0 → bin 4 (clamped).
         assert_eq!(c, 1 + 5 * 3 + 25 * 4);
         // Normal parallel to the offset: undefined frame, skipped.
-        assert!(pair_bins([0.0; 3], [1.0, 0.0, 0.0], [1; 3], [0.04, 0.0, 0.0], [0.0, 0.0, 1.0], [1; 3]).is_none());
+        assert!(pair_bins(
+            [0.0; 3],
+            [1.0, 0.0, 0.0],
+            [1; 3],
+            [0.04, 0.0, 0.0],
+            [0.0, 0.0, 1.0],
+            [1; 3]
+        )
+        .is_none());
     }
 
     #[test]
     fn offsets_are_strictly_inside() {
         let o = neighbour_offsets(2.5);
         assert!(o.contains(&[0, 0, 0]) && o.contains(&[2, 1, 0]) && !o.contains(&[2, 2, 0]));
-        assert_eq!(o.len(), neighbour_offsets(2.5).iter().filter(|v| v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 7).count());
+        assert_eq!(
+            o.len(),
+            neighbour_offsets(2.5)
+                .iter()
+                .filter(|v| v[0] * v[0] + v[1] * v[1] + v[2] * v[2] < 7)
+                .count()
+        );
     }
 
     #[test]

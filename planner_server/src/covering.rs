@@ -33,7 +33,9 @@ use crate::visibility::Visibility;
 
 /// The β values searched: 0, then 1.0 to 10.0 in steps of 0.1.
 pub fn beta_grid() -> Vec<f64> {
-    std::iter::once(0.0).chain((10..=100).map(|k| f64::from(k) / 10.0)).collect()
+    std::iter::once(0.0)
+        .chain((10..=100).map(|k| f64::from(k) / 10.0))
+        .collect()
 }
 
 /// A multi-view covering constraint on the reduced model.
@@ -81,7 +83,12 @@ pub struct CoveringParams {
 
 impl Default for CoveringParams {
     fn default() -> Self {
-        Self { min_views: 20, time_limit: 60.0, distance_constraints: true, heuristic_restarts: 12 }
+        Self {
+            min_views: 20,
+            time_limit: 60.0,
+            distance_constraints: true,
+            heuristic_restarts: 12,
+        }
     }
 }
 
@@ -208,7 +215,9 @@ impl CoveringProblem {
         let mut fixed_mask = vec![false; n];
         for &f in fixed {
             if f >= n {
-                return Err(CoveringError::Input(format!("fixed view {f} does not exist ({n} views)")));
+                return Err(CoveringError::Input(format!(
+                    "fixed view {f} does not exist ({n} views)"
+                )));
             }
             fixed_mask[f] = true;
         }
@@ -221,7 +230,12 @@ impl CoveringProblem {
         let mut rows = Vec::new();
         let mut constrained = Vec::new();
         for (p, &need) in requirements.iter().enumerate() {
-            let views: Vec<u64> = vis.row(p).iter().zip(&allowed_bits).map(|(a, b)| a & b).collect();
+            let views: Vec<u64> = vis
+                .row(p)
+                .iter()
+                .zip(&allowed_bits)
+                .map(|(a, b)| a & b)
+                .collect();
             let count = popcount(&views) as usize;
             if need == 0 || count <= min_views || count < need as usize {
                 continue;
@@ -236,7 +250,12 @@ impl CoveringProblem {
             }
         }
         let nearest = (0..n)
-            .map(|i| (0..n).filter(|&j| j != i).map(|j| distances[i * n + j]).fold(f64::INFINITY, f64::min))
+            .map(|i| {
+                (0..n)
+                    .filter(|&j| j != i)
+                    .map(|j| distances[i * n + j])
+                    .fold(f64::INFINITY, f64::min)
+            })
             .collect();
         let mut problem = Self {
             n_views: n,
@@ -260,12 +279,22 @@ impl CoveringProblem {
             let e = by_set.entry(r.views).or_insert(0);
             *e = (*e).max(r.need);
         }
-        let mut rows: Vec<CoverRow> = by_set.into_iter().map(|(views, need)| CoverRow { views, need }).collect();
+        let mut rows: Vec<CoverRow> = by_set
+            .into_iter()
+            .map(|(views, need)| CoverRow { views, need })
+            .collect();
         // Small sets first: a row can only be dominated by a row with fewer (or equal) views.
-        rows.sort_by(|a, b| popcount(&a.views).cmp(&popcount(&b.views)).then(b.need.cmp(&a.need)).then(a.views.cmp(&b.views)));
+        rows.sort_by(|a, b| {
+            popcount(&a.views)
+                .cmp(&popcount(&b.views))
+                .then(b.need.cmp(&a.need))
+                .then(a.views.cmp(&b.views))
+        });
         let mut kept: Vec<CoverRow> = Vec::with_capacity(rows.len());
         for r in rows {
-            let dominated = kept.iter().any(|k| k.need >= r.need && k.views.iter().zip(&r.views).all(|(a, b)| a & !b == 0));
+            let dominated = kept.iter().any(|k| {
+                k.need >= r.need && k.views.iter().zip(&r.views).all(|(a, b)| a & !b == 0)
+            });
             if !dominated {
                 kept.push(r);
             }
@@ -290,7 +319,13 @@ impl CoveringProblem {
     /// (the selection's own proof of feasibility for every smaller grid value).
     pub fn largest_beta_index(&self, selection: &[usize], grid: &[f64]) -> usize {
         let mut k = grid.len() - 1;
-        while k > 0 && selection.iter().enumerate().any(|(i, &a)| selection[i + 1..].iter().any(|&b| self.conflict(a, b, grid[k]))) {
+        while k > 0
+            && selection.iter().enumerate().any(|(i, &a)| {
+                selection[i + 1..]
+                    .iter()
+                    .any(|&b| self.conflict(a, b, grid[k]))
+            })
+        {
             k -= 1;
         }
         k
@@ -308,8 +343,19 @@ impl CoveringProblem {
         if (0..self.n_views).any(|v| self.fixed[v] && !bit(&sel, v)) {
             return false;
         }
-        let rows_ok = self.rows.iter().all(|r| r.views.iter().zip(&sel).map(|(a, b)| (a & b).count_ones()).sum::<u32>() >= r.need);
-        let pairs_ok = selection.iter().enumerate().all(|(i, &a)| selection[i + 1..].iter().all(|&b| !self.conflict(a, b, beta)));
+        let rows_ok = self.rows.iter().all(|r| {
+            r.views
+                .iter()
+                .zip(&sel)
+                .map(|(a, b)| (a & b).count_ones())
+                .sum::<u32>()
+                >= r.need
+        });
+        let pairs_ok = selection.iter().enumerate().all(|(i, &a)| {
+            selection[i + 1..]
+                .iter()
+                .all(|&b| !self.conflict(a, b, beta))
+        });
         rows_ok && pairs_ok
     }
 
@@ -370,7 +416,12 @@ impl CoveringProblem {
     }
 
     /// Randomised greedy construction at `beta`, then redundant views pruned.
-    fn greedy(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>), rng: &mut ChaCha8Rng) -> Option<Vec<usize>> {
+    fn greedy(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        rng: &mut ChaCha8Rng,
+    ) -> Option<Vec<usize>> {
         let n = self.n_views;
         let (on, off) = forced;
         let mut chosen = on.clone();
@@ -429,8 +480,12 @@ impl CoveringProblem {
                         if score[v] <= 0.0 {
                             continue;
                         }
-                        let penalty: f64 = (0..n).filter(|&u| u != v && score[u] > 0.0 && self.conflict(v, u, beta)).map(|u| score[u]).sum();
-                        let value = score[v] - 0.25 * penalty + rng.random::<f64>() * 1e-3 * score[v];
+                        let penalty: f64 = (0..n)
+                            .filter(|&u| u != v && score[u] > 0.0 && self.conflict(v, u, beta))
+                            .map(|u| score[u])
+                            .sum();
+                        let value =
+                            score[v] - 0.25 * penalty + rng.random::<f64>() * 1e-3 * score[v];
                         if value > best_value {
                             best_value = value;
                             best = Some(v);
@@ -467,20 +522,45 @@ impl CoveringProblem {
                     if !bit(&r.views, v) {
                         return true;
                     }
-                    let have: u32 = r.views.iter().zip(&sel).map(|(a, b)| (a & b).count_ones()).sum();
+                    let have: u32 = r
+                        .views
+                        .iter()
+                        .zip(&sel)
+                        .map(|(a, b)| (a & b).count_ones())
+                        .sum();
                     have > r.need
                 });
                 if ok {
-                    let slack: u32 = self.rows.iter().filter(|r| bit(&r.views, v)).map(|r| r.views.iter().zip(&sel).map(|(a, b)| (a & b).count_ones()).sum::<u32>() - r.need).sum();
+                    let slack: u32 = self
+                        .rows
+                        .iter()
+                        .filter(|r| bit(&r.views, v))
+                        .map(|r| {
+                            r.views
+                                .iter()
+                                .zip(&sel)
+                                .map(|(a, b)| (a & b).count_ones())
+                                .sum::<u32>()
+                                - r.need
+                        })
+                        .sum();
                     removable.push((slack, v));
                 }
             }
-            let Some(&(_, v)) = removable.iter().max() else { return };
+            let Some(&(_, v)) = removable.iter().max() else {
+                return;
+            };
             selection.retain(|&x| x != v);
         }
     }
 
-    fn heuristic(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>), restarts: usize, seed: u64) -> Option<Vec<usize>> {
+    fn heuristic(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        restarts: usize,
+        seed: u64,
+    ) -> Option<Vec<usize>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut best: Option<Vec<usize>> = None;
         for _ in 0..restarts.max(1) {
@@ -506,8 +586,17 @@ impl CoveringProblem {
                 }
                 let mut clique = vec![a, b];
                 // Grow with common neighbours, closest first (cliques are small caps).
-                let mut cands: Vec<usize> = free.iter().copied().filter(|&c| c != a && c != b && self.conflict(a, c, beta) && self.conflict(b, c, beta)).collect();
-                cands.sort_by(|&x, &y| (self.distance(a, x) + self.distance(b, x)).total_cmp(&(self.distance(a, y) + self.distance(b, y))));
+                let mut cands: Vec<usize> = free
+                    .iter()
+                    .copied()
+                    .filter(|&c| {
+                        c != a && c != b && self.conflict(a, c, beta) && self.conflict(b, c, beta)
+                    })
+                    .collect();
+                cands.sort_by(|&x, &y| {
+                    (self.distance(a, x) + self.distance(b, x))
+                        .total_cmp(&(self.distance(a, y) + self.distance(b, y)))
+                });
                 for c in cands {
                     if clique.iter().all(|&m| self.conflict(m, c, beta)) {
                         clique.push(c);
@@ -527,7 +616,15 @@ impl CoveringProblem {
 
     /// Solves the model at `beta` with HiGHS. `minimise` selects the objective (else pure
     /// feasibility); `cap` adds `Σx ≤ cap`; `start` is a warm start.
-    fn solve_highs(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>), minimise: bool, cap: Option<usize>, start: Option<&[usize]>, time_limit: f64) -> Result<HighsOutcome, CoveringError> {
+    fn solve_highs(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        minimise: bool,
+        cap: Option<usize>,
+        start: Option<&[usize]>,
+        time_limit: f64,
+    ) -> Result<HighsOutcome, CoveringError> {
         let n = self.n_views;
         let (on, off) = forced;
         let mut pb = RowProblem::default();
@@ -544,7 +641,10 @@ impl CoveringProblem {
             })
             .collect();
         for r in &self.rows {
-            let terms: Vec<(highs::Col, f64)> = ones(&r.views).filter(|&v| !bit(off, v)).map(|v| (cols[v], 1.0)).collect();
+            let terms: Vec<(highs::Col, f64)> = ones(&r.views)
+                .filter(|&v| !bit(off, v))
+                .map(|v| (cols[v], 1.0))
+                .collect();
             pb.add_row(f64::from(r.need).., &terms);
         }
         for clique in self.conflict_cliques(beta, off) {
@@ -556,8 +656,14 @@ impl CoveringProblem {
             pb.add_row(..=cap as f64, &terms);
         }
         let mut model = pb.optimise(Sense::Minimise);
-        for (name, value) in [("mip_rel_gap", 0.0), ("mip_abs_gap", 0.0), ("time_limit", time_limit.max(0.001))] {
-            model.try_set_option(name, value).map_err(|e| CoveringError::Solver(format!("{name}: {e:?}")))?;
+        for (name, value) in [
+            ("mip_rel_gap", 0.0),
+            ("mip_abs_gap", 0.0),
+            ("time_limit", time_limit.max(0.001)),
+        ] {
+            model
+                .try_set_option(name, value)
+                .map_err(|e| CoveringError::Solver(format!("{name}: {e:?}")))?;
         }
         let _ = model.try_set_option("threads", 1);
         let _ = model.try_set_option("random_seed", 0);
@@ -569,19 +675,35 @@ impl CoveringProblem {
             // A rejected warm start only costs time.
             let _ = model.try_set_solution(Some(&x), None, None, None);
         }
-        let solved = model.try_solve().map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
+        let solved = model
+            .try_solve()
+            .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
         let selection = |s: &highs::SolvedModel| -> Vec<usize> {
-            s.get_solution().columns().iter().enumerate().filter(|(_, &x)| x > 0.5).map(|(v, _)| v).collect()
+            s.get_solution()
+                .columns()
+                .iter()
+                .enumerate()
+                .filter(|(_, &x)| x > 0.5)
+                .map(|(v, _)| v)
+                .collect()
         };
         Ok(match solved.status() {
             HighsModelStatus::Optimal => HighsOutcome::Solved(selection(&solved)),
             HighsModelStatus::Infeasible => HighsOutcome::Infeasible,
             HighsModelStatus::ReachedTimeLimit => {
-                let has_solution = solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
+                let has_solution =
+                    solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
                 let bound = solved.double_info_value(c"mip_dual_bound").unwrap_or(0.0);
-                HighsOutcome::TimeLimit { selection: has_solution.then(|| selection(&solved)), bound }
+                HighsOutcome::TimeLimit {
+                    selection: has_solution.then(|| selection(&solved)),
+                    bound,
+                }
             }
-            other => return Err(CoveringError::Solver(format!("unexpected status {other:?}"))),
+            other => {
+                return Err(CoveringError::Solver(format!(
+                    "unexpected status {other:?}"
+                )))
+            }
         })
     }
 
@@ -589,7 +711,11 @@ impl CoveringProblem {
     pub fn solve(&self, params: &CoveringParams) -> Result<CoveringSolution, CoveringError> {
         let t0 = Instant::now();
         let ms = |t: Instant| t.elapsed().as_secs_f64() * 1e3;
-        let grid = if params.distance_constraints { beta_grid() } else { vec![0.0] };
+        let grid = if params.distance_constraints {
+            beta_grid()
+        } else {
+            vec![0.0]
+        };
         let mut probes = Vec::new();
         let mut calls = 0usize;
         let mut certified = true;
@@ -615,7 +741,12 @@ impl CoveringProblem {
                 let t = Instant::now();
                 if self.propagate(grid[mid]).is_none() {
                     b = mid;
-                    probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::Propagation, ms: ms(t) });
+                    probes.push(BetaProbe {
+                        beta: grid[mid],
+                        feasible: false,
+                        method: ProbeMethod::Propagation,
+                        ms: ms(t),
+                    });
                 } else {
                     a = mid;
                 }
@@ -628,11 +759,18 @@ impl CoveringProblem {
             while b - a > 1 {
                 let mid = (a + b) / 2;
                 let t = Instant::now();
-                let found = self.propagate(grid[mid]).and_then(|f| self.heuristic(grid[mid], &f, params.heuristic_restarts, mid as u64));
+                let found = self.propagate(grid[mid]).and_then(|f| {
+                    self.heuristic(grid[mid], &f, params.heuristic_restarts, mid as u64)
+                });
                 match found {
                     Some(s) => {
                         let k = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
-                        probes.push(BetaProbe { beta: grid[mid], feasible: true, method: ProbeMethod::Heuristic, ms: ms(t) });
+                        probes.push(BetaProbe {
+                            beta: grid[mid],
+                            feasible: true,
+                            method: ProbeMethod::Heuristic,
+                            ms: ms(t),
+                        });
                         a = k;
                         if k > lo {
                             lo = k;
@@ -652,36 +790,67 @@ impl CoveringProblem {
             let t = Instant::now();
             let Some(forced) = self.propagate(grid[mid]) else {
                 hi = mid;
-                probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::Propagation, ms: ms(t) });
+                probes.push(BetaProbe {
+                    beta: grid[mid],
+                    feasible: false,
+                    method: ProbeMethod::Propagation,
+                    ms: ms(t),
+                });
                 continue;
             };
             calls += 1;
             match self.solve_highs(grid[mid], &forced, false, None, None, params.time_limit)? {
                 HighsOutcome::Solved(s) => {
-                    probes.push(BetaProbe { beta: grid[mid], feasible: true, method: ProbeMethod::Highs, ms: ms(t) });
+                    probes.push(BetaProbe {
+                        beta: grid[mid],
+                        feasible: true,
+                        method: ProbeMethod::Highs,
+                        ms: ms(t),
+                    });
                     lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
                     best = s;
                     t_incumbent = ms(t0);
                 }
                 HighsOutcome::Infeasible => {
-                    probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::Highs, ms: ms(t) });
+                    probes.push(BetaProbe {
+                        beta: grid[mid],
+                        feasible: false,
+                        method: ProbeMethod::Highs,
+                        ms: ms(t),
+                    });
                     hi = mid;
                 }
-                HighsOutcome::TimeLimit { selection: Some(s), .. } => {
-                    probes.push(BetaProbe { beta: grid[mid], feasible: true, method: ProbeMethod::Highs, ms: ms(t) });
+                HighsOutcome::TimeLimit {
+                    selection: Some(s), ..
+                } => {
+                    probes.push(BetaProbe {
+                        beta: grid[mid],
+                        feasible: true,
+                        method: ProbeMethod::Highs,
+                        ms: ms(t),
+                    });
                     lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
                     best = s;
                     t_incumbent = ms(t0);
                 }
-                HighsOutcome::TimeLimit { selection: None, .. } => {
-                    probes.push(BetaProbe { beta: grid[mid], feasible: false, method: ProbeMethod::TimeLimit, ms: ms(t) });
+                HighsOutcome::TimeLimit {
+                    selection: None, ..
+                } => {
+                    probes.push(BetaProbe {
+                        beta: grid[mid],
+                        feasible: false,
+                        method: ProbeMethod::TimeLimit,
+                        ms: ms(t),
+                    });
                     certified = false;
                     hi = mid;
                 }
             }
         }
         let beta = grid[lo];
-        let forced = self.propagate(beta).ok_or_else(|| CoveringError::Solver("feasible β failed propagation".into()))?;
+        let forced = self
+            .propagate(beta)
+            .ok_or_else(|| CoveringError::Solver("feasible β failed propagation".into()))?;
         // A better start for the final model: the heuristic at β* itself.
         if let Some(s) = self.heuristic(beta, &forced, params.heuristic_restarts, 99) {
             if s.len() < best.len() {
@@ -697,7 +866,14 @@ impl CoveringProblem {
             (true, 0.0)
         } else {
             calls += 1;
-            match self.solve_highs(beta, &forced, true, Some(best.len() - 1), Some(&best), params.time_limit)? {
+            match self.solve_highs(
+                beta,
+                &forced,
+                true,
+                Some(best.len() - 1),
+                Some(&best),
+                params.time_limit,
+            )? {
                 HighsOutcome::Infeasible => (true, 0.0),
                 HighsOutcome::Solved(s) => {
                     best = s;
@@ -734,7 +910,10 @@ impl CoveringProblem {
 enum HighsOutcome {
     Solved(Vec<usize>),
     Infeasible,
-    TimeLimit { selection: Option<Vec<usize>>, bound: f64 },
+    TimeLimit {
+        selection: Option<Vec<usize>>,
+        bound: f64,
+    },
 }
 
 #[cfg(test)]
@@ -793,10 +972,21 @@ mod tests {
             let n = 10 + (seed as usize % 4);
             let (vis, reqs, positions) = instance(n, 25, seed);
             let fixed: Vec<usize> = if seed % 3 == 0 { vec![0] } else { vec![] };
-            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &fixed, 0).expect("valid");
-            let sol = problem.solve(&CoveringParams { min_views: 0, ..Default::default() }).expect("solves");
+            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &fixed, 0)
+                .expect("valid");
+            let sol = problem
+                .solve(&CoveringParams {
+                    min_views: 0,
+                    ..Default::default()
+                })
+                .expect("solves");
             let (beta, count) = brute_force(&problem, &grid);
-            assert!((sol.beta - beta).abs() < 1e-12, "seed {seed}: β {} vs brute force {}", sol.beta, beta);
+            assert!(
+                (sol.beta - beta).abs() < 1e-12,
+                "seed {seed}: β {} vs brute force {}",
+                sol.beta,
+                beta
+            );
             assert_eq!(sol.selected.len(), count, "seed {seed}: views");
             assert!(sol.optimal && sol.gap == 0.0);
             assert!(problem.is_feasible(&sol.selected, sol.beta));
@@ -804,9 +994,19 @@ mod tests {
                 assert!(sol.selected.contains(&f));
             }
             // Without distance constraints: the plain minimum cover.
-            let raw = problem.solve(&CoveringParams { min_views: 0, distance_constraints: false, ..Default::default() }).expect("solves");
+            let raw = problem
+                .solve(&CoveringParams {
+                    min_views: 0,
+                    distance_constraints: false,
+                    ..Default::default()
+                })
+                .expect("solves");
             assert_eq!(raw.beta, 0.0);
-            assert_eq!(raw.selected.len(), brute_force(&problem, &[0.0]).1, "seed {seed}: setraw");
+            assert_eq!(
+                raw.selected.len(),
+                brute_force(&problem, &[0.0]).1,
+                "seed {seed}: setraw"
+            );
         }
     }
 
@@ -820,13 +1020,23 @@ mod tests {
         for v in 0..3 {
             vis.set(1, v);
         }
-        let positions: Vec<Point3<f64>> = (0..4).map(|i| Point3::new(f64::from(i), 0.0, 0.0)).collect();
+        let positions: Vec<Point3<f64>> = (0..4)
+            .map(|i| Point3::new(f64::from(i), 0.0, 0.0))
+            .collect();
         let p = CoveringProblem::new(&vis, &[3, 1], &positions, &[true; 4], &[], 0).expect("valid");
         assert_eq!(p.constrained_points, vec![1]);
         let p = CoveringProblem::new(&vis, &[3, 1], &positions, &[true; 4], &[], 3).expect("valid");
         assert!(p.constrained_points.is_empty());
         // Unreachable views do not count towards the filter.
-        let p = CoveringProblem::new(&vis, &[3, 1], &positions, &[true, false, true, true], &[], 2).expect("valid");
+        let p = CoveringProblem::new(
+            &vis,
+            &[3, 1],
+            &positions,
+            &[true, false, true, true],
+            &[],
+            2,
+        )
+        .expect("valid");
         assert!(p.constrained_points.is_empty());
         assert!(CoveringProblem::new(&vis, &[1], &positions, &[true; 4], &[], 0).is_err());
         assert!(CoveringProblem::new(&vis, &[1, 1], &positions, &[true; 4], &[9], 0).is_err());

@@ -10,7 +10,11 @@ use planner_server::planners::PlannerKind;
 use protocol::assets::{self, UpAxis};
 
 #[derive(Parser)]
-#[command(name = "planner_server", version, about = "DM-OSVP++ one-shot view planning")]
+#[command(
+    name = "planner_server",
+    version,
+    about = "DM-OSVP++ one-shot view planning"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -107,7 +111,11 @@ struct PlanArgs {
 #[derive(Args)]
 struct BenchArgs {
     /// Asset objects (names) or mesh files.
-    #[arg(long, value_delimiter = ',', default_value = "duck,soccerball,mug,jenga,tray,blob0")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "duck,soccerball,mug,jenga,tray,blob0"
+    )]
     objects: Vec<String>,
     /// α values.
     #[arg(long, value_delimiter = ',', default_value = "1,6,10")]
@@ -129,7 +137,8 @@ fn load(name: &str, up: Option<&str>) -> Result<(protocol::Mesh, UpAxis)> {
         Some(_) => UpAxis::Z,
         None => default_up,
     };
-    let mesh = protocol::mesh_io::load_mesh(&path).with_context(|| format!("loading {}", path.display()))?;
+    let mesh = protocol::mesh_io::load_mesh(&path)
+        .with_context(|| format!("loading {}", path.display()))?;
     Ok((mesh, up))
 }
 
@@ -154,7 +163,11 @@ fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<()> {
 
 fn print_summary(plan: &Plan) {
     let t = &plan.timings_ms;
-    println!("view space: {} candidates, min separation {:.2}°", plan.candidates.len(), plan.view_min_separation_deg);
+    println!(
+        "view space: {} candidates, min separation {:.2}°",
+        plan.candidates.len(),
+        plan.view_min_separation_deg
+    );
     println!(
         "planner {} α={} β={:.1}: {} views selected, movement cost {:.3}, {} surface points ({} constrained)",
         plan.planner,
@@ -171,7 +184,10 @@ fn print_summary(plan: &Plan) {
     );
     println!(
         "optimality: covering gap {}, path gap {} ({}), β certified: {}",
-        plan.optimality.covering_gap, plan.optimality.path_gap, plan.optimality.path_method, plan.optimality.beta_certified
+        plan.optimality.covering_gap,
+        plan.optimality.path_gap,
+        plan.optimality.path_method,
+        plan.optimality.beta_certified
     );
     if let Some(c) = &plan.covering {
         println!("covering: incumbent at {:.1} ms, proof at {:.1} ms, {} HiGHS calls, {} rows after reduction", c.time_to_incumbent_ms, c.time_to_proof_ms, c.solver_calls, c.reduced_rows);
@@ -184,17 +200,26 @@ fn median(v: &mut [f64]) -> f64 {
         return f64::NAN;
     }
     let m = v.len() / 2;
-    if v.len() % 2 == 1 { v[m] } else { 0.5 * (v[m - 1] + v[m]) }
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
 }
 
 fn run_bench(args: BenchArgs) -> Result<()> {
     if args.runs == 0 {
         bail!("--runs must be at least 1");
     }
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(args.threads.max(1)).build()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(args.threads.max(1))
+        .build()?;
     let cases = args.objects.len() * args.alphas.len();
     let bar = indicatif::ProgressBar::new((cases * args.runs) as u64);
-    bar.set_style(indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg}").unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()));
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} {msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
     let mut rows = Vec::new();
     // Warm the per-process view-space cache so it is not charged to the first case.
     let t_vs = Instant::now();
@@ -245,7 +270,12 @@ fn run_bench(args: BenchArgs) -> Result<()> {
 }
 
 fn main() -> Result<()> {
-    tracing_subscriber::fmt().with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into())).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match cli.command {
         Command::Plan(args) => run_plan(args),

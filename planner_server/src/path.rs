@@ -20,7 +20,12 @@ use nalgebra::{Point3, Vector3};
 use serde::Serialize;
 
 /// Length of the collision-free local path from `a` to `b` around the sphere.
-pub fn local_path_length(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>, radius: f64) -> f64 {
+pub fn local_path_length(
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    center: &Point3<f64>,
+    radius: f64,
+) -> f64 {
     let (da, db) = ((a - center).norm(), (b - center).norm());
     if radius <= 0.0 || !segment_hits_sphere(a, b, center, radius) || da <= radius || db <= radius {
         return (b - a).norm();
@@ -33,16 +38,31 @@ pub fn local_path_length(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>,
 }
 
 /// Whether the open segment `a → b` passes strictly inside the sphere.
-pub fn segment_hits_sphere(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>, radius: f64) -> bool {
+pub fn segment_hits_sphere(
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    center: &Point3<f64>,
+    radius: f64,
+) -> bool {
     let d = b - a;
     let len2 = d.norm_squared();
-    let t = if len2 > 0.0 { ((center - a).dot(&d) / len2).clamp(0.0, 1.0) } else { 0.0 };
+    let t = if len2 > 0.0 {
+        ((center - a).dot(&d) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
     (a + d * t - center).norm() < radius - 1e-12
 }
 
 /// Waypoints of the local path (the two end points, plus the tangent points and arc samples
 /// `max_arc_step` radians apart when the path wraps the sphere).
-pub fn local_path_points(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>, radius: f64, max_arc_step: f64) -> Vec<Point3<f64>> {
+pub fn local_path_points(
+    a: &Point3<f64>,
+    b: &Point3<f64>,
+    center: &Point3<f64>,
+    radius: f64,
+    max_arc_step: f64,
+) -> Vec<Point3<f64>> {
     let (da, db) = ((a - center).norm(), (b - center).norm());
     if radius <= 0.0 || !segment_hits_sphere(a, b, center, radius) || da <= radius || db <= radius {
         return vec![*a, *b];
@@ -50,10 +70,18 @@ pub fn local_path_points(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>,
     let ua = (a - center) / da;
     let ub = (b - center) / db;
     // Orthonormal basis of the plane through a, b and the centre.
-    let normal = ua.cross(&ub).try_normalize(1e-12).unwrap_or_else(|| ua.cross(&Vector3::z()).try_normalize(1e-12).unwrap_or_else(|| ua.cross(&Vector3::x()).normalize()));
+    let normal = ua.cross(&ub).try_normalize(1e-12).unwrap_or_else(|| {
+        ua.cross(&Vector3::z())
+            .try_normalize(1e-12)
+            .unwrap_or_else(|| ua.cross(&Vector3::x()).normalize())
+    });
     let e1 = ua;
     let e2 = normal.cross(&e1);
-    let theta = if ua.cross(&ub).norm() < 1e-12 { std::f64::consts::PI } else { protocol::geometry::angle_between(&ua, &ub) };
+    let theta = if ua.cross(&ub).norm() < 1e-12 {
+        std::f64::consts::PI
+    } else {
+        protocol::geometry::angle_between(&ua, &ub)
+    };
     let start = (radius / da).acos();
     let end = theta - (radius / db).acos();
     let steps = (((end - start) / max_arc_step.max(1e-3)).ceil() as usize).max(1);
@@ -92,14 +120,29 @@ pub enum PathError {
 
 /// Shortest open Hamiltonian path over all nodes of the symmetric cost matrix `cost`
 /// (row-major `n × n`), starting at `start`, with a free end.
-pub fn shortest_open_path(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<PathSolution, PathError> {
+pub fn shortest_open_path(
+    cost: &[f64],
+    n: usize,
+    start: usize,
+    time_limit: f64,
+) -> Result<PathSolution, PathError> {
     if cost.len() != n * n || start >= n || cost.iter().any(|c| !c.is_finite() || *c < 0.0) {
-        return Err(PathError::Input(format!("{} costs for {n} nodes, start {start}", cost.len())));
+        return Err(PathError::Input(format!(
+            "{} costs for {n} nodes, start {start}",
+            cost.len()
+        )));
     }
     if n <= 2 {
-        let order: Vec<usize> = std::iter::once(start).chain((0..n).filter(|&i| i != start)).collect();
+        let order: Vec<usize> = std::iter::once(start)
+            .chain((0..n).filter(|&i| i != start))
+            .collect();
         let c = path_cost(cost, n, &order);
-        return Ok(PathSolution { order, cost: c, gap: 0.0, method: "trivial" });
+        return Ok(PathSolution {
+            order,
+            cost: c,
+            gap: 0.0,
+            method: "trivial",
+        });
     }
     if n <= 13 {
         return Ok(held_karp(cost, n, start));
@@ -142,7 +185,9 @@ fn held_karp(cost: &[f64], n: usize, start: usize) -> PathSolution {
         }
     }
     let last = full - 1;
-    let (mut j, best) = (0..m).map(|j| (j, dp[last * m + j])).fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
+    let (mut j, best) = (0..m)
+        .map(|j| (j, dp[last * m + j]))
+        .fold((0, f64::INFINITY), |a, b| if b.1 < a.1 { b } else { a });
     let mut order = Vec::with_capacity(n);
     let mut mask = last;
     loop {
@@ -156,7 +201,12 @@ fn held_karp(cost: &[f64], n: usize, start: usize) -> PathSolution {
     }
     order.push(start);
     order.reverse();
-    PathSolution { order, cost: best, gap: 0.0, method: "held-karp" }
+    PathSolution {
+        order,
+        cost: best,
+        gap: 0.0,
+        method: "held-karp",
+    }
 }
 
 /// Nearest neighbour from the start, then 2-opt and Or-opt moves on the open path.
@@ -166,7 +216,9 @@ pub fn heuristic_path(cost: &[f64], n: usize, start: usize) -> Vec<usize> {
     used[start] = true;
     for _ in 1..n {
         let last = *order.last().unwrap_or(&start);
-        let next = (0..n).filter(|&j| !used[j]).min_by(|&a, &b| cost[last * n + a].total_cmp(&cost[last * n + b]));
+        let next = (0..n)
+            .filter(|&j| !used[j])
+            .min_by(|&a, &b| cost[last * n + a].total_cmp(&cost[last * n + b]));
         let Some(next) = next else { break };
         used[next] = true;
         order.push(next);
@@ -178,8 +230,18 @@ pub fn heuristic_path(cost: &[f64], n: usize, start: usize) -> Vec<usize> {
         // 2-opt: reverse order[i..=j] (the end is free, so j may be the last node).
         for i in 1..n - 1 {
             for j in i + 1..n {
-                let before = c(order[i - 1], order[i]) + if j + 1 < n { c(order[j], order[j + 1]) } else { 0.0 };
-                let after = c(order[i - 1], order[j]) + if j + 1 < n { c(order[i], order[j + 1]) } else { 0.0 };
+                let before = c(order[i - 1], order[i])
+                    + if j + 1 < n {
+                        c(order[j], order[j + 1])
+                    } else {
+                        0.0
+                    };
+                let after = c(order[i - 1], order[j])
+                    + if j + 1 < n {
+                        c(order[i], order[j + 1])
+                    } else {
+                        0.0
+                    };
                 if after + 1e-12 < before {
                     order[i..=j].reverse();
                     improved = true;
@@ -233,7 +295,11 @@ fn min_cut(w: &[f64], n: usize) -> (f64, Vec<usize>) {
         let mut key = vec![0.0f64; n];
         let mut order = Vec::with_capacity(active.len());
         for _ in 0..active.len() {
-            let next = active.iter().copied().filter(|&v| !in_a[v]).max_by(|&a, &b| key[a].total_cmp(&key[b]));
+            let next = active
+                .iter()
+                .copied()
+                .filter(|&v| !in_a[v])
+                .max_by(|&a, &b| key[a].total_cmp(&key[b]));
             let Some(next) = next else { break };
             in_a[next] = true;
             order.push(next);
@@ -285,13 +351,20 @@ fn components(adj: &[f64], n: usize, threshold: f64) -> Vec<Vec<usize>> {
     out
 }
 
-fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<PathSolution, PathError> {
+fn tsp_highs(
+    cost: &[f64],
+    n: usize,
+    start: usize,
+    time_limit: f64,
+) -> Result<PathSolution, PathError> {
     let t0 = Instant::now();
     let heuristic = heuristic_path(cost, n, start);
     let heuristic_cost = path_cost(cost, n, &heuristic);
     // Nodes 0..n plus dummy node n; edge (i, j) for i < j.
     let m = n + 1;
-    let edges: Vec<(usize, usize)> = (0..m).flat_map(|i| (i + 1..m).map(move |j| (i, j))).collect();
+    let edges: Vec<(usize, usize)> = (0..m)
+        .flat_map(|i| (i + 1..m).map(move |j| (i, j)))
+        .collect();
     let edge_cost = |&(i, j): &(usize, usize)| if j == n { 0.0 } else { cost[i * n + j] };
     let mut cuts: Vec<Vec<usize>> = Vec::new();
     let build = |integer: bool, cuts: &[Vec<usize>]| {
@@ -302,11 +375,20 @@ fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<Pa
                 let c = edge_cost(e);
                 let fixed_open = e.1 == n && e.0 == start;
                 let bounds = if fixed_open { 1.0..=1.0 } else { 0.0..=1.0 };
-                if integer { pb.add_integer_column(c, bounds) } else { pb.add_column(c, bounds) }
+                if integer {
+                    pb.add_integer_column(c, bounds)
+                } else {
+                    pb.add_column(c, bounds)
+                }
             })
             .collect();
         for v in 0..m {
-            let terms: Vec<(highs::Col, f64)> = edges.iter().enumerate().filter(|(_, e)| e.0 == v || e.1 == v).map(|(k, _)| (cols[k], 1.0)).collect();
+            let terms: Vec<(highs::Col, f64)> = edges
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| e.0 == v || e.1 == v)
+                .map(|(k, _)| (cols[k], 1.0))
+                .collect();
             pb.add_row(2.0..=2.0, &terms);
         }
         for s in cuts {
@@ -314,24 +396,40 @@ fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<Pa
             for &v in s {
                 inside[v] = true;
             }
-            let terms: Vec<(highs::Col, f64)> = edges.iter().enumerate().filter(|(_, e)| inside[e.0] != inside[e.1]).map(|(k, _)| (cols[k], 1.0)).collect();
+            let terms: Vec<(highs::Col, f64)> = edges
+                .iter()
+                .enumerate()
+                .filter(|(_, e)| inside[e.0] != inside[e.1])
+                .map(|(k, _)| (cols[k], 1.0))
+                .collect();
             pb.add_row(2.0.., &terms);
         }
         pb
     };
     let remaining = |t0: Instant| (time_limit - t0.elapsed().as_secs_f64()).max(0.01);
-    let solve = |pb: RowProblem, t0: Instant| -> Result<(HighsModelStatus, Vec<f64>, f64), PathError> {
-        let mut model = pb.optimise(Sense::Minimise);
-        for (name, value) in [("mip_rel_gap", 0.0), ("mip_abs_gap", 1e-9), ("time_limit", remaining(t0))] {
-            model.try_set_option(name, value).map_err(|e| PathError::Solver(format!("{name}: {e:?}")))?;
-        }
-        let _ = model.try_set_option("threads", 1);
-        let solved = model.try_solve().map_err(|e| PathError::Solver(format!("{e:?}")))?;
-        let status = solved.status();
-        let x = solved.get_solution().columns().to_vec();
-        let bound = solved.double_info_value(c"mip_dual_bound").unwrap_or(solved.objective_value());
-        Ok((status, x, bound))
-    };
+    let solve =
+        |pb: RowProblem, t0: Instant| -> Result<(HighsModelStatus, Vec<f64>, f64), PathError> {
+            let mut model = pb.optimise(Sense::Minimise);
+            for (name, value) in [
+                ("mip_rel_gap", 0.0),
+                ("mip_abs_gap", 1e-9),
+                ("time_limit", remaining(t0)),
+            ] {
+                model
+                    .try_set_option(name, value)
+                    .map_err(|e| PathError::Solver(format!("{name}: {e:?}")))?;
+            }
+            let _ = model.try_set_option("threads", 1);
+            let solved = model
+                .try_solve()
+                .map_err(|e| PathError::Solver(format!("{e:?}")))?;
+            let status = solved.status();
+            let x = solved.get_solution().columns().to_vec();
+            let bound = solved
+                .double_info_value(c"mip_dual_bound")
+                .unwrap_or(solved.objective_value());
+            Ok((status, x, bound))
+        };
     let support = |x: &[f64]| {
         let mut adj = vec![0.0; m * m];
         for (k, &(i, j)) in edges.iter().enumerate() {
@@ -349,7 +447,12 @@ fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<Pa
         }
         lp_bound = edges.iter().zip(&x).map(|(e, v)| edge_cost(e) * v).sum();
         if lp_bound >= heuristic_cost - 1e-9 {
-            return Ok(PathSolution { order: heuristic, cost: heuristic_cost, gap: 0.0, method: "heuristic+lp-bound" });
+            return Ok(PathSolution {
+                order: heuristic,
+                cost: heuristic_cost,
+                gap: 0.0,
+                method: "heuristic+lp-bound",
+            });
         }
         let adj = support(&x);
         let comps = components(&adj, m, 1e-6);
@@ -374,14 +477,25 @@ fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<Pa
     loop {
         if t0.elapsed().as_secs_f64() >= time_limit {
             let gap = ((heuristic_cost - lp_bound) / heuristic_cost.max(1e-12)).max(0.0);
-            return Ok(PathSolution { order: heuristic, cost: heuristic_cost, gap, method: "heuristic (time limit)" });
+            return Ok(PathSolution {
+                order: heuristic,
+                cost: heuristic_cost,
+                gap,
+                method: "heuristic (time limit)",
+            });
         }
         let (status, x, bound) = solve(build(true, &cuts), t0)?;
         match status {
             HighsModelStatus::Optimal => {}
             HighsModelStatus::ReachedTimeLimit => {
-                let gap = ((heuristic_cost - bound.max(lp_bound)) / heuristic_cost.max(1e-12)).max(0.0);
-                return Ok(PathSolution { order: heuristic, cost: heuristic_cost, gap, method: "heuristic (time limit)" });
+                let gap =
+                    ((heuristic_cost - bound.max(lp_bound)) / heuristic_cost.max(1e-12)).max(0.0);
+                return Ok(PathSolution {
+                    order: heuristic,
+                    cost: heuristic_cost,
+                    gap,
+                    method: "heuristic (time limit)",
+                });
             }
             other => return Err(PathError::Solver(format!("unexpected status {other:?}"))),
         }
@@ -396,7 +510,9 @@ fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<Pa
         let mut prev = n;
         let mut cur = start;
         while order.len() < n {
-            let next = (0..m).find(|&v| v != prev && v != cur && adj[cur * m + v] > 0.5 && v != n && !order.contains(&v));
+            let next = (0..m).find(|&v| {
+                v != prev && v != cur && adj[cur * m + v] > 0.5 && v != n && !order.contains(&v)
+            });
             let Some(next) = next else { break };
             order.push(next);
             prev = cur;
@@ -406,8 +522,17 @@ fn tsp_highs(cost: &[f64], n: usize, start: usize, time_limit: f64) -> Result<Pa
             return Err(PathError::Solver("integer tour could not be read".into()));
         }
         let c = path_cost(cost, n, &order);
-        let (order, c) = if heuristic_cost < c { (heuristic, heuristic_cost) } else { (order, c) };
-        return Ok(PathSolution { order, cost: c, gap: 0.0, method: "highs-tsp" });
+        let (order, c) = if heuristic_cost < c {
+            (heuristic, heuristic_cost)
+        } else {
+            (order, c)
+        };
+        return Ok(PathSolution {
+            order,
+            cost: c,
+            gap: 0.0,
+            method: "highs-tsp",
+        });
     }
 }
 
@@ -417,7 +542,15 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     fn brute_force(cost: &[f64], n: usize, start: usize) -> f64 {
-        fn rec(cost: &[f64], n: usize, cur: usize, used: &mut Vec<bool>, depth: usize, acc: f64, best: &mut f64) {
+        fn rec(
+            cost: &[f64],
+            n: usize,
+            cur: usize,
+            used: &mut Vec<bool>,
+            depth: usize,
+            acc: f64,
+            best: &mut f64,
+        ) {
             if depth == n {
                 *best = best.min(acc);
                 return;
@@ -441,12 +574,20 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let pts: Vec<Point3<f64>> = (0..n)
             .map(|_| {
-                let v = Vector3::new(rng.random::<f64>() - 0.5, rng.random::<f64>() - 0.5, rng.random::<f64>() * 0.5).normalize() * 3.0;
+                let v = Vector3::new(
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() * 0.5,
+                )
+                .normalize()
+                    * 3.0;
                 Point3::from(v)
             })
             .collect();
         let c = Point3::origin();
-        (0..n * n).map(|k| local_path_length(&pts[k / n], &pts[k % n], &c, 1.2)).collect()
+        (0..n * n)
+            .map(|k| local_path_length(&pts[k / n], &pts[k % n], &c, 1.2))
+            .collect()
     }
 
     #[test]
@@ -458,12 +599,23 @@ mod tests {
         let expected = 2.0 * 8f64.sqrt() + (std::f64::consts::PI - 2.0 * (1.0f64 / 3.0).acos());
         assert!((local_path_length(&a, &b, &Point3::origin(), 1.0) - expected).abs() < 1e-12);
         // The waypoint polyline approaches the same length and never enters the sphere.
-        let pts = local_path_points(&a, &Point3::new(0.0, 3.0, 0.0), &Point3::origin(), 2.5, 0.001);
+        let pts = local_path_points(
+            &a,
+            &Point3::new(0.0, 3.0, 0.0),
+            &Point3::origin(),
+            2.5,
+            0.001,
+        );
         let len: f64 = pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
         let exact = local_path_length(&a, &Point3::new(0.0, 3.0, 0.0), &Point3::origin(), 2.5);
         assert!((len - exact).abs() < 1e-5, "{len} vs {exact}");
         for w in pts.windows(2) {
-            assert!(!segment_hits_sphere(&w[0], &w[1], &Point3::origin(), 2.5 - 1e-6));
+            assert!(!segment_hits_sphere(
+                &w[0],
+                &w[1],
+                &Point3::origin(),
+                2.5 - 1e-6
+            ));
         }
         // A segment that misses the sphere is straight.
         let c = Point3::new(3.0, 1.0, 0.0);
@@ -480,10 +632,20 @@ mod tests {
                 assert_eq!(sol.order[0], start);
                 assert_eq!(sol.order.len(), n);
                 let brute = brute_force(&cost, n, start);
-                assert!((sol.cost - brute).abs() < 1e-9, "n={n}: {} vs {}", sol.cost, brute);
+                assert!(
+                    (sol.cost - brute).abs() < 1e-9,
+                    "n={n}: {} vs {}",
+                    sol.cost,
+                    brute
+                );
                 // The TSP route must agree with the DP on the same instances.
                 let ilp = tsp_highs(&cost, n, start, 10.0).expect("solves");
-                assert!((ilp.cost - brute).abs() < 1e-6, "ILP n={n}: {} vs {}", ilp.cost, brute);
+                assert!(
+                    (ilp.cost - brute).abs() < 1e-6,
+                    "ILP n={n}: {} vs {}",
+                    ilp.cost,
+                    brute
+                );
             }
         }
     }

@@ -13,7 +13,9 @@ use crate::covering::{BetaProbe, CoveringParams};
 use crate::path::{local_path_length, shortest_open_path, PathError};
 use crate::planners::{select, PlannerKind, SelectionError, SelectionInput};
 use crate::surface_set::{SurfaceError, SurfaceParams, SurfaceSet};
-use crate::view_space::{default_start_direction, hemisphere_directions, min_separation, ViewSpace, ViewSpaceError};
+use crate::view_space::{
+    default_start_direction, hemisphere_directions, min_separation, ViewSpace, ViewSpaceError,
+};
 use crate::visibility::{compute as compute_visibility, VisibilityParams};
 
 /// Everything the planner needs besides the mesh.
@@ -151,7 +153,12 @@ pub struct ProbeRecord {
 
 impl From<&BetaProbe> for ProbeRecord {
     fn from(p: &BetaProbe) -> Self {
-        Self { beta: p.beta, feasible: p.feasible, method: format!("{:?}", p.method).to_lowercase(), ms: p.ms }
+        Self {
+            beta: p.beta,
+            feasible: p.feasible,
+            method: format!("{:?}", p.method).to_lowercase(),
+            ms: p.ms,
+        }
     }
 }
 
@@ -231,21 +238,36 @@ pub enum PlanError {
 
 /// The paper's normalisation: vertex centroid to the origin, largest vertex distance 1, after
 /// turning the model's up axis to +z.
-pub fn normalization(mesh: &Mesh, z_up_from_model: UnitQuaternion<f64>) -> Result<Similarity3<f64>, PlanError> {
+pub fn normalization(
+    mesh: &Mesh,
+    z_up_from_model: UnitQuaternion<f64>,
+) -> Result<Similarity3<f64>, PlanError> {
     mesh.validate()?;
     let centroid = z_up_from_model * mesh.vertex_centroid().coords;
-    let max = mesh.positions.iter().map(|p| (z_up_from_model * p.coords - centroid).norm()).fold(0.0, f64::max);
+    let max = mesh
+        .positions
+        .iter()
+        .map(|p| (z_up_from_model * p.coords - centroid).norm())
+        .fold(0.0, f64::max);
     if !(max > 0.0 && max.is_finite()) {
         return Err(PlanError::Config("the mesh has no extent".into()));
     }
     let s = 1.0 / max;
-    Ok(Similarity3::from_parts(Translation3::from(-centroid * s), z_up_from_model, s))
+    Ok(Similarity3::from_parts(
+        Translation3::from(-centroid * s),
+        z_up_from_model,
+        s,
+    ))
 }
 
 /// Centre (vertex centroid) and size (largest vertex distance from it) of a mesh.
 pub fn center_and_size(mesh: &Mesh) -> (Point3<f64>, f64) {
     let c = mesh.vertex_centroid();
-    let size = mesh.positions.iter().map(|p| (p - c).norm()).fold(0.0, f64::max);
+    let size = mesh
+        .positions
+        .iter()
+        .map(|p| (p - c).norm())
+        .fold(0.0, f64::max);
     (c, size)
 }
 
@@ -255,34 +277,64 @@ fn validate(cfg: &PlanConfig) -> Result<(), PlanError> {
         return bad(format!("alpha must be in (0, 1000], got {}", cfg.alpha));
     }
     if !(cfg.radius_factor.is_finite() && cfg.radius_factor > 1.0) {
-        return bad(format!("radius factor must be > 1 so cameras are outside the object, got {}", cfg.radius_factor));
+        return bad(format!(
+            "radius factor must be > 1 so cameras are outside the object, got {}",
+            cfg.radius_factor
+        ));
     }
-    if !(cfg.safety_margin.is_finite() && cfg.safety_margin >= 0.0 && cfg.safety_margin < cfg.radius_factor) {
-        return bad(format!("safety margin must be in [0, radius factor), got {}", cfg.safety_margin));
+    if !(cfg.safety_margin.is_finite()
+        && cfg.safety_margin >= 0.0
+        && cfg.safety_margin < cfg.radius_factor)
+    {
+        return bad(format!(
+            "safety margin must be in [0, radius factor), got {}",
+            cfg.safety_margin
+        ));
     }
     if cfg.samples == 0 || cfg.samples > 50_000_000 {
-        return bad(format!("samples must be in 1..=50000000, got {}", cfg.samples));
+        return bad(format!(
+            "samples must be in 1..=50000000, got {}",
+            cfg.samples
+        ));
     }
     if !(cfg.time_limit.is_finite() && cfg.time_limit > 0.0) {
-        return bad(format!("time limit must be positive, got {}", cfg.time_limit));
+        return bad(format!(
+            "time limit must be positive, got {}",
+            cfg.time_limit
+        ));
     }
-    if !(cfg.complexity_radius_voxels.is_finite() && cfg.complexity_radius_voxels >= 1.0 && cfg.complexity_radius_voxels <= 4.0) {
-        return bad(format!("complexity radius must be in [1, 4] voxels, got {}", cfg.complexity_radius_voxels));
+    if !(cfg.complexity_radius_voxels.is_finite()
+        && cfg.complexity_radius_voxels >= 1.0
+        && cfg.complexity_radius_voxels <= 4.0)
+    {
+        return bad(format!(
+            "complexity radius must be in [1, 4] voxels, got {}",
+            cfg.complexity_radius_voxels
+        ));
     }
     if let Some(a) = cfg.max_incidence_deg {
         if !(a.is_finite() && a > 0.0 && a <= 180.0) {
-            return bad(format!("max incidence must be in (0, 180] degrees, got {a}"));
+            return bad(format!(
+                "max incidence must be in (0, 180] degrees, got {a}"
+            ));
         }
     }
     cfg.intrinsics.validate().map_err(PlanError::Config)?;
     for &v in cfg.fixed_views.iter().chain(cfg.start_view.iter()) {
         if v >= cfg.views {
-            return bad(format!("view {v} does not exist ({} candidates)", cfg.views));
+            return bad(format!(
+                "view {v} does not exist ({} candidates)",
+                cfg.views
+            ));
         }
     }
     if let Some(allowed) = &cfg.allowed {
         if allowed.len() != cfg.views {
-            return bad(format!("reachability mask has {} entries for {} views", allowed.len(), cfg.views));
+            return bad(format!(
+                "reachability mask has {} entries for {} views",
+                allowed.len(),
+                cfg.views
+            ));
         }
     }
     if cfg.planner.needs_view_count() && cfg.num_views.is_none() {
@@ -293,11 +345,19 @@ fn validate(cfg: &PlanConfig) -> Result<(), PlanError> {
 
 /// Plans for a mesh already in the world frame, with the object centre and size given (from
 /// localization, or from the mesh itself via [`center_and_size`]).
-pub fn plan_in_world(mesh_world: &Mesh, center: Point3<f64>, size: f64, world_from_mesh: &Similarity3<f64>, cfg: &PlanConfig) -> Result<Plan, PlanError> {
+pub fn plan_in_world(
+    mesh_world: &Mesh,
+    center: Point3<f64>,
+    size: f64,
+    world_from_mesh: &Similarity3<f64>,
+    cfg: &PlanConfig,
+) -> Result<Plan, PlanError> {
     validate(cfg)?;
     mesh_world.validate()?;
-    if !(size.is_finite() && size > 0.0) || !center.coords.iter().all(|c| c.is_finite()) {
-        return Err(PlanError::Config(format!("object size must be positive and the centre finite, got size {size}")));
+    if !(size.is_finite() && size > 0.0 && center.coords.iter().all(|c| c.is_finite())) {
+        return Err(PlanError::Config(format!(
+            "object size must be positive and the centre finite, got size {size}"
+        )));
     }
     let t_total = Instant::now();
     let mut timings = Timings::default();
@@ -311,17 +371,40 @@ pub fn plan_in_world(mesh_world: &Mesh, center: Point3<f64>, size: f64, world_fr
     let separation = min_separation(&hemisphere_directions(cfg.views)?).to_degrees();
     timings.view_space = lap(&mut t);
 
-    let surface = SurfaceSet::from_mesh(mesh_world, center, size, &SurfaceParams { grid: cfg.grid, samples: cfg.samples, seed: cfg.seed })?;
+    let surface = SurfaceSet::from_mesh(
+        mesh_world,
+        center,
+        size,
+        &SurfaceParams {
+            grid: cfg.grid,
+            samples: cfg.samples,
+            seed: cfg.seed,
+        },
+    )?;
     timings.surface = lap(&mut t);
 
-    let vis_params = VisibilityParams { intrinsics: cfg.intrinsics, max_incidence: cfg.max_incidence_deg.map(f64::to_radians) };
+    let vis_params = VisibilityParams {
+        intrinsics: cfg.intrinsics,
+        max_incidence: cfg.max_incidence_deg.map(f64::to_radians),
+    };
     let visibility = compute_visibility(&surface, &view_space, &vis_params);
     timings.visibility = lap(&mut t);
 
-    let complexity = cfg.planner.uses_complexity().then(|| complexity(&surface, &center, &ComplexityParams { radius_voxels: cfg.complexity_radius_voxels }));
+    let complexity = cfg.planner.uses_complexity().then(|| {
+        complexity(
+            &surface,
+            &center,
+            &ComplexityParams {
+                radius_voxels: cfg.complexity_radius_voxels,
+            },
+        )
+    });
     timings.complexity = lap(&mut t);
 
-    let allowed = cfg.allowed.clone().unwrap_or_else(|| vec![true; view_space.len()]);
+    let allowed = cfg
+        .allowed
+        .clone()
+        .unwrap_or_else(|| vec![true; view_space.len()]);
     let start_view = match cfg.start_view {
         Some(s) => s,
         None => {
@@ -330,8 +413,12 @@ pub fn plan_in_world(mesh_world: &Mesh, center: Point3<f64>, size: f64, world_fr
             (0..view_space.len())
                 .filter(|&v| allowed[v])
                 .max_by(|&a, &b| {
-                    let da = (view_space.views[a].position - center).normalize().dot(&dir.normalize());
-                    let db = (view_space.views[b].position - center).normalize().dot(&dir.normalize());
+                    let da = (view_space.views[a].position - center)
+                        .normalize()
+                        .dot(&dir.normalize());
+                    let db = (view_space.views[b].position - center)
+                        .normalize()
+                        .dot(&dir.normalize());
                     da.total_cmp(&db)
                 })
                 .ok_or_else(|| PlanError::Config("no candidate view is allowed".into()))?
@@ -343,7 +430,11 @@ pub fn plan_in_world(mesh_world: &Mesh, center: Point3<f64>, size: f64, world_fr
             fixed.push(f);
         }
     }
-    let covering_params = CoveringParams { min_views: cfg.min_views, time_limit: cfg.time_limit, ..Default::default() };
+    let covering_params = CoveringParams {
+        min_views: cfg.min_views,
+        time_limit: cfg.time_limit,
+        ..Default::default()
+    };
     let selection = select(
         cfg.planner,
         &SelectionInput {
@@ -362,13 +453,24 @@ pub fn plan_in_world(mesh_world: &Mesh, center: Point3<f64>, size: f64, world_fr
 
     // Path over the selected views (the start view is always among them).
     let mut nodes = vec![start_view];
-    nodes.extend(selection.selected.iter().copied().filter(|&v| v != start_view));
+    nodes.extend(
+        selection
+            .selected
+            .iter()
+            .copied()
+            .filter(|&v| v != start_view),
+    );
     let safety_radius = size * cfg.safety_margin;
     let k = nodes.len();
     let mut cost = vec![0.0; k * k];
     for i in 0..k {
         for j in 0..k {
-            cost[i * k + j] = local_path_length(&view_space.views[nodes[i]].position, &view_space.views[nodes[j]].position, &center, safety_radius);
+            cost[i * k + j] = local_path_length(
+                &view_space.views[nodes[i]].position,
+                &view_space.views[nodes[j]].position,
+                &center,
+                safety_radius,
+            );
         }
     }
     let path = shortest_open_path(&cost, k, 0, cfg.time_limit)?;
@@ -385,7 +487,10 @@ pub fn plan_in_world(mesh_world: &Mesh, center: Point3<f64>, size: f64, world_fr
         candidates: view_space
             .views
             .iter()
-            .map(|v| PlanCandidate { position: v.position.coords.into(), world_from_camera: to_row_major(&v.world_from_camera.to_homogeneous()) })
+            .map(|v| PlanCandidate {
+                position: v.position.coords.into(),
+                world_from_camera: to_row_major(&v.world_from_camera.to_homogeneous()),
+            })
             .collect(),
         intrinsics: cfg.intrinsics,
         selected: selection.selected.clone(),
@@ -421,10 +526,18 @@ pub fn plan_in_world(mesh_world: &Mesh, center: Point3<f64>, size: f64, world_fr
 }
 
 /// Normalises a mesh (as in the paper's simulation) and plans for it.
-pub fn plan_mesh(mesh: &Mesh, z_up_from_model: UnitQuaternion<f64>, normalize: bool, cfg: &PlanConfig) -> Result<Plan, PlanError> {
-    let world_from_mesh = if normalize { normalization(mesh, z_up_from_model)? } else { Similarity3::from_parts(Translation3::identity(), z_up_from_model, 1.0) };
+pub fn plan_mesh(
+    mesh: &Mesh,
+    z_up_from_model: UnitQuaternion<f64>,
+    normalize: bool,
+    cfg: &PlanConfig,
+) -> Result<Plan, PlanError> {
+    let world_from_mesh = if normalize {
+        normalization(mesh, z_up_from_model)?
+    } else {
+        Similarity3::from_parts(Translation3::identity(), z_up_from_model, 1.0)
+    };
     let mesh_world = mesh.transformed(&world_from_mesh);
     let (center, size) = center_and_size(&mesh_world);
     plan_in_world(&mesh_world, center, size, &world_from_mesh, cfg)
 }
-

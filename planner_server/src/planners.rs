@@ -52,7 +52,14 @@ pub enum PlannerKind {
 
 impl PlannerKind {
     /// All variants.
-    pub const ALL: [PlannerKind; 6] = [Self::SetRaw, Self::SetRawUni, Self::SetRawUniCom, Self::UniCom, Self::Uniform, Self::Random];
+    pub const ALL: [PlannerKind; 6] = [
+        Self::SetRaw,
+        Self::SetRawUni,
+        Self::SetRawUniCom,
+        Self::UniCom,
+        Self::Uniform,
+        Self::Random,
+    ];
 
     /// The command-line name.
     pub fn name(self) -> &'static str {
@@ -144,12 +151,21 @@ pub enum SelectionError {
 }
 
 /// Per-point requirements for a planner.
-pub fn requirements(kind: PlannerKind, alpha: f64, complexity: Option<&[f64]>, n_points: usize) -> Result<Vec<u32>, SelectionError> {
+pub fn requirements(
+    kind: PlannerKind,
+    alpha: f64,
+    complexity: Option<&[f64]>,
+    n_points: usize,
+) -> Result<Vec<u32>, SelectionError> {
     if !(alpha.is_finite() && alpha > 0.0) {
-        return Err(SelectionError::Parameter(format!("alpha must be positive, got {alpha}")));
+        return Err(SelectionError::Parameter(format!(
+            "alpha must be positive, got {alpha}"
+        )));
     }
     if kind.uses_complexity() {
-        let c = complexity.ok_or_else(|| SelectionError::Parameter("this planner needs point complexity".into()))?;
+        let c = complexity.ok_or_else(|| {
+            SelectionError::Parameter("this planner needs point complexity".into())
+        })?;
         Ok(c.iter().map(|&c| requirement(alpha, c)).collect())
     } else {
         Ok(vec![requirement(alpha, 1.0); n_points])
@@ -160,24 +176,56 @@ pub fn requirements(kind: PlannerKind, alpha: f64, complexity: Option<&[f64]>, n
 pub fn select(kind: PlannerKind, input: &SelectionInput<'_>) -> Result<Selection, SelectionError> {
     let n = input.view_space.len();
     let positions: Vec<Point3<f64>> = input.view_space.views.iter().map(|v| v.position).collect();
-    let reqs = requirements(kind, input.alpha, input.complexity, input.visibility.n_points())?;
-    let problem = CoveringProblem::new(input.visibility, &reqs, &positions, input.allowed, input.fixed, input.covering.min_views)?;
+    let reqs = requirements(
+        kind,
+        input.alpha,
+        input.complexity,
+        input.visibility.n_points(),
+    )?;
+    let problem = CoveringProblem::new(
+        input.visibility,
+        &reqs,
+        &positions,
+        input.allowed,
+        input.fixed,
+        input.covering.min_views,
+    )?;
     let constrained_points = problem.constrained_points.len();
     match kind {
         PlannerKind::SetRaw | PlannerKind::SetRawUni | PlannerKind::SetRawUniCom => {
-            let params = CoveringParams { distance_constraints: kind != PlannerKind::SetRaw, ..input.covering };
+            let params = CoveringParams {
+                distance_constraints: kind != PlannerKind::SetRaw,
+                ..input.covering
+            };
             let sol = problem.solve(&params)?;
-            Ok(Selection { selected: sol.selected.clone(), beta: sol.beta, constrained_points, covering: Some(sol) })
+            Ok(Selection {
+                selected: sol.selected.clone(),
+                beta: sol.beta,
+                constrained_points,
+                covering: Some(sol),
+            })
         }
         PlannerKind::UniCom => {
             let selected = uni_com(input, &problem, &positions);
-            Ok(Selection { selected, beta: 0.0, constrained_points, covering: None })
+            Ok(Selection {
+                selected,
+                beta: 0.0,
+                constrained_points,
+                covering: None,
+            })
         }
         PlannerKind::Uniform | PlannerKind::Random => {
-            let count = input.view_count.ok_or_else(|| SelectionError::Parameter(format!("planner {kind} needs a view count (--num-views)")))?;
+            let count = input.view_count.ok_or_else(|| {
+                SelectionError::Parameter(format!(
+                    "planner {kind} needs a view count (--num-views)"
+                ))
+            })?;
             let allowed: Vec<usize> = (0..n).filter(|&v| input.allowed[v]).collect();
             if count == 0 || count > allowed.len() {
-                return Err(SelectionError::Parameter(format!("view count {count} must be between 1 and the {} allowed candidates", allowed.len())));
+                return Err(SelectionError::Parameter(format!(
+                    "view count {count} must be between 1 and the {} allowed candidates",
+                    allowed.len()
+                )));
             }
             let mut selected = if kind == PlannerKind::Uniform {
                 let dirs = hemisphere_directions(count.max(2))?;
@@ -185,7 +233,15 @@ pub fn select(kind: PlannerKind, input: &SelectionInput<'_>) -> Result<Selection
                 let mut out = Vec::new();
                 for d in dirs.iter().take(count) {
                     let target = input.view_space.center + d * input.view_space.radius;
-                    let best = allowed.iter().copied().filter(|&v| !taken[v]).min_by(|&a, &b| (positions[a] - target).norm().total_cmp(&(positions[b] - target).norm()));
+                    let best = allowed
+                        .iter()
+                        .copied()
+                        .filter(|&v| !taken[v])
+                        .min_by(|&a, &b| {
+                            (positions[a] - target)
+                                .norm()
+                                .total_cmp(&(positions[b] - target).norm())
+                        });
                     if let Some(v) = best {
                         taken[v] = true;
                         out.push(v);
@@ -201,7 +257,12 @@ pub fn select(kind: PlannerKind, input: &SelectionInput<'_>) -> Result<Selection
             };
             include_fixed(&mut selected, input.fixed, &positions);
             selected.sort_unstable();
-            Ok(Selection { selected, beta: 0.0, constrained_points, covering: None })
+            Ok(Selection {
+                selected,
+                beta: 0.0,
+                constrained_points,
+                covering: None,
+            })
         }
     }
 }
@@ -217,7 +278,11 @@ fn include_fixed(selected: &mut Vec<usize>, fixed: &[usize], positions: &[Point3
             .iter()
             .enumerate()
             .filter(|(_, v)| !fixed.contains(v))
-            .min_by(|a, b| (positions[*a.1] - positions[f]).norm().total_cmp(&(positions[*b.1] - positions[f]).norm()))
+            .min_by(|a, b| {
+                (positions[*a.1] - positions[f])
+                    .norm()
+                    .total_cmp(&(positions[*b.1] - positions[f]).norm())
+            })
             .map(|(i, _)| i);
         match replace {
             Some(i) => selected[i] = f,
@@ -226,31 +291,48 @@ fn include_fixed(selected: &mut Vec<usize>, fixed: &[usize], positions: &[Point3
     }
 }
 
-fn uni_com(input: &SelectionInput<'_>, problem: &CoveringProblem, positions: &[Point3<f64>]) -> Vec<usize> {
+fn uni_com(
+    input: &SelectionInput<'_>,
+    problem: &CoveringProblem,
+    positions: &[Point3<f64>],
+) -> Vec<usize> {
     let n = positions.len();
     let c = input.view_space.center;
     // Full sphere: candidates 0..n and their mirror images n..2n (reflected through the
     // horizontal plane of the centre).
     let mut sphere: Vec<Point3<f64>> = positions.to_vec();
-    sphere.extend(positions.iter().map(|p| Point3::new(p.x, p.y, 2.0 * c.z - p.z)));
+    sphere.extend(
+        positions
+            .iter()
+            .map(|p| Point3::new(p.x, p.y, 2.0 * c.z - p.z)),
+    );
     let m = sphere.len();
     let d = |a: usize, b: usize| (sphere[a] - sphere[b]).norm();
     let mut chosen: Vec<usize> = Vec::new();
     let mut in_set = vec![false; m];
     let mut sum = vec![0.0f64; m];
     let total_rows = problem.constrained_points.len().max(1);
-    let reqs = requirements(PlannerKind::UniCom, input.alpha, input.complexity, input.visibility.n_points()).unwrap_or_default();
+    let reqs = requirements(
+        PlannerKind::UniCom,
+        input.alpha,
+        input.complexity,
+        input.visibility.n_points(),
+    )
+    .unwrap_or_default();
     for _ in 0..m {
         // Grow by the point farthest (in sum) from the current set; the first is the start view.
         let next = if chosen.is_empty() {
             input.fixed.first().copied().unwrap_or(0)
         } else {
-            (0..m).filter(|&x| !in_set[x]).max_by(|&a, &b| sum[a].total_cmp(&sum[b])).unwrap_or(0)
+            (0..m)
+                .filter(|&x| !in_set[x])
+                .max_by(|&a, &b| sum[a].total_cmp(&sum[b]))
+                .unwrap_or(0)
         };
         in_set[next] = true;
         chosen.push(next);
-        for x in 0..m {
-            sum[x] += d(x, next);
+        for (x, s) in sum.iter_mut().enumerate() {
+            *s += d(x, next);
         }
         // Best-swap local search.
         loop {
@@ -274,11 +356,15 @@ fn uni_com(input: &SelectionInput<'_>, problem: &CoveringProblem, positions: &[P
             in_set[s] = false;
             in_set[u] = true;
             chosen[i] = u;
-            for x in 0..m {
-                sum[x] += d(x, u) - d(x, s);
+            for (x, total) in sum.iter_mut().enumerate() {
+                *total += d(x, u) - d(x, s);
             }
         }
-        let mut kept: Vec<usize> = chosen.iter().copied().filter(|&v| v < n && input.allowed[v]).collect();
+        let mut kept: Vec<usize> = chosen
+            .iter()
+            .copied()
+            .filter(|&v| v < n && input.allowed[v])
+            .collect();
         include_fixed(&mut kept, input.fixed, positions);
         kept.sort_unstable();
         kept.dedup();
@@ -291,11 +377,19 @@ fn uni_com(input: &SelectionInput<'_>, problem: &CoveringProblem, positions: &[P
             .constrained_points
             .iter()
             .filter(|&&p| {
-                let have: u32 = input.visibility.row(p).iter().zip(&sel_bits).map(|(a, b)| (a & b).count_ones()).sum();
+                let have: u32 = input
+                    .visibility
+                    .row(p)
+                    .iter()
+                    .zip(&sel_bits)
+                    .map(|(a, b)| (a & b).count_ones())
+                    .sum();
                 have >= reqs.get(p).copied().unwrap_or(1)
             })
             .count();
-        if met as f64 >= 0.95 * total_rows as f64 || kept.len() >= (0..n).filter(|&v| input.allowed[v]).count() {
+        if met as f64 >= 0.95 * total_rows as f64
+            || kept.len() >= (0..n).filter(|&v| input.allowed[v]).count()
+        {
             return kept;
         }
     }

@@ -116,7 +116,11 @@ pub struct SurfaceParams {
 
 impl Default for SurfaceParams {
     fn default() -> Self {
-        Self { grid: 50, samples: 500_000, seed: 0 }
+        Self {
+            grid: 50,
+            samples: 500_000,
+            seed: 0,
+        }
     }
 }
 
@@ -136,7 +140,12 @@ pub enum SurfaceError {
 
 impl SurfaceSet {
     /// Samples and voxelises `mesh` over the cube of half-extent `size` around `center`.
-    pub fn from_mesh(mesh: &Mesh, center: Point3<f64>, size: f64, params: &SurfaceParams) -> Result<Self, SurfaceError> {
+    pub fn from_mesh(
+        mesh: &Mesh,
+        center: Point3<f64>,
+        size: f64,
+        params: &SurfaceParams,
+    ) -> Result<Self, SurfaceError> {
         if !(4..=512).contains(&params.grid) {
             return Err(SurfaceError::BadGrid(params.grid));
         }
@@ -168,7 +177,12 @@ impl SurfaceSet {
             let li = grid.linear(key);
             let slot = if index[li] == u32::MAX {
                 index[li] = acc.len() as u32;
-                acc.push(Acc { key, color: [0.0; 3], normal: Vector3::zeros(), count: 0 });
+                acc.push(Acc {
+                    key,
+                    color: [0.0; 3],
+                    normal: Vector3::zeros(),
+                    count: 0,
+                });
                 acc.len() - 1
             } else {
                 index[li] as usize
@@ -188,27 +202,49 @@ impl SurfaceSet {
             .iter()
             .map(|a| {
                 let n = f64::from(a.count);
-                let color = [0, 1, 2].map(|c| (a.color[c] / n * 255.0).round().clamp(0.0, 255.0) as u8);
+                let color =
+                    [0, 1, 2].map(|c| (a.color[c] / n * 255.0).round().clamp(0.0, 255.0) as u8);
                 let mean = a.normal / n;
                 // Normals that mostly cancel carry no facing information.
-                let normal = if mean.norm() > 0.3 { mean.normalize() } else { Vector3::zeros() };
-                SurfacePoint { key: a.key, position: grid.center(a.key), color, normal }
+                let normal = if mean.norm() > 0.3 {
+                    mean.normalize()
+                } else {
+                    Vector3::zeros()
+                };
+                SurfacePoint {
+                    key: a.key,
+                    position: grid.center(a.key),
+                    color,
+                    normal,
+                }
             })
             .collect();
         index.fill(u32::MAX);
         for (i, p) in points.iter().enumerate() {
             index[grid.linear(p.key)] = i as u32;
         }
-        Ok(Self { grid, points, index })
+        Ok(Self {
+            grid,
+            points,
+            index,
+        })
     }
 
     /// Builds a set from given voxel centres, colours and normals (e.g. a golden file); points
     /// outside the grid are rejected.
-    pub fn from_points(grid: VoxelGrid, pts: &[(Point3<f64>, [u8; 3], Vector3<f64>)]) -> Result<Self, SurfaceError> {
+    pub fn from_points(
+        grid: VoxelGrid,
+        pts: &[(Point3<f64>, [u8; 3], Vector3<f64>)],
+    ) -> Result<Self, SurfaceError> {
         let mut points = Vec::with_capacity(pts.len());
         for (p, color, normal) in pts {
             let key = grid.key_of(p).ok_or(SurfaceError::Empty)?;
-            points.push(SurfacePoint { key, position: grid.center(key), color: *color, normal: *normal });
+            points.push(SurfacePoint {
+                key,
+                position: grid.center(key),
+                color: *color,
+                normal: *normal,
+            });
         }
         if points.is_empty() {
             return Err(SurfaceError::Empty);
@@ -217,7 +253,11 @@ impl SurfaceSet {
         for (i, p) in points.iter().enumerate() {
             index[grid.linear(p.key)] = i as u32;
         }
-        Ok(Self { grid, points, index })
+        Ok(Self {
+            grid,
+            points,
+            index,
+        })
     }
 
     /// Number of points.
@@ -232,12 +272,16 @@ impl SurfaceSet {
 
     /// The point in voxel `key`, if occupied (keys outside the grid are empty).
     pub fn point_at(&self, key: [i64; 3]) -> Option<usize> {
-        for a in 0..3 {
-            if key[a] < 0 || key[a] >= self.grid.dims[a] as i64 {
-                return None;
-            }
+        if key
+            .iter()
+            .zip(&self.grid.dims)
+            .any(|(&k, &d)| k < 0 || k >= d as i64)
+        {
+            return None;
         }
-        let li = self.grid.linear([key[0] as u32, key[1] as u32, key[2] as u32]);
+        let li = self
+            .grid
+            .linear([key[0] as u32, key[1] as u32, key[2] as u32]);
         let i = self.index[li];
         (i != u32::MAX).then_some(i as usize)
     }
@@ -259,7 +303,17 @@ mod tests {
     #[test]
     fn a_cube_surface_occupies_its_shell_only() {
         let mesh = shapes::cuboid([1.0, 1.0, 1.0]);
-        let set = SurfaceSet::from_mesh(&mesh, Point3::origin(), 0.75, &SurfaceParams { grid: 15, samples: 100_000, seed: 1 }).expect("ok");
+        let set = SurfaceSet::from_mesh(
+            &mesh,
+            Point3::origin(),
+            0.75,
+            &SurfaceParams {
+                grid: 15,
+                samples: 100_000,
+                seed: 1,
+            },
+        )
+        .expect("ok");
         // Voxels are 0.1 over [-0.75, 0.75]: faces at ±0.5 lie inside voxels 2 and 12.
         for p in &set.points {
             assert!(p.key.iter().any(|&k| k == 2 || k == 12), "{:?}", p.key);
@@ -276,8 +330,33 @@ mod tests {
     #[test]
     fn bad_parameters_are_errors() {
         let mesh = shapes::cuboid([1.0, 1.0, 1.0]);
-        assert_eq!(SurfaceSet::from_mesh(&mesh, Point3::origin(), 1.0, &SurfaceParams { grid: 2, ..Default::default() }).unwrap_err(), SurfaceError::BadGrid(2));
-        assert_eq!(SurfaceSet::from_mesh(&mesh, Point3::origin(), 0.0, &SurfaceParams::default()).unwrap_err(), SurfaceError::BadSize(0.0));
-        assert_eq!(SurfaceSet::from_mesh(&mesh, Point3::new(10.0, 0.0, 0.0), 1.0, &SurfaceParams::default()).unwrap_err(), SurfaceError::Empty);
+        assert_eq!(
+            SurfaceSet::from_mesh(
+                &mesh,
+                Point3::origin(),
+                1.0,
+                &SurfaceParams {
+                    grid: 2,
+                    ..Default::default()
+                }
+            )
+            .expect_err("an error"),
+            SurfaceError::BadGrid(2)
+        );
+        assert_eq!(
+            SurfaceSet::from_mesh(&mesh, Point3::origin(), 0.0, &SurfaceParams::default())
+                .expect_err("an error"),
+            SurfaceError::BadSize(0.0)
+        );
+        assert_eq!(
+            SurfaceSet::from_mesh(
+                &mesh,
+                Point3::new(10.0, 0.0, 0.0),
+                1.0,
+                &SurfaceParams::default()
+            )
+            .expect_err("an error"),
+            SurfaceError::Empty
+        );
     }
 }

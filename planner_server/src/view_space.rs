@@ -55,7 +55,7 @@ pub enum ViewSpaceError {
 impl ViewSpace {
     /// Builds `n` views on the hemisphere of radius `radius` around `center`.
     pub fn hemisphere(center: Point3<f64>, radius: f64, n: usize) -> Result<Self, ViewSpaceError> {
-        if !(radius.is_finite() && radius > 0.0) || !center.coords.iter().all(|c| c.is_finite()) {
+        if !(radius.is_finite() && radius > 0.0 && center.coords.iter().all(|c| c.is_finite())) {
             return Err(ViewSpaceError::BadRadius(radius));
         }
         let dirs = hemisphere_directions(n)?;
@@ -68,7 +68,10 @@ impl ViewSpace {
             .iter()
             .map(|d| {
                 let position = center + d.normalize() * radius;
-                CandidateView { position, world_from_camera: look_at(&position, &center, None) }
+                CandidateView {
+                    position,
+                    world_from_camera: look_at(&position, &center, None),
+                }
             })
             .collect();
         let nearest_distance = views
@@ -83,7 +86,12 @@ impl ViewSpace {
                     .fold(f64::INFINITY, f64::min)
             })
             .collect();
-        Self { center, radius, views, nearest_distance }
+        Self {
+            center,
+            radius,
+            views,
+            nearest_distance,
+        }
     }
 
     /// Number of candidate views.
@@ -137,7 +145,8 @@ pub fn hemisphere_directions(n: usize) -> Result<Arc<Vec<Vector3<f64>>>, ViewSpa
     if n > 4096 {
         return Err(ViewSpaceError::TooManyViews(n));
     }
-    static CACHE: OnceLock<Mutex<HashMap<usize, Arc<Vec<Vector3<f64>>>>>> = OnceLock::new();
+    type Cache = Mutex<HashMap<usize, Arc<Vec<Vector3<f64>>>>>;
+    static CACHE: OnceLock<Cache> = OnceLock::new();
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     if let Some(d) = cache.lock().ok().and_then(|c| c.get(&n).cloned()) {
         return Ok(d);
@@ -180,7 +189,14 @@ fn solve_tammes_hemisphere(n: usize) -> Vec<Vector3<f64>> {
     let mut best_sep = min_separation(&pts);
     // Chord length of the densest hexagonal packing of the hemisphere, used to pick neighbour
     // cut-offs independent of n.
-    let stages: [(f64, usize); 6] = [(12.0, 200), (24.0, 150), (48.0, 150), (96.0, 150), (192.0, 150), (384.0, 150)];
+    let stages: [(f64, usize); 6] = [
+        (12.0, 200),
+        (24.0, 150),
+        (48.0, 150),
+        (96.0, 150),
+        (192.0, 150),
+        (384.0, 150),
+    ];
     for (s, iterations) in stages {
         let mut step = 0.1;
         let (mut energy, mut delta) = riesz_energy(&pts, s);
@@ -239,7 +255,10 @@ fn solve_tammes_hemisphere(n: usize) -> Vec<Vector3<f64>> {
         }
     }
     // Deterministic order: by decreasing z, then by longitude.
-    best.sort_by(|a, b| b.z.total_cmp(&a.z).then(a.y.atan2(a.x).total_cmp(&b.y.atan2(b.x))));
+    best.sort_by(|a, b| {
+        b.z.total_cmp(&a.z)
+            .then(a.y.atan2(a.x).total_cmp(&b.y.atan2(b.x)))
+    });
     best
 }
 
@@ -284,14 +303,19 @@ mod tests {
         for n in [2, 3, 10, 37] {
             let d = hemisphere_directions(n).expect("ok");
             assert_eq!(d.len(), n);
-            assert!(d.iter().all(|v| (v.norm() - 1.0).abs() < 1e-9 && v.z >= 0.0));
+            assert!(d
+                .iter()
+                .all(|v| (v.norm() - 1.0).abs() < 1e-9 && v.z >= 0.0));
             assert!(min_separation(&d) > 0.1);
         }
     }
 
     #[test]
     fn too_few_views_is_an_error() {
-        assert_eq!(hemisphere_directions(1).unwrap_err(), ViewSpaceError::TooFewViews(1));
+        assert_eq!(
+            hemisphere_directions(1).expect_err("an error"),
+            ViewSpaceError::TooFewViews(1)
+        );
         assert!(ViewSpace::hemisphere(Point3::origin(), -1.0, 10).is_err());
     }
 

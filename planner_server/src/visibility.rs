@@ -34,7 +34,10 @@ pub struct VisibilityParams {
 
 impl Default for VisibilityParams {
     fn default() -> Self {
-        Self { intrinsics: Intrinsics::default(), max_incidence: Some(std::f64::consts::FRAC_PI_2) }
+        Self {
+            intrinsics: Intrinsics::default(),
+            max_incidence: Some(std::f64::consts::FRAC_PI_2),
+        }
     }
 }
 
@@ -51,7 +54,12 @@ impl Visibility {
     /// An all-zero matrix.
     pub fn new(n_points: usize, n_views: usize) -> Self {
         let words = n_views.div_ceil(64).max(1);
-        Self { n_views, n_points, words, bits: vec![0; words * n_points] }
+        Self {
+            n_views,
+            n_points,
+            words,
+            bits: vec![0; words * n_points],
+        }
     }
 
     /// Number of views (columns).
@@ -86,7 +94,10 @@ impl Visibility {
 
     /// Number of views that see a point.
     pub fn count(&self, point: usize) -> usize {
-        self.row(point).iter().map(|w| w.count_ones() as usize).sum()
+        self.row(point)
+            .iter()
+            .map(|w| w.count_ones() as usize)
+            .sum()
     }
 
     /// The views that see a point, ascending.
@@ -117,7 +128,10 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
         .views
         .par_iter()
         .map(|view| {
-            let camera = Camera { intrinsics: params.intrinsics, world_from_camera: view.world_from_camera };
+            let camera = Camera {
+                intrinsics: params.intrinsics,
+                world_from_camera: view.world_from_camera,
+            };
             let eye = view.position;
             let mut hit = vec![false; surface.len()];
             for p in &surface.points {
@@ -136,7 +150,9 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
                 }
                 if let Some(cos_limit) = cos_limit {
                     let to_camera = eye - p.position;
-                    if p.normal != Vector3::zeros() && p.normal.dot(&to_camera) <= cos_limit * to_camera.norm() {
+                    if p.normal != Vector3::zeros()
+                        && p.normal.dot(&to_camera) <= cos_limit * to_camera.norm()
+                    {
                         continue;
                     }
                 }
@@ -227,7 +243,11 @@ impl<'a> Occupancy<'a> {
             }
             // Advance along the axis whose boundary comes first.
             let a = if t_max[0] < t_max[1] {
-                if t_max[0] < t_max[2] { 0 } else { 2 }
+                if t_max[0] < t_max[2] {
+                    0
+                } else {
+                    2
+                }
             } else if t_max[1] < t_max[2] {
                 1
             } else {
@@ -253,10 +273,23 @@ mod tests {
 
     fn cube_case() -> (SurfaceSet, ViewSpace) {
         let mesh = shapes::cuboid([1.0, 1.0, 1.0]);
-        let surface = SurfaceSet::from_mesh(&mesh, Point3::origin(), 0.75, &SurfaceParams { grid: 15, samples: 100_000, seed: 3 }).expect("ok");
+        let surface = SurfaceSet::from_mesh(
+            &mesh,
+            Point3::origin(),
+            0.75,
+            &SurfaceParams {
+                grid: 15,
+                samples: 100_000,
+                seed: 3,
+            },
+        )
+        .expect("ok");
         // Three views straight down the +x, +y and +z axes.
         let dirs = [Vector3::x(), Vector3::y(), Vector3::z()];
-        (surface, ViewSpace::from_directions(Point3::origin(), 4.0, &dirs))
+        (
+            surface,
+            ViewSpace::from_directions(Point3::origin(), 4.0, &dirs),
+        )
     }
 
     #[test]
@@ -274,7 +307,14 @@ mod tests {
     #[test]
     fn without_the_back_face_test_an_axis_view_still_sees_only_the_outer_layer() {
         let (surface, views) = cube_case();
-        let vis = compute(&surface, &views, &VisibilityParams { max_incidence: None, ..Default::default() });
+        let vis = compute(
+            &surface,
+            &views,
+            &VisibilityParams {
+                max_incidence: None,
+                ..Default::default()
+            },
+        );
         // Head-on rays hit the outer layer first; the remaining side voxels of the shell are hit
         // along their own rows (the shell's side walls at the rim).
         for v in 0..3 {
@@ -288,9 +328,29 @@ mod tests {
     fn a_sphere_hides_the_one_behind_it() {
         // Small sphere at the origin, big sphere behind it along −x, camera on +x.
         let mut mesh = shapes::uv_sphere(Point3::new(0.3, 0.0, 0.0), 0.2, 32, 16, [1.0, 0.0, 0.0]);
-        mesh.append(&shapes::uv_sphere(Point3::new(-0.4, 0.0, 0.0), 0.3, 32, 16, [0.0, 0.0, 1.0]));
-        let surface = SurfaceSet::from_mesh(&mesh, Point3::origin(), 1.0, &SurfaceParams { grid: 40, samples: 200_000, seed: 5 }).expect("ok");
-        let views = ViewSpace::from_directions(Point3::origin(), 5.0, &[Vector3::x(), -Vector3::x(), Vector3::z()]);
+        mesh.append(&shapes::uv_sphere(
+            Point3::new(-0.4, 0.0, 0.0),
+            0.3,
+            32,
+            16,
+            [0.0, 0.0, 1.0],
+        ));
+        let surface = SurfaceSet::from_mesh(
+            &mesh,
+            Point3::origin(),
+            1.0,
+            &SurfaceParams {
+                grid: 40,
+                samples: 200_000,
+                seed: 5,
+            },
+        )
+        .expect("ok");
+        let views = ViewSpace::from_directions(
+            Point3::origin(),
+            5.0,
+            &[Vector3::x(), -Vector3::x(), Vector3::z()],
+        );
         let vis = compute(&surface, &views, &VisibilityParams::default());
         let is_back = |p: usize| surface.points[p].position.x < -0.05;
         let behind_centre = |p: usize| {
@@ -303,7 +363,10 @@ mod tests {
         assert!(vis.points_of(0).iter().any(|&p| is_back(p)));
         assert!(vis.points_of(1).iter().any(|&p| behind_centre(p)));
         // From −x nothing of the front sphere's far (+x) side is seen.
-        assert!(!vis.points_of(1).iter().any(|&p| surface.points[p].position.x > 0.35));
+        assert!(!vis
+            .points_of(1)
+            .iter()
+            .any(|&p| surface.points[p].position.x > 0.35));
     }
 
     #[test]
@@ -311,7 +374,10 @@ mod tests {
         let (surface, _) = cube_case();
         // A camera close to the +x face sees only the part of it inside its narrow view.
         let views = ViewSpace::from_directions(Point3::origin(), 1.0, &[Vector3::x()]);
-        let narrow = VisibilityParams { intrinsics: Intrinsics::from_fov(64, 64, 20f64.to_radians()), ..Default::default() };
+        let narrow = VisibilityParams {
+            intrinsics: Intrinsics::from_fov(64, 64, 20f64.to_radians()),
+            ..Default::default()
+        };
         let vis = compute(&surface, &views, &narrow);
         let seen = vis.points_of(0);
         assert!(!seen.is_empty() && seen.len() < 121 / 2, "{}", seen.len());

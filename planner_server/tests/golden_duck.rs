@@ -36,7 +36,11 @@ fn golden_surface(g: &Value) -> (SurfaceSet, Vec<[f32; 3]>) {
         .map(|(c, col)| {
             let c = c.as_array().expect("xyz");
             let col = col.as_array().expect("rgb");
-            (Point3::new(f(&c[0]), f(&c[1]), f(&c[2])), [0, 1, 2].map(|k| col[k].as_u64().expect("u8") as u8), Vector3::zeros())
+            (
+                Point3::new(f(&c[0]), f(&c[1]), f(&c[2])),
+                [0, 1, 2].map(|k| col[k].as_u64().expect("u8") as u8),
+                Vector3::zeros(),
+            )
         })
         .collect();
     let surface = SurfaceSet::from_points(grid, &pts).expect("golden voxels fit the grid");
@@ -44,7 +48,13 @@ fn golden_surface(g: &Value) -> (SurfaceSet, Vec<[f32; 3]>) {
     for (p, (q, _, _)) in surface.points.iter().zip(&pts) {
         assert!((p.position - q).norm() < 1e-9);
     }
-    let n: Vec<[f32; 3]> = normals.iter().map(|n| { let n = n.as_array().expect("n"); [0, 1, 2].map(|k| f(&n[k]) as f32) }).collect();
+    let n: Vec<[f32; 3]> = normals
+        .iter()
+        .map(|n| {
+            let n = n.as_array().expect("n");
+            [0, 1, 2].map(|k| f(&n[k]) as f32)
+        })
+        .collect();
     (surface, n)
 }
 
@@ -52,7 +62,12 @@ fn golden_surface(g: &Value) -> (SurfaceSet, Vec<[f32; 3]>) {
 fn pfhrgb_histograms_match_pcl() {
     let g = golden();
     let (surface, normals) = golden_surface(&g);
-    let queries: Vec<usize> = g["pfhrgb_queries"].as_array().expect("queries").iter().map(|q| q.as_u64().expect("index") as usize).collect();
+    let queries: Vec<usize> = g["pfhrgb_queries"]
+        .as_array()
+        .expect("queries")
+        .iter()
+        .map(|q| q.as_u64().expect("index") as usize)
+        .collect();
     let hists = g["pfhrgb_histograms"].as_array().expect("histograms");
     let counts = pfhrgb_counts(&surface, &normals, 2.5, &queries);
     let mut mismatched_bins = 0;
@@ -68,7 +83,12 @@ fn pfhrgb_histograms_match_pcl() {
             let diff = (theirs[b] / incr - f64::from(ours[b])).abs();
             if diff > 0.05 {
                 mismatched_bins += 1;
-                eprintln!("query {} bin {b}: ours {} theirs {}", queries[k], f64::from(ours[b]) * incr, theirs[b]);
+                eprintln!(
+                    "query {} bin {b}: ours {} theirs {}",
+                    queries[k],
+                    f64::from(ours[b]) * incr,
+                    theirs[b]
+                );
             }
         }
     }
@@ -82,12 +102,24 @@ fn complexity_matches_pcl_entropy() {
     let c = complexity_with_normals(&surface, normals, &ComplexityParams::default());
     let max = c.raw.iter().copied().fold(0.0, f64::max);
     // PCL's float histogram sums carry ~1e-5 relative rounding; entropies agree to that.
-    assert!((max - f(&g["complexity_raw_max"])).abs() < 1e-4, "max {max} vs {}", f(&g["complexity_raw_max"]));
+    assert!(
+        (max - f(&g["complexity_raw_max"])).abs() < 1e-4,
+        "max {max} vs {}",
+        f(&g["complexity_raw_max"])
+    );
     let queries = g["pfhrgb_queries"].as_array().expect("queries");
     for (k, q) in queries.iter().enumerate() {
         let q = q.as_u64().expect("index") as usize;
-        assert!((c.raw[q] - f(&g["complexity_raw"][k])).abs() < 1e-4, "raw {q}: {} vs {}", c.raw[q], f(&g["complexity_raw"][k]));
-        assert!((c.normalized[q] - f(&g["complexity"][k])).abs() < 1e-4, "C {q}");
+        assert!(
+            (c.raw[q] - f(&g["complexity_raw"][k])).abs() < 1e-4,
+            "raw {q}: {} vs {}",
+            c.raw[q],
+            f(&g["complexity_raw"][k])
+        );
+        assert!(
+            (c.normalized[q] - f(&g["complexity"][k])).abs() < 1e-4,
+            "C {q}"
+        );
     }
 }
 
@@ -96,16 +128,22 @@ fn golden_pose(position: Point3<f64>) -> Isometry3<f64> {
     let z = (Point3::origin() - position).normalize();
     let x = (-z).cross(&Vector3::y()).normalize();
     let y = z.cross(&x);
-    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z])));
+    let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(
+        Matrix3::from_columns(&[x, y, z]),
+    ));
     Isometry3::from_parts(Translation3::from(position.coords), r)
 }
 
 fn reference_hemisphere() -> Vec<Vector3<f64>> {
-    let text = std::fs::read_to_string(reference_dir().join("hemisphere_144.txt")).expect("reference hemisphere");
+    let text = std::fs::read_to_string(reference_dir().join("hemisphere_144.txt"))
+        .expect("reference hemisphere");
     text.lines()
         .filter(|l| !l.trim().is_empty())
         .map(|l| {
-            let v: Vec<f64> = l.split_whitespace().map(|t| t.parse().expect("number")).collect();
+            let v: Vec<f64> = l
+                .split_whitespace()
+                .map(|t| t.parse().expect("number"))
+                .collect();
             Vector3::new(v[0], v[1], v[2])
         })
         .collect()
@@ -116,7 +154,9 @@ fn our_hemisphere_is_at_least_as_even_as_the_reference() {
     let reference = reference_hemisphere();
     assert_eq!(reference.len(), 144);
     let theirs = min_separation(&reference).to_degrees();
-    let ours = min_separation(&planner_server::view_space::hemisphere_directions(144).expect("solves")).to_degrees();
+    let ours =
+        min_separation(&planner_server::view_space::hemisphere_directions(144).expect("solves"))
+            .to_degrees();
     assert!(theirs > 12.6 && theirs < 12.64, "{theirs}");
     assert!(ours >= theirs, "ours {ours:.3}° < reference {theirs:.3}°");
 }
@@ -129,17 +169,40 @@ fn visibility_agrees_with_octomap_on_the_large_majority_of_voxels() {
     for v in &mut views.views {
         v.world_from_camera = golden_pose(v.position);
     }
-    let intrinsics = Intrinsics { width: 640, height: 480, fx: 610.404_479_980_468_75, fy: 608.884_460_449_218_75, cx: 324.763_549_804_687_5, cy: 248.343_536_376_953_13 };
+    let intrinsics = Intrinsics {
+        width: 640,
+        height: 480,
+        fx: f64::from(610.404_48_f32),
+        fy: f64::from(608.884_46_f32),
+        cx: f64::from(324.763_55_f32),
+        cy: f64::from(248.343_54_f32),
+    };
     // castRay semantics: no back-face test (the golden points carry no outward normals anyway).
-    let vis = compute(&surface, &views, &VisibilityParams { intrinsics, max_incidence: None });
+    let vis = compute(
+        &surface,
+        &views,
+        &VisibilityParams {
+            intrinsics,
+            max_incidence: None,
+        },
+    );
     for (view, seen) in g["visibility"].as_object().expect("views") {
         let v: usize = view.parse().expect("view index");
-        let theirs: std::collections::BTreeSet<usize> = seen.as_array().expect("list").iter().map(|x| x.as_u64().expect("idx") as usize).collect();
+        let theirs: std::collections::BTreeSet<usize> = seen
+            .as_array()
+            .expect("list")
+            .iter()
+            .map(|x| x.as_u64().expect("idx") as usize)
+            .collect();
         let ours: std::collections::BTreeSet<usize> = vis.points_of(v).into_iter().collect();
         let both = ours.intersection(&theirs).count();
         let either = ours.union(&theirs).count();
         let jaccard = both as f64 / either as f64;
-        eprintln!("view {v}: ours {} theirs {} common {both} (Jaccard {jaccard:.3})", ours.len(), theirs.len());
+        eprintln!(
+            "view {v}: ours {} theirs {} common {both} (Jaccard {jaccard:.3})",
+            ours.len(),
+            theirs.len()
+        );
         assert!(jaccard > 0.85, "view {v}: Jaccard {jaccard:.3}");
     }
 }

@@ -19,12 +19,23 @@ fn test_object() -> (Mesh, UnitQuaternion<f64>, &'static str) {
         }
     }
     let mut mesh = protocol::shapes::textured_blob(1.0);
-    mesh.append(&protocol::shapes::uv_sphere(Point3::new(0.8, 0.0, 0.3), 0.4, 24, 12, [0.2, 0.9, 0.2]));
+    mesh.append(&protocol::shapes::uv_sphere(
+        Point3::new(0.8, 0.0, 0.3),
+        0.4,
+        24,
+        12,
+        [0.2, 0.9, 0.2],
+    ));
     (mesh, UnitQuaternion::identity(), "generated")
 }
 
 fn cfg(alpha: f64, planner: PlannerKind) -> PlanConfig {
-    PlanConfig { alpha, planner, samples: 200_000, ..PlanConfig::default() }
+    PlanConfig {
+        alpha,
+        planner,
+        samples: 200_000,
+        ..PlanConfig::default()
+    }
 }
 
 /// Recomputes visibility and complexity from the plan's own numbers and checks every constrained
@@ -34,24 +45,55 @@ fn check_coverage(mesh: &Mesh, up: UnitQuaternion<f64>, plan: &Plan) {
     let mesh_world = mesh.transformed(&world_from_mesh);
     let center = Point3::from(nalgebra::Vector3::from(plan.object_center));
     let c = &plan.config;
-    let surface = SurfaceSet::from_mesh(&mesh_world, center, plan.object_size, &SurfaceParams { grid: c.grid, samples: c.samples, seed: c.seed }).expect("surface");
+    let surface = SurfaceSet::from_mesh(
+        &mesh_world,
+        center,
+        plan.object_size,
+        &SurfaceParams {
+            grid: c.grid,
+            samples: c.samples,
+            seed: c.seed,
+        },
+    )
+    .expect("surface");
     assert_eq!(surface.len(), plan.surface_points);
-    let views = ViewSpace::hemisphere(center, plan.view_radius, plan.candidates.len()).expect("views");
+    let views =
+        ViewSpace::hemisphere(center, plan.view_radius, plan.candidates.len()).expect("views");
     for (ours, theirs) in views.views.iter().zip(&plan.candidates) {
         assert!((ours.position.coords - nalgebra::Vector3::from(theirs.position)).norm() < 1e-9);
     }
-    let vis = compute(&surface, &views, &VisibilityParams { intrinsics: plan.intrinsics, max_incidence: c.max_incidence_deg.map(f64::to_radians) });
-    let cx = complexity(&surface, &center, &ComplexityParams { radius_voxels: c.complexity_radius_voxels });
+    let vis = compute(
+        &surface,
+        &views,
+        &VisibilityParams {
+            intrinsics: plan.intrinsics,
+            max_incidence: c.max_incidence_deg.map(f64::to_radians),
+        },
+    );
+    let cx = complexity(
+        &surface,
+        &center,
+        &ComplexityParams {
+            radius_voxels: c.complexity_radius_voxels,
+        },
+    );
     let mut constrained = 0;
     for p in 0..surface.len() {
-        let need = if c.planner.uses_complexity() { requirement(plan.alpha, cx.normalized[p]) } else { requirement(plan.alpha, 1.0) };
+        let need = if c.planner.uses_complexity() {
+            requirement(plan.alpha, cx.normalized[p])
+        } else {
+            requirement(plan.alpha, 1.0)
+        };
         let seen_by = vis.count(p);
         if seen_by <= c.min_views || seen_by < need as usize {
             continue;
         }
         constrained += 1;
         let have = plan.selected.iter().filter(|&&v| vis.sees(p, v)).count();
-        assert!(have >= need as usize, "point {p} seen by {have} selected views, needs {need}");
+        assert!(
+            have >= need as usize,
+            "point {p} seen by {have} selected views, needs {need}"
+        );
     }
     assert_eq!(constrained, plan.constrained_points);
     // Distance constraints hold at β.
@@ -62,7 +104,10 @@ fn check_coverage(mesh: &Mesh, up: UnitQuaternion<f64>, plan: &Plan) {
             }
             let d = views.distance(a, b);
             let bound = plan.beta * views.nearest_distance[a].max(views.nearest_distance[b]);
-            assert!(plan.beta == 0.0 || d > bound * (1.0 + 1e-9), "views {a},{b} closer than β·d_min");
+            assert!(
+                plan.beta == 0.0 || d > bound * (1.0 + 1e-9),
+                "views {a},{b} closer than β·d_min"
+            );
         }
     }
     // The path visits every selected view once, from the start view.
@@ -77,14 +122,18 @@ fn every_constrained_point_is_covered_and_views_grow_with_alpha() {
     let (mesh, up, name) = test_object();
     let mut counts = Vec::new();
     for alpha in [1.0, 6.0, 10.0] {
-        let plan = plan_mesh(&mesh, up, true, &cfg(alpha, PlannerKind::SetRawUniCom)).expect("plans");
+        let plan =
+            plan_mesh(&mesh, up, true, &cfg(alpha, PlannerKind::SetRawUniCom)).expect("plans");
         check_coverage(&mesh, up, &plan);
         assert_eq!(plan.optimality.covering_gap, 0.0);
         assert_eq!(plan.optimality.path_gap, 0.0);
         assert!(plan.view_min_separation_deg >= 12.63);
         counts.push(plan.selected.len());
     }
-    assert!(counts[0] < counts[1] && counts[1] < counts[2], "{name}: views per α 1, 6, 10 = {counts:?}");
+    assert!(
+        counts[0] < counts[1] && counts[1] < counts[2],
+        "{name}: views per α 1, 6, 10 = {counts:?}"
+    );
 }
 
 #[test]
@@ -95,9 +144,21 @@ fn baseline_planners_produce_valid_plans() {
     assert_eq!(raw.beta, 0.0);
     let uni = plan_mesh(&mesh, up, true, &cfg(3.0, PlannerKind::SetRawUni)).expect("plans");
     check_coverage(&mesh, up, &uni);
-    assert!(uni.beta >= 1.0, "distance constraints should act with the 20-view filter");
+    assert!(
+        uni.beta >= 1.0,
+        "distance constraints should act with the 20-view filter"
+    );
     for planner in [PlannerKind::Uniform, PlannerKind::Random] {
-        let p = plan_mesh(&mesh, up, true, &PlanConfig { num_views: Some(12), ..cfg(6.0, planner) }).expect("plans");
+        let p = plan_mesh(
+            &mesh,
+            up,
+            true,
+            &PlanConfig {
+                num_views: Some(12),
+                ..cfg(6.0, planner)
+            },
+        )
+        .expect("plans");
         assert_eq!(p.selected.len(), 12, "{planner}");
         assert!(p.selected.contains(&p.start_view));
         assert_eq!(p.path.len(), 12);
@@ -110,12 +171,31 @@ fn baseline_planners_produce_valid_plans() {
 fn bad_configurations_are_clear_errors() {
     let (mesh, up, _) = test_object();
     for bad in [
-        PlanConfig { alpha: 0.0, ..PlanConfig::default() },
-        PlanConfig { radius_factor: 0.5, ..PlanConfig::default() },
-        PlanConfig { start_view: Some(500), ..PlanConfig::default() },
-        PlanConfig { views: 1, ..PlanConfig::default() },
-        PlanConfig { planner: PlannerKind::Uniform, num_views: None, ..PlanConfig::default() },
-        PlanConfig { grid: 1, ..PlanConfig::default() },
+        PlanConfig {
+            alpha: 0.0,
+            ..PlanConfig::default()
+        },
+        PlanConfig {
+            radius_factor: 0.5,
+            ..PlanConfig::default()
+        },
+        PlanConfig {
+            start_view: Some(500),
+            ..PlanConfig::default()
+        },
+        PlanConfig {
+            views: 1,
+            ..PlanConfig::default()
+        },
+        PlanConfig {
+            planner: PlannerKind::Uniform,
+            num_views: None,
+            ..PlanConfig::default()
+        },
+        PlanConfig {
+            grid: 1,
+            ..PlanConfig::default()
+        },
     ] {
         assert!(plan_mesh(&mesh, up, true, &bad).is_err());
     }

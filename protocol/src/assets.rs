@@ -21,7 +21,9 @@ impl UpAxis {
     pub fn z_up_from_model(self) -> UnitQuaternion<f64> {
         match self {
             UpAxis::Z => UnitQuaternion::identity(),
-            UpAxis::Y => UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+            UpAxis::Y => {
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2)
+            }
         }
     }
 }
@@ -41,15 +43,60 @@ pub struct AssetObject {
 
 /// Objects from the pybullet 3.2.7 data, with the sizes used in arm scenes.
 pub const OBJECTS: &[AssetObject] = &[
-    AssetObject { name: "duck", file: "pybullet_data/duck.obj", up: UpAxis::Y, radius_m: 0.09 },
-    AssetObject { name: "soccerball", file: "pybullet_data/soccerball.obj", up: UpAxis::Z, radius_m: 0.10 },
-    AssetObject { name: "mug", file: "pybullet_data/objects/mug.urdf", up: UpAxis::Z, radius_m: 0.08 },
-    AssetObject { name: "jenga", file: "pybullet_data/jenga/jenga.obj", up: UpAxis::Z, radius_m: 0.08 },
-    AssetObject { name: "tray", file: "pybullet_data/tray/tray_textured.obj", up: UpAxis::Z, radius_m: 0.12 },
-    AssetObject { name: "textured_sphere", file: "pybullet_data/textured_sphere_smooth.obj", up: UpAxis::Z, radius_m: 0.08 },
-    AssetObject { name: "blob0", file: "pybullet_data/random_urdfs/000/000.urdf", up: UpAxis::Z, radius_m: 0.08 },
-    AssetObject { name: "blob1", file: "pybullet_data/random_urdfs/001/001.urdf", up: UpAxis::Z, radius_m: 0.08 },
-    AssetObject { name: "blob2", file: "pybullet_data/random_urdfs/002/002.urdf", up: UpAxis::Z, radius_m: 0.08 },
+    AssetObject {
+        name: "duck",
+        file: "pybullet_data/duck.obj",
+        up: UpAxis::Y,
+        radius_m: 0.09,
+    },
+    AssetObject {
+        name: "soccerball",
+        file: "pybullet_data/soccerball.obj",
+        up: UpAxis::Z,
+        radius_m: 0.10,
+    },
+    AssetObject {
+        name: "mug",
+        file: "pybullet_data/objects/mug.urdf",
+        up: UpAxis::Z,
+        radius_m: 0.08,
+    },
+    AssetObject {
+        name: "jenga",
+        file: "pybullet_data/jenga/jenga.obj",
+        up: UpAxis::Z,
+        radius_m: 0.08,
+    },
+    AssetObject {
+        name: "tray",
+        file: "pybullet_data/tray/tray_textured.obj",
+        up: UpAxis::Z,
+        radius_m: 0.12,
+    },
+    AssetObject {
+        name: "textured_sphere",
+        file: "pybullet_data/textured_sphere_smooth.obj",
+        up: UpAxis::Z,
+        radius_m: 0.08,
+    },
+    AssetObject {
+        name: "blob0",
+        file: "pybullet_data/random_urdfs/000/000.urdf",
+        up: UpAxis::Z,
+        radius_m: 0.08,
+    },
+    AssetObject {
+        name: "blob1",
+        file: "pybullet_data/random_urdfs/001/001.urdf",
+        up: UpAxis::Z,
+        radius_m: 0.08,
+    },
+    AssetObject {
+        name: "blob2",
+        file: "pybullet_data/random_urdfs/002/002.urdf",
+        up: UpAxis::Z,
+        radius_m: 0.08,
+    },
 ];
 
 /// The objects the benchmarks and evaluations use by default.
@@ -64,7 +111,9 @@ pub fn assets_dir() -> PathBuf {
     if local.join("pybullet_data").is_dir() {
         return local;
     }
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join("assets")
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("..")
+        .join("assets")
 }
 
 /// Looks an object up by name.
@@ -91,7 +140,10 @@ pub fn resolve(name_or_path: &str) -> Result<(PathBuf, UpAxis), String> {
         Ok((path, UpAxis::Z))
     } else {
         let names: Vec<&str> = OBJECTS.iter().map(|o| o.name).collect();
-        Err(format!("'{name_or_path}' is neither a file nor a known object ({})", names.join(", ")))
+        Err(format!(
+            "'{name_or_path}' is neither a file nor a known object ({})",
+            names.join(", ")
+        ))
     }
 }
 

@@ -67,10 +67,16 @@ impl Intrinsics {
     /// Checks the numbers: positive size and focal lengths, finite principal point.
     pub fn validate(&self) -> Result<(), String> {
         if self.width == 0 || self.height == 0 {
-            return Err(format!("image size {}x{} is empty", self.width, self.height));
+            return Err(format!(
+                "image size {}x{} is empty",
+                self.width, self.height
+            ));
         }
         if !(self.fx > 0.0 && self.fy > 0.0 && self.fx.is_finite() && self.fy.is_finite()) {
-            return Err(format!("focal lengths must be positive, got fx={} fy={}", self.fx, self.fy));
+            return Err(format!(
+                "focal lengths must be positive, got fx={} fy={}",
+                self.fx, self.fy
+            ));
         }
         if !(self.cx.is_finite() && self.cy.is_finite()) {
             return Err("principal point is not finite".into());
@@ -92,7 +98,10 @@ impl Intrinsics {
 
     /// Whether continuous pixel coordinates fall inside the image.
     pub fn contains(&self, pixel: &Point2<f64>) -> bool {
-        pixel.x >= 0.0 && pixel.y >= 0.0 && pixel.x < f64::from(self.width) && pixel.y < f64::from(self.height)
+        pixel.x >= 0.0
+            && pixel.y >= 0.0
+            && pixel.x < f64::from(self.width)
+            && pixel.y < f64::from(self.height)
     }
 
     /// Horizontal and vertical field of view in radians.
@@ -118,7 +127,9 @@ impl Camera {
     /// inside the image.
     pub fn project_world(&self, p_world: &Point3<f64>) -> Option<Point2<f64>> {
         let p_camera = self.world_from_camera.inverse_transform_point(p_world);
-        self.intrinsics.project(&p_camera).filter(|px| self.intrinsics.contains(px))
+        self.intrinsics
+            .project(&p_camera)
+            .filter(|px| self.intrinsics.contains(px))
     }
 
     /// Camera centre in the world.
@@ -148,7 +159,9 @@ mod tests {
         let px = camera.project_world(&Point3::origin()).expect("in view");
         assert!((px.x - 324.764).abs() < 1e-9 && (px.y - 248.344).abs() < 1e-9);
         // A point above the target appears higher in the image (smaller v).
-        let up = camera.project_world(&Point3::new(0.0, 0.0, 0.3)).expect("in view");
+        let up = camera
+            .project_world(&Point3::new(0.0, 0.0, 0.3))
+            .expect("in view");
         assert!(up.y < px.y);
         assert!(camera.project_world(&Point3::new(0.0, -6.0, 2.0)).is_none());
     }

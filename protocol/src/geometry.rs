@@ -4,7 +4,9 @@
 //! `p_a = a_from_b * p_b`. Units are metres and radians. The world frame has z up.
 //! Cameras inside the system use the OpenCV axes (x right, y down, z forward).
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 
 /// A 4×4 homogeneous matrix written row by row, as it appears in JSON files.
 pub type Matrix4RowMajor = [[f64; 4]; 4];
@@ -16,7 +18,11 @@ pub type Matrix4RowMajor = [[f64; 4]; 4];
 /// reference is used instead: world +y points up in the image.
 /// `up_hint` overrides the upright reference (it must not be parallel to the viewing direction; if
 /// it is, the pole rule applies).
-pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>, up_hint: Option<Vector3<f64>>) -> Isometry3<f64> {
+pub fn look_at(
+    eye: &Point3<f64>,
+    target: &Point3<f64>,
+    up_hint: Option<Vector3<f64>>,
+) -> Isometry3<f64> {
     let z_cam = (target - eye).normalize();
     let mut up = up_hint.unwrap_or_else(Vector3::z);
     if up.cross(&z_cam).norm() < 1e-6 {
@@ -29,7 +35,8 @@ pub fn look_at(eye: &Point3<f64>, target: &Point3<f64>, up_hint: Option<Vector3<
     let y_cam = (-(up - z_cam * up.dot(&z_cam))).normalize();
     let x_cam = y_cam.cross(&z_cam);
     let rotation = Matrix3::from_columns(&[x_cam, y_cam, z_cam]);
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation));
+    let rotation =
+        UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation));
     Isometry3::from_parts(Translation3::from(eye.coords), rotation)
 }
 
@@ -70,7 +77,8 @@ pub fn isometry_from_row_major(m: &Matrix4RowMajor) -> Option<Isometry3<f64>> {
     }
     let r: Matrix3<f64> = h.fixed_view::<3, 3>(0, 0).into();
     let orthogonality = (r.transpose() * r - Matrix3::identity()).abs().max();
-    let bottom_ok = (h[(3, 0)].abs() + h[(3, 1)].abs() + h[(3, 2)].abs() + (h[(3, 3)] - 1.0).abs()) < 1e-9;
+    let bottom_ok =
+        (h[(3, 0)].abs() + h[(3, 1)].abs() + h[(3, 2)].abs() + (h[(3, 3)] - 1.0).abs()) < 1e-9;
     if orthogonality > 1e-6 || (r.determinant() - 1.0).abs() > 1e-6 || !bottom_ok {
         return None;
     }
@@ -125,7 +133,11 @@ mod tests {
 
     #[test]
     fn row_major_round_trip() {
-        let pose = look_at(&Point3::new(1.0, 2.0, 3.0), &Point3::new(0.1, 0.0, 0.2), None);
+        let pose = look_at(
+            &Point3::new(1.0, 2.0, 3.0),
+            &Point3::new(0.1, 0.0, 0.2),
+            None,
+        );
         let m = to_row_major(&pose.to_homogeneous());
         let back = isometry_from_row_major(&m).expect("a rotation");
         assert!((back.to_homogeneous() - pose.to_homogeneous()).abs().max() < 1e-12);

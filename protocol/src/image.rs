@@ -61,6 +61,8 @@ impl Mask {
 
     /// Whether `(x, y)` is object; `false` outside the image.
     pub fn is_set(&self, x: u32, y: u32) -> bool {
-        x < self.width && y < self.height && self.data[y as usize * self.width as usize + x as usize] != 0
+        x < self.width
+            && y < self.height
+            && self.data[y as usize * self.width as usize + x as usize] != 0
     }
 }

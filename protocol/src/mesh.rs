@@ -162,19 +162,34 @@ impl Mesh {
             return Err(MeshError::Empty);
         }
         let n = self.positions.len();
-        if let Some(i) = self.positions.iter().position(|p| !p.coords.iter().all(|c| c.is_finite())) {
+        if let Some(i) = self
+            .positions
+            .iter()
+            .position(|p| !p.coords.iter().all(|c| c.is_finite()))
+        {
             return Err(MeshError::NonFinite(i));
         }
         for (t, tri) in self.triangles.iter().enumerate() {
             for &index in tri {
                 if index as usize >= n {
-                    return Err(MeshError::IndexOutOfRange { triangle: t, index, vertices: n });
+                    return Err(MeshError::IndexOutOfRange {
+                        triangle: t,
+                        index,
+                        vertices: n,
+                    });
                 }
             }
         }
-        for (what, got) in [("tex_coords", self.tex_coords.len()), ("vertex_colors", self.vertex_colors.len())] {
+        for (what, got) in [
+            ("tex_coords", self.tex_coords.len()),
+            ("vertex_colors", self.vertex_colors.len()),
+        ] {
             if got != 0 && got != n {
-                return Err(MeshError::LengthMismatch { what, got, expected: n });
+                return Err(MeshError::LengthMismatch {
+                    what,
+                    got,
+                    expected: n,
+                });
             }
         }
         if !self.triangle_materials.is_empty() {
@@ -185,10 +200,17 @@ impl Mesh {
                     expected: self.triangles.len(),
                 });
             }
-            if let Some((t, &m)) =
-                self.triangle_materials.iter().enumerate().find(|(_, &m)| m as usize >= self.materials.len())
+            if let Some((t, &m)) = self
+                .triangle_materials
+                .iter()
+                .enumerate()
+                .find(|(_, &m)| m as usize >= self.materials.len())
             {
-                return Err(MeshError::MaterialOutOfRange { triangle: t, material: m, materials: self.materials.len() });
+                return Err(MeshError::MaterialOutOfRange {
+                    triangle: t,
+                    material: m,
+                    materials: self.materials.len(),
+                });
             }
         }
         if self.surface_area() <= 0.0 {
@@ -199,7 +221,10 @@ impl Mesh {
 
     /// Mean of the vertex positions (the paper's normalisation centre).
     pub fn vertex_centroid(&self) -> Point3<f64> {
-        let sum = self.positions.iter().fold(Vector3::zeros(), |acc, p| acc + p.coords);
+        let sum = self
+            .positions
+            .iter()
+            .fold(Vector3::zeros(), |acc, p| acc + p.coords);
         Point3::from(sum / self.positions.len().max(1) as f64)
     }
 
@@ -220,7 +245,11 @@ impl Mesh {
     /// The three corners of a triangle.
     pub fn corners(&self, triangle: usize) -> [Point3<f64>; 3] {
         let [a, b, c] = self.triangles[triangle];
-        [self.positions[a as usize], self.positions[b as usize], self.positions[c as usize]]
+        [
+            self.positions[a as usize],
+            self.positions[b as usize],
+            self.positions[c as usize],
+        ]
     }
 
     /// Twice-area-weighted (unnormalised) normal of a triangle.
@@ -231,12 +260,15 @@ impl Mesh {
 
     /// Total surface area.
     pub fn surface_area(&self) -> f64 {
-        (0..self.triangles.len()).map(|t| 0.5 * self.triangle_cross(t).norm()).sum()
+        (0..self.triangles.len())
+            .map(|t| 0.5 * self.triangle_cross(t).norm())
+            .sum()
     }
 
     /// Which colour source the lookup will use.
     pub fn color_source(&self) -> ColorSource {
-        let textured = !self.tex_coords.is_empty() && self.materials.iter().any(|m| m.texture.is_some());
+        let textured =
+            !self.tex_coords.is_empty() && self.materials.iter().any(|m| m.texture.is_some());
         if textured {
             ColorSource::Texture
         } else if !self.vertex_colors.is_empty() {
@@ -304,7 +336,11 @@ impl Mesh {
     /// material when the mesh has none.
     fn explicit_materials(&self) -> (Vec<Material>, Vec<u32>) {
         let materials = if self.materials.is_empty() {
-            vec![Material { name: "default".into(), diffuse: DEFAULT_COLOR, texture: None }]
+            vec![Material {
+                name: "default".into(),
+                diffuse: DEFAULT_COLOR,
+                texture: None,
+            }]
         } else {
             self.materials.clone()
         };
@@ -330,7 +366,13 @@ impl Mesh {
         materials.extend(other_materials);
         per_triangle.extend(other_per_triangle.iter().map(|m| m + material_base));
 
-        let pad_uv = |m: &Mesh| if m.tex_coords.is_empty() { vec![[0.0; 2]; m.positions.len()] } else { m.tex_coords.clone() };
+        let pad_uv = |m: &Mesh| {
+            if m.tex_coords.is_empty() {
+                vec![[0.0; 2]; m.positions.len()]
+            } else {
+                m.tex_coords.clone()
+            }
+        };
         if !self.tex_coords.is_empty() || !other.tex_coords.is_empty() {
             let mut uv = pad_uv(self);
             uv.extend(pad_uv(other));
@@ -350,7 +392,12 @@ impl Mesh {
             self.vertex_colors = colors;
         }
         self.positions.extend_from_slice(&other.positions);
-        self.triangles.extend(other.triangles.iter().map(|t| [t[0] + base, t[1] + base, t[2] + base]));
+        self.triangles.extend(
+            other
+                .triangles
+                .iter()
+                .map(|t| [t[0] + base, t[1] + base, t[2] + base]),
+        );
         self.materials = materials;
         self.triangle_materials = per_triangle;
     }
@@ -385,9 +432,17 @@ impl Mesh {
             }
             let bary = [1.0 - r1 - r2, r1, r2];
             let [a, b, c] = self.corners(tri);
-            let position = Point3::from(a.coords * bary[0] + b.coords * bary[1] + c.coords * bary[2]);
-            let normal = self.triangle_cross(tri).try_normalize(0.0).unwrap_or_else(Vector3::z);
-            out.push(SurfaceSample { position, normal, color: self.color_at(tri, bary) });
+            let position =
+                Point3::from(a.coords * bary[0] + b.coords * bary[1] + c.coords * bary[2]);
+            let normal = self
+                .triangle_cross(tri)
+                .try_normalize(0.0)
+                .unwrap_or_else(Vector3::z);
+            out.push(SurfaceSample {
+                position,
+                normal,
+                color: self.color_at(tri, bary),
+            });
         }
         out
     }
@@ -403,7 +458,10 @@ mod tests {
         let mut m = shapes::cuboid([1.0, 1.0, 1.0]);
         assert!(m.validate().is_ok());
         m.triangles[0][1] = 999;
-        assert!(matches!(m.validate(), Err(MeshError::IndexOutOfRange { .. })));
+        assert!(matches!(
+            m.validate(),
+            Err(MeshError::IndexOutOfRange { .. })
+        ));
         let mut m = shapes::cuboid([1.0, 1.0, 1.0]);
         m.positions[0].x = f64::NAN;
         assert_eq!(m.validate(), Err(MeshError::NonFinite(0)));
@@ -413,14 +471,28 @@ mod tests {
     #[test]
     fn texture_sampling_is_bilinear_with_v_up() {
         // 2×1 texture: left red, right blue; the top row is v = 1.
-        let t = Texture { width: 2, height: 1, rgb: vec![255, 0, 0, 0, 0, 255] };
+        let t = Texture {
+            width: 2,
+            height: 1,
+            rgb: vec![255, 0, 0, 0, 0, 255],
+        };
         let left = t.sample([0.25, 0.5]);
         assert!((left[0] - 1.0).abs() < 1e-6 && left[2].abs() < 1e-6);
         let mid = t.sample([0.5, 0.5]);
         assert!((mid[0] - 0.5).abs() < 1e-6 && (mid[2] - 0.5).abs() < 1e-6);
-        let t = Texture { width: 1, height: 2, rgb: vec![255, 255, 255, 0, 0, 0] };
-        assert!(t.sample([0.5, 0.75])[0] > 0.99, "v near 1 reads the top row");
-        assert!(t.sample([0.5, 0.25])[0] < 0.01, "v near 0 reads the bottom row");
+        let t = Texture {
+            width: 1,
+            height: 2,
+            rgb: vec![255, 255, 255, 0, 0, 0],
+        };
+        assert!(
+            t.sample([0.5, 0.75])[0] > 0.99,
+            "v near 1 reads the top row"
+        );
+        assert!(
+            t.sample([0.5, 0.25])[0] < 0.01,
+            "v near 0 reads the bottom row"
+        );
     }
 
     #[test]

@@ -27,7 +27,11 @@ pub struct LoadLimits {
 
 impl Default for LoadLimits {
     fn default() -> Self {
-        Self { max_file_bytes: 1 << 30, max_texture_pixels: 64 << 20, max_triangles: 20_000_000 }
+        Self {
+            max_file_bytes: 1 << 30,
+            max_texture_pixels: 64 << 20,
+            max_triangles: 20_000_000,
+        }
     }
 }
 
@@ -84,13 +88,24 @@ pub enum MeshIoError {
 }
 
 fn parse_err(path: &Path, format: &'static str, message: impl ToString) -> MeshIoError {
-    MeshIoError::Parse { path: path.to_path_buf(), format, message: message.to_string() }
+    MeshIoError::Parse {
+        path: path.to_path_buf(),
+        format,
+        message: message.to_string(),
+    }
 }
 
 fn check_size(path: &Path, limits: &LoadLimits) -> Result<(), MeshIoError> {
-    let meta = fs::metadata(path).map_err(|source| MeshIoError::Io { path: path.to_path_buf(), source })?;
+    let meta = fs::metadata(path).map_err(|source| MeshIoError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     if meta.len() > limits.max_file_bytes {
-        return Err(MeshIoError::TooLarge { path: path.to_path_buf(), bytes: meta.len(), limit: limits.max_file_bytes });
+        return Err(MeshIoError::TooLarge {
+            path: path.to_path_buf(),
+            bytes: meta.len(),
+            limit: limits.max_file_bytes,
+        });
     }
     Ok(())
 }
@@ -103,7 +118,11 @@ pub fn load_mesh(path: &Path) -> Result<Mesh, MeshIoError> {
 /// Loads a mesh, enforcing `limits`.
 pub fn load_mesh_with_limits(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
     check_size(path, limits)?;
-    let ext = path.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).unwrap_or_default();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .unwrap_or_default();
     let mesh = match ext.as_str() {
         "obj" => load_obj(path, limits)?,
         "ply" => load_ply(path, limits)?,
@@ -112,15 +131,29 @@ pub fn load_mesh_with_limits(path: &Path, limits: &LoadLimits) -> Result<Mesh, M
         _ => return Err(MeshIoError::UnsupportedFormat(path.to_path_buf())),
     };
     if mesh.triangles.len() > limits.max_triangles {
-        return Err(parse_err(path, "mesh", format!("{} triangles exceed the limit of {}", mesh.triangles.len(), limits.max_triangles)));
+        return Err(parse_err(
+            path,
+            "mesh",
+            format!(
+                "{} triangles exceed the limit of {}",
+                mesh.triangles.len(),
+                limits.max_triangles
+            ),
+        ));
     }
-    mesh.validate().map_err(|source| MeshIoError::Invalid { path: path.to_path_buf(), source })?;
+    mesh.validate().map_err(|source| MeshIoError::Invalid {
+        path: path.to_path_buf(),
+        source,
+    })?;
     Ok(mesh)
 }
 
 /// Decodes an image file into an RGB8 texture.
 pub fn load_texture(path: &Path, limits: &LoadLimits) -> Result<Texture, MeshIoError> {
-    let tex_err = |message: String| MeshIoError::Texture { path: path.to_path_buf(), message };
+    let tex_err = |message: String| MeshIoError::Texture {
+        path: path.to_path_buf(),
+        message,
+    };
     check_size(path, limits).map_err(|e| tex_err(e.to_string()))?;
     let reader = image::ImageReader::open(path)
         .map_err(|e| tex_err(e.to_string()))?
@@ -138,15 +171,29 @@ fn decode_texture<R: std::io::BufRead + std::io::Seek>(
     reader.limits(image_limits);
     let img = reader.decode().map_err(|e| e.to_string())?;
     if u64::from(img.width()) * u64::from(img.height()) > limits.max_texture_pixels {
-        return Err(format!("{}x{} exceeds the texture limit", img.width(), img.height()));
+        return Err(format!(
+            "{}x{} exceeds the texture limit",
+            img.width(),
+            img.height()
+        ));
     }
     let rgb = img.to_rgb8();
-    Ok(Texture { width: rgb.width(), height: rgb.height(), rgb: rgb.into_raw() })
+    Ok(Texture {
+        width: rgb.width(),
+        height: rgb.height(),
+        rgb: rgb.into_raw(),
+    })
 }
 
 fn load_obj(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
-    let options = tobj::LoadOptions { triangulate: true, single_index: true, ignore_points: true, ignore_lines: true, ..Default::default() };
-    let (models, materials) = tobj::load_obj(path, &options).map_err(|e| parse_err(path, "OBJ", e))?;
+    let options = tobj::LoadOptions {
+        triangulate: true,
+        single_index: true,
+        ignore_points: true,
+        ignore_lines: true,
+    };
+    let (models, materials) =
+        tobj::load_obj(path, &options).map_err(|e| parse_err(path, "OBJ", e))?;
     let dir = path.parent().unwrap_or_else(|| Path::new("."));
     // A missing MTL file is not fatal: the mesh is then uncoloured.
     let obj_materials = materials.unwrap_or_default();
@@ -166,7 +213,11 @@ fn load_obj(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
             }
             _ => None,
         };
-        mats.push(Material { name: m.name.clone(), diffuse: m.diffuse.unwrap_or(DEFAULT_COLOR), texture });
+        mats.push(Material {
+            name: m.name.clone(),
+            diffuse: m.diffuse.unwrap_or(DEFAULT_COLOR),
+            texture,
+        });
     }
     let mut mesh = Mesh::default();
     for model in &models {
@@ -179,21 +230,36 @@ fn load_obj(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
         }
         let n = m.positions.len() / 3;
         let mut part = Mesh {
-            positions: m.positions.chunks_exact(3).map(|c| Point3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2]))).collect(),
-            triangles: m.indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(),
+            positions: m
+                .positions
+                .chunks_exact(3)
+                .map(|c| Point3::new(f64::from(c[0]), f64::from(c[1]), f64::from(c[2])))
+                .collect(),
+            triangles: m
+                .indices
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect(),
             ..Default::default()
         };
         if m.texcoords.len() == 2 * n {
             part.tex_coords = m.texcoords.chunks_exact(2).map(|c| [c[0], c[1]]).collect();
         }
         if m.vertex_color.len() == 3 * n {
-            part.vertex_colors = m.vertex_color.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+            part.vertex_colors = m
+                .vertex_color
+                .chunks_exact(3)
+                .map(|c| [c[0], c[1], c[2]])
+                .collect();
         }
         if let Some(id) = m.material_id.filter(|&id| id < mats.len()) {
             part.materials = vec![mats[id].clone()];
             part.triangle_materials = vec![0; part.triangles.len()];
         }
-        part.validate().map_err(|source| MeshIoError::Invalid { path: path.to_path_buf(), source })?;
+        part.validate().map_err(|source| MeshIoError::Invalid {
+            path: path.to_path_buf(),
+            source,
+        })?;
         mesh.append(&part);
     }
     Ok(mesh)
@@ -230,36 +296,71 @@ fn ply_index_list(p: &ply_rs_bw::ply::Property) -> Option<Vec<i64>> {
 fn load_ply(path: &Path, _limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
     use ply_rs_bw::parser::Parser;
     use ply_rs_bw::ply::DefaultElement;
-    let bytes = fs::read(path).map_err(|source| MeshIoError::Io { path: path.to_path_buf(), source })?;
+    let bytes = fs::read(path).map_err(|source| MeshIoError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let parser = Parser::<DefaultElement>::new();
-    let header = parser.read_ply_header(&mut bytes.as_slice()).map_err(|e| parse_err(path, "PLY", e))?;
+    let header = parser
+        .read_ply_header(&mut bytes.as_slice())
+        .map_err(|e| parse_err(path, "PLY", e))?;
     // Refuse element counts the file cannot hold before the parser reserves memory for them.
     let declared: u64 = header.elements.values().map(|e| e.count as u64).sum();
     if declared > bytes.len() as u64 {
-        return Err(parse_err(path, "PLY", format!("header declares {declared} elements in a {}-byte file", bytes.len())));
+        return Err(parse_err(
+            path,
+            "PLY",
+            format!(
+                "header declares {declared} elements in a {}-byte file",
+                bytes.len()
+            ),
+        ));
     }
-    let ply = parser.read_ply(&mut bytes.as_slice()).map_err(|e| parse_err(path, "PLY", e))?;
-    let vertices = ply.payload.get("vertex").ok_or_else(|| parse_err(path, "PLY", "no vertex element"))?;
-    let faces = ply.payload.get("face").ok_or_else(|| parse_err(path, "PLY", "no face element (point clouds are not meshes)"))?;
+    let ply = parser
+        .read_ply(&mut bytes.as_slice())
+        .map_err(|e| parse_err(path, "PLY", e))?;
+    let vertices = ply
+        .payload
+        .get("vertex")
+        .ok_or_else(|| parse_err(path, "PLY", "no vertex element"))?;
+    let faces = ply
+        .payload
+        .get("face")
+        .ok_or_else(|| parse_err(path, "PLY", "no face element (point clouds are not meshes)"))?;
     let mut mesh = Mesh::default();
     let mut colors = Vec::new();
     let mut uvs = Vec::new();
     for (i, v) in vertices.iter().enumerate() {
-        let coord = |k: &str| v.get(k).and_then(ply_scalar).ok_or_else(|| parse_err(path, "PLY", format!("vertex {i} lacks {k}")));
-        mesh.positions.push(Point3::new(coord("x")?, coord("y")?, coord("z")?));
+        let coord = |k: &str| {
+            v.get(k)
+                .and_then(ply_scalar)
+                .ok_or_else(|| parse_err(path, "PLY", format!("vertex {i} lacks {k}")))
+        };
+        mesh.positions
+            .push(Point3::new(coord("x")?, coord("y")?, coord("z")?));
         let channel = |names: [&str; 2]| names.iter().find_map(|k| v.get(*k)).map(|p| (p, ()));
-        if let (Some((r, _)), Some((g, _)), Some((b, _))) =
-            (channel(["red", "r"]), channel(["green", "g"]), channel(["blue", "b"]))
-        {
-            let integer = !matches!(r, ply_rs_bw::ply::Property::Float(_) | ply_rs_bw::ply::Property::Double(_));
+        if let (Some((r, _)), Some((g, _)), Some((b, _))) = (
+            channel(["red", "r"]),
+            channel(["green", "g"]),
+            channel(["blue", "b"]),
+        ) {
+            let integer = !matches!(
+                r,
+                ply_rs_bw::ply::Property::Float(_) | ply_rs_bw::ply::Property::Double(_)
+            );
             let scale = if integer { 1.0 / 255.0 } else { 1.0 };
-            let c = |p: &ply_rs_bw::ply::Property| (ply_scalar(p).unwrap_or(0.0) * scale).clamp(0.0, 1.0) as f32;
+            let c = |p: &ply_rs_bw::ply::Property| {
+                (ply_scalar(p).unwrap_or(0.0) * scale).clamp(0.0, 1.0) as f32
+            };
             colors.push([c(r), c(g), c(b)]);
         }
         let u = channel(["s", "u"]).or_else(|| channel(["texture_u", "texture_s"]));
         let w = channel(["t", "v"]).or_else(|| channel(["texture_v", "texture_t"]));
         if let (Some((u, _)), Some((w, _))) = (u, w) {
-            uvs.push([ply_scalar(u).unwrap_or(0.0) as f32, ply_scalar(w).unwrap_or(0.0) as f32]);
+            uvs.push([
+                ply_scalar(u).unwrap_or(0.0) as f32,
+                ply_scalar(w).unwrap_or(0.0) as f32,
+            ]);
         }
     }
     for (i, f) in faces.iter().enumerate() {
@@ -267,17 +368,28 @@ fn load_ply(path: &Path, _limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
             .get("vertex_indices")
             .or_else(|| f.get("vertex_index"))
             .and_then(ply_index_list)
-            .ok_or_else(|| parse_err(path, "PLY", format!("face {i} lacks a vertex_indices list")))?;
+            .ok_or_else(|| {
+                parse_err(path, "PLY", format!("face {i} lacks a vertex_indices list"))
+            })?;
         if list.len() < 3 {
-            return Err(parse_err(path, "PLY", format!("face {i} has {} vertices", list.len())));
+            return Err(parse_err(
+                path,
+                "PLY",
+                format!("face {i} has {} vertices", list.len()),
+            ));
         }
         let n = mesh.positions.len() as i64;
         if let Some(&bad) = list.iter().find(|&&x| x < 0 || x >= n) {
-            return Err(parse_err(path, "PLY", format!("face {i} refers to vertex {bad}, but there are {n}")));
+            return Err(parse_err(
+                path,
+                "PLY",
+                format!("face {i} refers to vertex {bad}, but there are {n}"),
+            ));
         }
         // Fan triangulation of polygons.
         for k in 1..list.len() - 1 {
-            mesh.triangles.push([list[0] as u32, list[k] as u32, list[k + 1] as u32]);
+            mesh.triangles
+                .push([list[0] as u32, list[k] as u32, list[k + 1] as u32]);
         }
     }
     if colors.len() == mesh.positions.len() {
@@ -296,30 +408,63 @@ fn load_gltf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
         if let Some(t) = textures.get(&index) {
             return Ok(t.clone());
         }
-        let data = images.get(index).ok_or_else(|| parse_err(path, "glTF", format!("image {index} missing")))?;
+        let data = images
+            .get(index)
+            .ok_or_else(|| parse_err(path, "glTF", format!("image {index} missing")))?;
         if u64::from(data.width) * u64::from(data.height) > limits.max_texture_pixels {
-            return Err(MeshIoError::Texture { path: path.to_path_buf(), message: "embedded texture exceeds the limit".into() });
+            return Err(MeshIoError::Texture {
+                path: path.to_path_buf(),
+                message: "embedded texture exceeds the limit".into(),
+            });
         }
         let px = (data.width * data.height) as usize;
         let rgb: Vec<u8> = match data.format {
             gltf::image::Format::R8G8B8 => data.pixels.clone(),
-            gltf::image::Format::R8G8B8A8 => data.pixels.chunks_exact(4).flat_map(|c| [c[0], c[1], c[2]]).collect(),
+            gltf::image::Format::R8G8B8A8 => data
+                .pixels
+                .chunks_exact(4)
+                .flat_map(|c| [c[0], c[1], c[2]])
+                .collect(),
             gltf::image::Format::R8 => data.pixels.iter().flat_map(|&g| [g, g, g]).collect(),
-            gltf::image::Format::R8G8 => data.pixels.chunks_exact(2).flat_map(|c| [c[0], c[0], c[0]]).collect(),
-            other => return Err(MeshIoError::Texture { path: path.to_path_buf(), message: format!("unsupported pixel format {other:?}") }),
+            gltf::image::Format::R8G8 => data
+                .pixels
+                .chunks_exact(2)
+                .flat_map(|c| [c[0], c[0], c[0]])
+                .collect(),
+            other => {
+                return Err(MeshIoError::Texture {
+                    path: path.to_path_buf(),
+                    message: format!("unsupported pixel format {other:?}"),
+                })
+            }
         };
         if rgb.len() != 3 * px {
-            return Err(MeshIoError::Texture { path: path.to_path_buf(), message: "pixel buffer size mismatch".into() });
+            return Err(MeshIoError::Texture {
+                path: path.to_path_buf(),
+                message: "pixel buffer size mismatch".into(),
+            });
         }
-        let t = Arc::new(Texture { width: data.width, height: data.height, rgb });
+        let t = Arc::new(Texture {
+            width: data.width,
+            height: data.height,
+            rgb,
+        });
         textures.insert(index, t.clone());
         Ok(t)
     };
     let mut mesh = Mesh::default();
-    let scene = document.default_scene().or_else(|| document.scenes().next());
+    let scene = document
+        .default_scene()
+        .or_else(|| document.scenes().next());
     let mut stack: Vec<(gltf::Node, nalgebra::Matrix4<f64>)> = match &scene {
-        Some(s) => s.nodes().map(|n| (n, nalgebra::Matrix4::identity())).collect(),
-        None => document.nodes().map(|n| (n, nalgebra::Matrix4::identity())).collect(),
+        Some(s) => s
+            .nodes()
+            .map(|n| (n, nalgebra::Matrix4::identity()))
+            .collect(),
+        None => document
+            .nodes()
+            .map(|n| (n, nalgebra::Matrix4::identity()))
+            .collect(),
     };
     while let Some((node, parent)) = stack.pop() {
         let local = nalgebra::Matrix4::from_fn(|r, c| f64::from(node.transform().matrix()[c][r]));
@@ -333,10 +478,18 @@ fn load_gltf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
                 continue;
             }
             let reader = primitive.reader(|b| buffers.get(b.index()).map(|d| d.0.as_slice()));
-            let Some(positions) = reader.read_positions() else { continue };
+            let Some(positions) = reader.read_positions() else {
+                continue;
+            };
             let positions: Vec<Point3<f64>> = positions
                 .map(|p| {
-                    let v = world * nalgebra::Vector4::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]), 1.0);
+                    let v = world
+                        * nalgebra::Vector4::new(
+                            f64::from(p[0]),
+                            f64::from(p[1]),
+                            f64::from(p[2]),
+                            1.0,
+                        );
                     Point3::new(v.x, v.y, v.z)
                 })
                 .collect();
@@ -345,7 +498,14 @@ fn load_gltf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
                 Some(i) => i.into_u32().collect(),
                 None => (0..n as u32).collect(),
             };
-            let mut part = Mesh { positions, triangles: indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect(), ..Default::default() };
+            let mut part = Mesh {
+                positions,
+                triangles: indices
+                    .chunks_exact(3)
+                    .map(|c| [c[0], c[1], c[2]])
+                    .collect(),
+                ..Default::default()
+            };
             let pbr = primitive.material().pbr_metallic_roughness();
             let base = pbr.base_color_factor();
             let mut material = Material {
@@ -365,7 +525,10 @@ fn load_gltf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
             }
             part.materials = vec![material];
             part.triangle_materials = vec![0; part.triangles.len()];
-            part.validate().map_err(|source| MeshIoError::Invalid { path: path.to_path_buf(), source })?;
+            part.validate().map_err(|source| MeshIoError::Invalid {
+                path: path.to_path_buf(),
+                source,
+            })?;
             mesh.append(&part);
         }
     }
@@ -374,30 +537,59 @@ fn load_gltf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
 
 /// Parses three whitespace-separated numbers.
 fn parse_triple(s: &str) -> Option<[f64; 3]> {
-    let v: Vec<f64> = s.split_whitespace().filter_map(|t| t.parse().ok()).collect();
+    let v: Vec<f64> = s
+        .split_whitespace()
+        .filter_map(|t| t.parse().ok())
+        .collect();
     (v.len() == 3 && v.iter().all(|x| x.is_finite())).then(|| [v[0], v[1], v[2]])
 }
 
 fn load_urdf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
-    let text = fs::read_to_string(path).map_err(|source| MeshIoError::Io { path: path.to_path_buf(), source })?;
+    let text = fs::read_to_string(path).map_err(|source| MeshIoError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
     let doc = roxmltree::Document::parse(&text).map_err(|e| parse_err(path, "URDF", e))?;
     let dir = path.parent().unwrap_or_else(|| Path::new("."));
     let mut mesh = Mesh::default();
     for visual in doc.descendants().filter(|n| n.has_tag_name("visual")) {
-        let Some(mesh_node) = visual.descendants().find(|n| n.has_tag_name("mesh")) else { continue };
-        let file = mesh_node.attribute("filename").ok_or_else(|| parse_err(path, "URDF", "mesh without filename"))?;
-        let file = file.strip_prefix("package://").map_or(file, |f| f.split_once('/').map_or(f, |(_, rest)| rest));
-        let scale = mesh_node.attribute("scale").map_or(Some([1.0; 3]), parse_triple).ok_or_else(|| parse_err(path, "URDF", "bad scale"))?;
+        let Some(mesh_node) = visual.descendants().find(|n| n.has_tag_name("mesh")) else {
+            continue;
+        };
+        let file = mesh_node
+            .attribute("filename")
+            .ok_or_else(|| parse_err(path, "URDF", "mesh without filename"))?;
+        let file = file
+            .strip_prefix("package://")
+            .map_or(file, |f| f.split_once('/').map_or(f, |(_, rest)| rest));
+        let scale = mesh_node
+            .attribute("scale")
+            .map_or(Some([1.0; 3]), parse_triple)
+            .ok_or_else(|| parse_err(path, "URDF", "bad scale"))?;
         let origin = visual.children().find(|n| n.has_tag_name("origin"));
-        let xyz = origin.and_then(|o| o.attribute("xyz")).map_or(Some([0.0; 3]), parse_triple).ok_or_else(|| parse_err(path, "URDF", "bad origin xyz"))?;
-        let rpy = origin.and_then(|o| o.attribute("rpy")).map_or(Some([0.0; 3]), parse_triple).ok_or_else(|| parse_err(path, "URDF", "bad origin rpy"))?;
+        let xyz = origin
+            .and_then(|o| o.attribute("xyz"))
+            .map_or(Some([0.0; 3]), parse_triple)
+            .ok_or_else(|| parse_err(path, "URDF", "bad origin xyz"))?;
+        let rpy = origin
+            .and_then(|o| o.attribute("rpy"))
+            .map_or(Some([0.0; 3]), parse_triple)
+            .ok_or_else(|| parse_err(path, "URDF", "bad origin rpy"))?;
         let color = visual
             .descendants()
             .find(|n| n.has_tag_name("color"))
             .and_then(|c| c.attribute("rgba"))
-            .map(|s| s.split_whitespace().filter_map(|t| t.parse::<f32>().ok()).collect::<Vec<_>>());
+            .map(|s| {
+                s.split_whitespace()
+                    .filter_map(|t| t.parse::<f32>().ok())
+                    .collect::<Vec<_>>()
+            });
         if file.to_ascii_lowercase().ends_with(".urdf") {
-            return Err(parse_err(path, "URDF", "a visual mesh cannot be another URDF"));
+            return Err(parse_err(
+                path,
+                "URDF",
+                "a visual mesh cannot be another URDF",
+            ));
         }
         let mut part = load_mesh_with_limits(&dir.join(file), limits)?;
         for p in &mut part.positions {
@@ -412,7 +604,11 @@ fn load_urdf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
         if let Some(c) = color.filter(|c| c.len() >= 3) {
             // The URDF colour applies where the mesh file gives none.
             if part.materials.is_empty() {
-                part.materials.push(Material { name: "urdf".into(), diffuse: [c[0], c[1], c[2]], texture: None });
+                part.materials.push(Material {
+                    name: "urdf".into(),
+                    diffuse: [c[0], c[1], c[2]],
+                    texture: None,
+                });
                 part.triangle_materials = vec![0; part.triangles.len()];
             } else {
                 for m in &mut part.materials {
@@ -436,18 +632,38 @@ fn load_urdf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
 /// (`<stem>_<k>.png`). Vertex colours are written as OBJ's `v x y z r g b` extension.
 pub fn write_obj(mesh: &Mesh, path: &Path) -> Result<(), MeshIoError> {
     use std::fmt::Write as _;
-    let io = |source: std::io::Error| MeshIoError::Io { path: path.to_path_buf(), source };
-    let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("mesh").to_string();
+    let io = |source: std::io::Error| MeshIoError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let stem = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("mesh")
+        .to_string();
     let dir = path.parent().unwrap_or_else(|| Path::new("."));
     let mtl_name = format!("{stem}.mtl");
     let mut mtl = String::new();
     for (k, m) in mesh.materials.iter().enumerate() {
-        let _ = writeln!(mtl, "newmtl m{k}\nKd {} {} {}", m.diffuse[0], m.diffuse[1], m.diffuse[2]);
+        let _ = writeln!(
+            mtl,
+            "newmtl m{k}\nKd {} {} {}",
+            m.diffuse[0], m.diffuse[1], m.diffuse[2]
+        );
         if let Some(t) = &m.texture {
             let tex_name = format!("{stem}_{k}.png");
-            let img = image::RgbImage::from_raw(t.width, t.height, t.rgb.clone())
-                .ok_or_else(|| MeshIoError::Texture { path: dir.join(&tex_name), message: "inconsistent texture size".into() })?;
-            img.save(dir.join(&tex_name)).map_err(|e| MeshIoError::Texture { path: dir.join(&tex_name), message: e.to_string() })?;
+            let img =
+                image::RgbImage::from_raw(t.width, t.height, t.rgb.clone()).ok_or_else(|| {
+                    MeshIoError::Texture {
+                        path: dir.join(&tex_name),
+                        message: "inconsistent texture size".into(),
+                    }
+                })?;
+            img.save(dir.join(&tex_name))
+                .map_err(|e| MeshIoError::Texture {
+                    path: dir.join(&tex_name),
+                    message: e.to_string(),
+                })?;
             let _ = writeln!(mtl, "map_Kd {tex_name}");
         }
     }
@@ -455,8 +671,12 @@ pub fn write_obj(mesh: &Mesh, path: &Path) -> Result<(), MeshIoError> {
     let _ = writeln!(obj, "# written by osvp\nmtllib {mtl_name}");
     for (i, p) in mesh.positions.iter().enumerate() {
         match mesh.vertex_colors.get(i) {
-            Some(c) => { let _ = writeln!(obj, "v {} {} {} {} {} {}", p.x, p.y, p.z, c[0], c[1], c[2]); }
-            None => { let _ = writeln!(obj, "v {} {} {}", p.x, p.y, p.z); }
+            Some(c) => {
+                let _ = writeln!(obj, "v {} {} {} {} {} {}", p.x, p.y, p.z, c[0], c[1], c[2]);
+            }
+            None => {
+                let _ = writeln!(obj, "v {} {} {}", p.x, p.y, p.z);
+            }
         }
     }
     for t in &mesh.tex_coords {
@@ -497,9 +717,19 @@ mod tests {
     #[test]
     fn obj_with_mtl_and_png_texture() {
         let dir = tempfile::tempdir().expect("tempdir");
-        let img = image::RgbImage::from_fn(4, 4, |x, _| if x < 2 { image::Rgb([255, 0, 0]) } else { image::Rgb([0, 0, 255]) });
+        let img = image::RgbImage::from_fn(4, 4, |x, _| {
+            if x < 2 {
+                image::Rgb([255, 0, 0])
+            } else {
+                image::Rgb([0, 0, 255])
+            }
+        });
         img.save(dir.path().join("tex.png")).expect("png");
-        write(dir.path(), "m.mtl", b"newmtl a\nKd 0.5 0.5 0.5\nmap_Kd tex.png\n");
+        write(
+            dir.path(),
+            "m.mtl",
+            b"newmtl a\nKd 0.5 0.5 0.5\nmap_Kd tex.png\n",
+        );
         let obj = write(dir.path(), "m.obj", b"mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0.2 0.5\nvt 0.8 0.5\nvt 0.2 0.6\nusemtl a\nf 1/1 2/2 3/3\n");
         let mesh = load_mesh(&obj).expect("loads");
         assert_eq!(mesh.triangles.len(), 1);
@@ -520,7 +750,10 @@ mod tests {
         assert_eq!(back.triangles.len(), mesh.triangles.len());
         assert_eq!(back.color_source(), crate::mesh::ColorSource::Texture);
         for t in [0, 100, 500] {
-            let (a, b) = (mesh.color_at(t, [0.3, 0.3, 0.4]), back.color_at(t, [0.3, 0.3, 0.4]));
+            let (a, b) = (
+                mesh.color_at(t, [0.3, 0.3, 0.4]),
+                back.color_at(t, [0.3, 0.3, 0.4]),
+            );
             assert!((0..3).all(|c| (a[c] - b[c]).abs() < 1e-3), "{a:?} vs {b:?}");
         }
     }
@@ -529,7 +762,11 @@ mod tests {
     fn obj_missing_texture_is_a_clear_error() {
         let dir = tempfile::tempdir().expect("tempdir");
         write(dir.path(), "m.mtl", b"newmtl a\nmap_Kd nowhere.png\n");
-        let obj = write(dir.path(), "m.obj", b"mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nusemtl a\nf 1/1 2/1 3/1\n");
+        let obj = write(
+            dir.path(),
+            "m.obj",
+            b"mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nusemtl a\nf 1/1 2/1 3/1\n",
+        );
         let err = load_mesh(&obj).expect_err("missing texture");
         assert!(matches!(err, MeshIoError::Texture { .. }), "{err}");
     }
@@ -555,7 +792,11 @@ mod tests {
         assert!(matches!(load_mesh(&ply), Err(MeshIoError::Parse { .. })));
         let junk = write(dir.path(), "j.ply", b"this is not a ply file at all");
         assert!(matches!(load_mesh(&junk), Err(MeshIoError::Parse { .. })));
-        let huge = write(dir.path(), "h.ply", b"ply\nformat ascii 1.0\nelement vertex 4000000000\nproperty float x\nend_header\n");
+        let huge = write(
+            dir.path(),
+            "h.ply",
+            b"ply\nformat ascii 1.0\nelement vertex 4000000000\nproperty float x\nend_header\n",
+        );
         assert!(matches!(load_mesh(&huge), Err(MeshIoError::Parse { .. })));
     }
 
@@ -563,13 +804,28 @@ mod tests {
     fn unsupported_missing_and_empty_files() {
         let dir = tempfile::tempdir().expect("tempdir");
         let txt = write(dir.path(), "a.txt", b"x");
-        assert!(matches!(load_mesh(&txt), Err(MeshIoError::UnsupportedFormat(_))));
-        assert!(matches!(load_mesh(&dir.path().join("none.obj")), Err(MeshIoError::Io { .. })));
+        assert!(matches!(
+            load_mesh(&txt),
+            Err(MeshIoError::UnsupportedFormat(_))
+        ));
+        assert!(matches!(
+            load_mesh(&dir.path().join("none.obj")),
+            Err(MeshIoError::Io { .. })
+        ));
         let empty = write(dir.path(), "e.obj", b"# nothing\n");
-        assert!(matches!(load_mesh(&empty), Err(MeshIoError::Invalid { .. }) | Err(MeshIoError::Parse { .. })));
-        let limits = LoadLimits { max_file_bytes: 4, ..Default::default() };
+        assert!(matches!(
+            load_mesh(&empty),
+            Err(MeshIoError::Invalid { .. }) | Err(MeshIoError::Parse { .. })
+        ));
+        let limits = LoadLimits {
+            max_file_bytes: 4,
+            ..Default::default()
+        };
         let big = write(dir.path(), "b.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n");
-        assert!(matches!(load_mesh_with_limits(&big, &limits), Err(MeshIoError::TooLarge { .. })));
+        assert!(matches!(
+            load_mesh_with_limits(&big, &limits),
+            Err(MeshIoError::TooLarge { .. })
+        ));
     }
 
     #[test]

@@ -39,19 +39,30 @@ pub fn cuboid(size: [f64; 3]) -> Mesh {
         for (u, v) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
             let p = n.component_mul(&h) + t1.component_mul(&h) * u + t2.component_mul(&h) * v;
             mesh.positions.push(Point3::from(p));
-            mesh.tex_coords.push([(0.5 * (u + 1.0)) as f32, (0.5 * (v + 1.0)) as f32]);
+            mesh.tex_coords
+                .push([(0.5 * (u + 1.0)) as f32, (0.5 * (v + 1.0)) as f32]);
         }
         mesh.triangles.push([base, base + 1, base + 2]);
         mesh.triangles.push([base, base + 2, base + 3]);
         mesh.triangle_materials.extend([face as u32, face as u32]);
-        mesh.materials.push(Material { name: (*name).into(), diffuse: CUBOID_FACE_COLORS[face], texture: None });
+        mesh.materials.push(Material {
+            name: (*name).into(),
+            diffuse: CUBOID_FACE_COLORS[face],
+            texture: None,
+        });
     }
     mesh
 }
 
 /// A UV sphere of the given radius centred at `center`, with `segments` around z and `rings`
 /// from pole to pole, one uniformly coloured material.
-pub fn uv_sphere(center: Point3<f64>, radius: f64, segments: usize, rings: usize, color: [f32; 3]) -> Mesh {
+pub fn uv_sphere(
+    center: Point3<f64>,
+    radius: f64,
+    segments: usize,
+    rings: usize,
+    color: [f32; 3],
+) -> Mesh {
     let segments = segments.max(3);
     let rings = rings.max(2);
     let mut mesh = Mesh::default();
@@ -59,9 +70,14 @@ pub fn uv_sphere(center: Point3<f64>, radius: f64, segments: usize, rings: usize
         let theta = PI * r as f64 / rings as f64;
         for s in 0..=segments {
             let phi = 2.0 * PI * s as f64 / segments as f64;
-            let dir = Vector3::new(theta.sin() * phi.cos(), theta.sin() * phi.sin(), theta.cos());
+            let dir = Vector3::new(
+                theta.sin() * phi.cos(),
+                theta.sin() * phi.sin(),
+                theta.cos(),
+            );
             mesh.positions.push(center + dir * radius);
-            mesh.tex_coords.push([s as f32 / segments as f32, 1.0 - r as f32 / rings as f32]);
+            mesh.tex_coords
+                .push([s as f32 / segments as f32, 1.0 - r as f32 / rings as f32]);
         }
     }
     let row = segments as u32 + 1;
@@ -78,7 +94,11 @@ pub fn uv_sphere(center: Point3<f64>, radius: f64, segments: usize, rings: usize
         }
     }
     mesh.triangle_materials = vec![0; mesh.triangles.len()];
-    mesh.materials.push(Material { name: "sphere".into(), diffuse: color, texture: None });
+    mesh.materials.push(Material {
+        name: "sphere".into(),
+        diffuse: color,
+        texture: None,
+    });
     mesh
 }
 
@@ -88,11 +108,19 @@ pub fn checker_texture(size: u32, cells: u32, a: [u8; 3], b: [u8; 3]) -> Texture
     let cell = (size / cells.max(1)).max(1);
     for y in 0..size {
         for x in 0..size {
-            let c = if ((x / cell) + (y / cell)) % 2 == 0 { a } else { b };
+            let c = if ((x / cell) + (y / cell)) % 2 == 0 {
+                a
+            } else {
+                b
+            };
             rgb.extend_from_slice(&c);
         }
     }
-    Texture { width: size, height: size, rgb }
+    Texture {
+        width: size,
+        height: size,
+        rgb,
+    }
 }
 
 /// A textured test object: a sphere with a multi-colour checker texture on one hemisphere and
@@ -123,7 +151,10 @@ mod tests {
         for t in 0..m.triangles.len() {
             let [a, b, c] = m.corners(t);
             let centroid = (a.coords + b.coords + c.coords) / 3.0;
-            assert!(m.triangle_cross(t).dot(&centroid) > 0.0, "triangle {t} faces inward");
+            assert!(
+                m.triangle_cross(t).dot(&centroid) > 0.0,
+                "triangle {t} faces inward"
+            );
         }
     }
 

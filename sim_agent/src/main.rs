@@ -29,7 +29,8 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
             }
             let mesh = protocol::shapes::textured_blob(radius);
             protocol::mesh_io::write_obj(&mesh, &out)?;
