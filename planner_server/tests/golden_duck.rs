@@ -172,7 +172,7 @@ fn visibility_agrees_with_octomap_on_the_large_majority_of_voxels() {
     let intrinsics = Intrinsics {
         width: 640,
         height: 480,
-        fx: f64::from(610.404_48_f32),
+        fx: f64::from(610.4045_f32),
         fy: f64::from(608.884_46_f32),
         cx: f64::from(324.763_55_f32),
         cy: f64::from(248.343_54_f32),
