@@ -782,14 +782,20 @@ impl CoveringProblem {
                 }
             }
         }
-        // Exact probes: first just above lo (usually the boundary), then bisection.
-        let mut first = true;
+        // Exact probes, galloping up from lo (the boundary is usually a step or two above the
+        // heuristic's β), then bisection once an infeasible value brackets it.
+        let mut step = 1usize;
+        let mut bracketed = false;
         while hi - lo > 1 {
-            let mid = if first { lo + 1 } else { (lo + hi) / 2 };
-            first = false;
+            let mid = if bracketed {
+                (lo + hi) / 2
+            } else {
+                (lo + step).min(hi - 1)
+            };
             let t = Instant::now();
             let Some(forced) = self.propagate(grid[mid]) else {
                 hi = mid;
+                bracketed = true;
                 probes.push(BetaProbe {
                     beta: grid[mid],
                     feasible: false,
@@ -799,51 +805,37 @@ impl CoveringProblem {
                 continue;
             };
             calls += 1;
-            match self.solve_highs(grid[mid], &forced, false, None, None, params.time_limit)? {
-                HighsOutcome::Solved(s) => {
-                    probes.push(BetaProbe {
-                        beta: grid[mid],
-                        feasible: true,
-                        method: ProbeMethod::Highs,
-                        ms: ms(t),
-                    });
-                    lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
-                    best = s;
-                    t_incumbent = ms(t0);
-                }
-                HighsOutcome::Infeasible => {
-                    probes.push(BetaProbe {
-                        beta: grid[mid],
-                        feasible: false,
-                        method: ProbeMethod::Highs,
-                        ms: ms(t),
-                    });
-                    hi = mid;
-                }
+            let outcome =
+                self.solve_highs(grid[mid], &forced, false, None, None, params.time_limit)?;
+            let (feasible, method, selection) = match outcome {
+                HighsOutcome::Solved(s) => (true, ProbeMethod::Highs, Some(s)),
                 HighsOutcome::TimeLimit {
                     selection: Some(s), ..
-                } => {
-                    probes.push(BetaProbe {
-                        beta: grid[mid],
-                        feasible: true,
-                        method: ProbeMethod::Highs,
-                        ms: ms(t),
-                    });
-                    lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
-                    best = s;
-                    t_incumbent = ms(t0);
-                }
+                } => (true, ProbeMethod::Highs, Some(s)),
+                HighsOutcome::Infeasible => (false, ProbeMethod::Highs, None),
                 HighsOutcome::TimeLimit {
                     selection: None, ..
                 } => {
-                    probes.push(BetaProbe {
-                        beta: grid[mid],
-                        feasible: false,
-                        method: ProbeMethod::TimeLimit,
-                        ms: ms(t),
-                    });
                     certified = false;
+                    (false, ProbeMethod::TimeLimit, None)
+                }
+            };
+            probes.push(BetaProbe {
+                beta: grid[mid],
+                feasible,
+                method,
+                ms: ms(t),
+            });
+            match selection {
+                Some(s) => {
+                    lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
+                    best = s;
+                    t_incumbent = ms(t0);
+                    step *= 2;
+                }
+                None => {
                     hi = mid;
+                    bracketed = true;
                 }
             }
         }
