@@ -137,8 +137,7 @@ fn load(name: &str, up: Option<&str>) -> Result<(protocol::Mesh, UpAxis)> {
         Some(_) => UpAxis::Z,
         None => default_up,
     };
-    let mesh = protocol::mesh_io::load_mesh(&path)
-        .with_context(|| format!("loading {}", path.display()))?;
+    let mesh = protocol::mesh_io::load_mesh(&path)?;
     Ok((mesh, up))
 }
 
@@ -269,7 +268,7 @@ fn run_bench(args: BenchArgs) -> Result<()> {
     Ok(())
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
@@ -277,8 +276,16 @@ fn main() -> Result<()> {
         .with_writer(std::io::stderr)
         .init();
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Plan(args) => run_plan(args),
         Command::Bench(args) => run_bench(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(err) => {
+            // One line with the whole cause chain; no backtrace for user errors.
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }

@@ -39,12 +39,12 @@ impl Default for LoadLimits {
 #[derive(Debug, thiserror::Error)]
 pub enum MeshIoError {
     /// The file could not be read.
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}: {reason}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The OS error.
-        source: std::io::Error,
+        reason: std::io::Error,
     },
     /// The extension names no supported format.
     #[error("{0}: unsupported mesh format (expected .obj, .ply, .glb, .gltf or .urdf)")]
@@ -78,12 +78,12 @@ pub enum MeshIoError {
         message: String,
     },
     /// The mesh parsed but is unusable.
-    #[error("{path}: {source}")]
+    #[error("{path}: {reason}")]
     Invalid {
         /// The file.
         path: PathBuf,
         /// The problem.
-        source: MeshError,
+        reason: MeshError,
     },
 }
 
@@ -96,9 +96,9 @@ fn parse_err(path: &Path, format: &'static str, message: impl ToString) -> MeshI
 }
 
 fn check_size(path: &Path, limits: &LoadLimits) -> Result<(), MeshIoError> {
-    let meta = fs::metadata(path).map_err(|source| MeshIoError::Io {
+    let meta = fs::metadata(path).map_err(|reason| MeshIoError::Io {
         path: path.to_path_buf(),
-        source,
+        reason,
     })?;
     if meta.len() > limits.max_file_bytes {
         return Err(MeshIoError::TooLarge {
@@ -141,9 +141,9 @@ pub fn load_mesh_with_limits(path: &Path, limits: &LoadLimits) -> Result<Mesh, M
             ),
         ));
     }
-    mesh.validate().map_err(|source| MeshIoError::Invalid {
+    mesh.validate().map_err(|reason| MeshIoError::Invalid {
         path: path.to_path_buf(),
-        source,
+        reason,
     })?;
     Ok(mesh)
 }
@@ -256,9 +256,9 @@ fn load_obj(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
             part.materials = vec![mats[id].clone()];
             part.triangle_materials = vec![0; part.triangles.len()];
         }
-        part.validate().map_err(|source| MeshIoError::Invalid {
+        part.validate().map_err(|reason| MeshIoError::Invalid {
             path: path.to_path_buf(),
-            source,
+            reason,
         })?;
         mesh.append(&part);
     }
@@ -296,9 +296,9 @@ fn ply_index_list(p: &ply_rs_bw::ply::Property) -> Option<Vec<i64>> {
 fn load_ply(path: &Path, _limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
     use ply_rs_bw::parser::Parser;
     use ply_rs_bw::ply::DefaultElement;
-    let bytes = fs::read(path).map_err(|source| MeshIoError::Io {
+    let bytes = fs::read(path).map_err(|reason| MeshIoError::Io {
         path: path.to_path_buf(),
-        source,
+        reason,
     })?;
     let parser = Parser::<DefaultElement>::new();
     let header = parser
@@ -525,9 +525,9 @@ fn load_gltf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
             }
             part.materials = vec![material];
             part.triangle_materials = vec![0; part.triangles.len()];
-            part.validate().map_err(|source| MeshIoError::Invalid {
+            part.validate().map_err(|reason| MeshIoError::Invalid {
                 path: path.to_path_buf(),
-                source,
+                reason,
             })?;
             mesh.append(&part);
         }
@@ -545,9 +545,9 @@ fn parse_triple(s: &str) -> Option<[f64; 3]> {
 }
 
 fn load_urdf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
-    let text = fs::read_to_string(path).map_err(|source| MeshIoError::Io {
+    let text = fs::read_to_string(path).map_err(|reason| MeshIoError::Io {
         path: path.to_path_buf(),
-        source,
+        reason,
     })?;
     let doc = roxmltree::Document::parse(&text).map_err(|e| parse_err(path, "URDF", e))?;
     let dir = path.parent().unwrap_or_else(|| Path::new("."));
@@ -632,9 +632,9 @@ fn load_urdf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
 /// (`<stem>_<k>.png`). Vertex colours are written as OBJ's `v x y z r g b` extension.
 pub fn write_obj(mesh: &Mesh, path: &Path) -> Result<(), MeshIoError> {
     use std::fmt::Write as _;
-    let io = |source: std::io::Error| MeshIoError::Io {
+    let io = |reason: std::io::Error| MeshIoError::Io {
         path: path.to_path_buf(),
-        source,
+        reason,
     };
     let stem = path
         .file_stem()
