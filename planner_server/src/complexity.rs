@@ -216,50 +216,82 @@ impl PairCache {
     }
 }
 
-/// Point data in PCL's float representation.
-struct FloatCloud {
+/// PFHRGB histograms over one surface set: PCL's float point data, the neighbourhood offsets and
+/// the pair-bin cache, shared by every query.
+struct Pfhrgb<'a> {
+    surface: &'a SurfaceSet,
+    normals: &'a [[f32; 3]],
     positions: Vec<[f32; 3]>,
-    normals: Vec<[f32; 3]>,
-    colors: Vec<[u8; 3]>,
+    offsets: Vec<[i64; 3]>,
+    cache: PairCache,
+    neighbours: Vec<usize>,
 }
 
-fn histogram_into(
-    surface: &SurfaceSet,
-    cloud: &FloatCloud,
-    nb: &[usize],
-    cache: &mut PairCache,
-    hist: &mut [u32; 250],
-) {
-    hist.fill(0);
-    for &a in nb {
-        let ka = surface.points[a].key;
-        for &b in nb {
-            if a == b {
-                continue;
-            }
-            let kb = surface.points[b].key;
-            let off = [0, 1, 2].map(|i| i64::from(kb[i]) - i64::from(ka[i]));
-            let slot = cache.slot(a, off);
-            let mut entry = cache.entries[slot];
-            if entry == NOT_COMPUTED {
-                entry = match pair_bins(
-                    cloud.positions[a],
-                    cloud.normals[a],
-                    cloud.colors[a],
-                    cloud.positions[b],
-                    cloud.normals[b],
-                    cloud.colors[b],
-                ) {
-                    Some((g, c)) => u16::from(g) | (u16::from(c) << 8),
-                    None => SKIPPED,
-                };
-                cache.entries[slot] = entry;
-            }
-            if entry != SKIPPED {
-                hist[(entry & 0xff) as usize] += 1;
-                hist[125 + (entry >> 8) as usize] += 1;
+impl<'a> Pfhrgb<'a> {
+    fn new(surface: &'a SurfaceSet, normals: &'a [[f32; 3]], radius_voxels: f64) -> Self {
+        Self {
+            surface,
+            normals,
+            positions: surface
+                .points
+                .iter()
+                .map(|p| {
+                    [
+                        p.position.x as f32,
+                        p.position.y as f32,
+                        p.position.z as f32,
+                    ]
+                })
+                .collect(),
+            offsets: neighbour_offsets(radius_voxels),
+            cache: PairCache::new(surface.len(), radius_voxels),
+            neighbours: Vec::new(),
+        }
+    }
+
+    /// Pair counts of query `q` over its neighbours with defined normals; `false` (and an empty
+    /// histogram) when the query's own normal is undefined.
+    fn histogram(&mut self, q: usize, hist: &mut [u32; 250]) -> bool {
+        hist.fill(0);
+        let finite = |n: &[f32; 3]| n.iter().all(|c| c.is_finite());
+        if !finite(&self.normals[q]) {
+            return false;
+        }
+        neighbourhood(self.surface, q, &self.offsets, &mut self.neighbours);
+        let normals = self.normals;
+        self.neighbours.retain(|&j| finite(&normals[j]));
+        let points = &self.surface.points;
+        for &a in &self.neighbours {
+            let ka = points[a].key;
+            for &b in &self.neighbours {
+                if a == b {
+                    continue;
+                }
+                let kb = points[b].key;
+                let off = [0, 1, 2].map(|i| i64::from(kb[i]) - i64::from(ka[i]));
+                let slot = self.cache.slot(a, off);
+                let mut entry = self.cache.entries[slot];
+                if entry == NOT_COMPUTED {
+                    entry = match pair_bins(
+                        self.positions[a],
+                        normals[a],
+                        points[a].color,
+                        self.positions[b],
+                        normals[b],
+                        points[b].color,
+                    ) {
+                        Some((g, c)) => u16::from(g) | (u16::from(c) << 8),
+                        None => SKIPPED,
+                    };
+                    self.cache.entries[slot] = entry;
+                }
+                if entry != SKIPPED {
+                    hist[(entry & 0xff) as usize] += 1;
+                    hist[125 + (entry >> 8) as usize] += 1;
+                }
             }
         }
+        true
     }
 }
 
@@ -287,37 +319,15 @@ pub fn pfhrgb_counts(
     radius_voxels: f64,
     queries: &[usize],
 ) -> Vec<[u32; 250]> {
-    let cloud = float_cloud(surface, normals);
-    let offsets = neighbour_offsets(radius_voxels);
-    let mut cache = PairCache::new(surface.len(), radius_voxels);
-    let mut nb = Vec::new();
+    let mut pfhrgb = Pfhrgb::new(surface, normals, radius_voxels);
     queries
         .iter()
         .map(|&q| {
-            neighbourhood(surface, q, &offsets, &mut nb);
             let mut h = [0u32; 250];
-            histogram_into(surface, &cloud, &nb, &mut cache, &mut h);
+            pfhrgb.histogram(q, &mut h);
             h
         })
         .collect()
-}
-
-fn float_cloud(surface: &SurfaceSet, normals: &[[f32; 3]]) -> FloatCloud {
-    FloatCloud {
-        positions: surface
-            .points
-            .iter()
-            .map(|p| {
-                [
-                    p.position.x as f32,
-                    p.position.y as f32,
-                    p.position.z as f32,
-                ]
-            })
-            .collect(),
-        normals: normals.to_vec(),
-        colors: surface.points.iter().map(|p| p.color).collect(),
-    }
 }
 
 /// Complexity with the given normals (e.g. from a golden file).
@@ -326,22 +336,19 @@ pub fn complexity_with_normals(
     normals: Vec<[f32; 3]>,
     params: &ComplexityParams,
 ) -> Complexity {
-    let cloud = float_cloud(surface, &normals);
-    let offsets = neighbour_offsets(params.radius_voxels);
-    let mut cache = PairCache::new(surface.len(), params.radius_voxels);
-    let mut nb = Vec::new();
     let mut hist = [0u32; 250];
-    let raw: Vec<f64> = (0..surface.len())
-        .map(|i| {
-            if !normals[i].iter().all(|c| c.is_finite()) {
-                return 0.0;
-            }
-            neighbourhood(surface, i, &offsets, &mut nb);
-            nb.retain(|&j| normals[j].iter().all(|c| c.is_finite()));
-            histogram_into(surface, &cloud, &nb, &mut cache, &mut hist);
-            entropy(&hist[..125]) + entropy(&hist[125..])
-        })
-        .collect();
+    let raw: Vec<f64> = {
+        let mut pfhrgb = Pfhrgb::new(surface, &normals, params.radius_voxels);
+        (0..surface.len())
+            .map(|i| {
+                if pfhrgb.histogram(i, &mut hist) {
+                    entropy(&hist[..125]) + entropy(&hist[125..])
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    };
     let max = raw.iter().copied().fold(0.0, f64::max);
     let normalized = raw
         .iter()

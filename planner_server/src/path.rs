@@ -26,15 +26,24 @@ pub fn local_path_length(
     center: &Point3<f64>,
     radius: f64,
 ) -> f64 {
-    let (da, db) = ((a - center).norm(), (b - center).norm());
-    if radius <= 0.0 || !segment_hits_sphere(a, b, center, radius) || da <= radius || db <= radius {
+    if !wraps_sphere(a, b, center, radius) {
         return (b - a).norm();
     }
+    let (da, db) = ((a - center).norm(), (b - center).norm());
     let theta = protocol::geometry::angle_between(&(a - center), &(b - center));
     let ta = (da * da - radius * radius).sqrt();
     let tb = (db * db - radius * radius).sqrt();
     let arc = theta - (radius / da).acos() - (radius / db).acos();
     ta + tb + radius * arc.max(0.0)
+}
+
+/// Whether the local path must wrap the sphere: the segment passes inside it and both ends are
+/// outside (an end inside the sphere leaves only the straight segment).
+fn wraps_sphere(a: &Point3<f64>, b: &Point3<f64>, center: &Point3<f64>, radius: f64) -> bool {
+    radius > 0.0
+        && (a - center).norm() > radius
+        && (b - center).norm() > radius
+        && segment_hits_sphere(a, b, center, radius)
 }
 
 /// Whether the open segment `a → b` passes strictly inside the sphere.
@@ -63,10 +72,10 @@ pub fn local_path_points(
     radius: f64,
     max_arc_step: f64,
 ) -> Vec<Point3<f64>> {
-    let (da, db) = ((a - center).norm(), (b - center).norm());
-    if radius <= 0.0 || !segment_hits_sphere(a, b, center, radius) || da <= radius || db <= radius {
+    if !wraps_sphere(a, b, center, radius) {
         return vec![*a, *b];
     }
+    let (da, db) = ((a - center).norm(), (b - center).norm());
     let ua = (a - center) / da;
     let ub = (b - center) / db;
     // Orthonormal basis of the plane through a, b and the centre.

@@ -407,22 +407,9 @@ pub fn plan_in_world(
         .unwrap_or_else(|| vec![true; view_space.len()]);
     let start_view = match cfg.start_view {
         Some(s) => s,
-        None => {
-            let dir = default_start_direction();
-            // The default start is the nearest allowed candidate to the reference direction.
-            (0..view_space.len())
-                .filter(|&v| allowed[v])
-                .max_by(|&a, &b| {
-                    let da = (view_space.views[a].position - center)
-                        .normalize()
-                        .dot(&dir.normalize());
-                    let db = (view_space.views[b].position - center)
-                        .normalize()
-                        .dot(&dir.normalize());
-                    da.total_cmp(&db)
-                })
-                .ok_or_else(|| PlanError::Config("no candidate view is allowed".into()))?
-        }
+        None => view_space
+            .nearest_to_direction(&default_start_direction(), &allowed)
+            .ok_or_else(|| PlanError::Config("no candidate view is allowed".into()))?,
     };
     let mut fixed = vec![start_view];
     for &f in &cfg.fixed_views {

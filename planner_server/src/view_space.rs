@@ -104,12 +104,18 @@ impl ViewSpace {
         self.views.is_empty()
     }
 
-    /// Index of the view whose direction from the centre is closest to `direction`.
-    pub fn nearest_to_direction(&self, direction: &Vector3<f64>) -> Option<usize> {
+    /// Index of the allowed view whose direction from the centre is closest to `direction`
+    /// (`allowed` empty: every view is allowed).
+    pub fn nearest_to_direction(
+        &self,
+        direction: &Vector3<f64>,
+        allowed: &[bool],
+    ) -> Option<usize> {
         let d = direction.try_normalize(1e-12)?;
         self.views
             .iter()
             .enumerate()
+            .filter(|(i, _)| allowed.get(*i).copied().unwrap_or(allowed.is_empty()))
             .map(|(i, v)| (i, (v.position - self.center).normalize().dot(&d)))
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(i, _)| i)
@@ -308,6 +314,19 @@ mod tests {
                 .all(|v| (v.norm() - 1.0).abs() < 1e-9 && v.z >= 0.0));
             assert!(min_separation(&d) > 0.1);
         }
+    }
+
+    #[test]
+    fn nearest_direction_respects_the_allowed_mask() {
+        let vs = ViewSpace::hemisphere(Point3::origin(), 3.0, 30).expect("ok");
+        let up = Vector3::z();
+        let best = vs.nearest_to_direction(&up, &[]).expect("some view");
+        let mut allowed = vec![true; 30];
+        allowed[best] = false;
+        let second = vs.nearest_to_direction(&up, &allowed).expect("some view");
+        assert_ne!(best, second);
+        assert!(vs.views[best].position.z >= vs.views[second].position.z);
+        assert_eq!(vs.nearest_to_direction(&up, &[false; 30]), None);
     }
 
     #[test]

@@ -406,10 +406,13 @@ impl Mesh {
     /// given seed, each with its face normal and colour.
     pub fn sample_surface(&self, count: usize, seed: u64) -> Vec<SurfaceSample> {
         let mut cumulative = Vec::with_capacity(self.triangles.len());
+        let mut normals = Vec::with_capacity(self.triangles.len());
         let mut total = 0.0;
         for t in 0..self.triangles.len() {
-            total += 0.5 * self.triangle_cross(t).norm();
+            let cross = self.triangle_cross(t);
+            total += 0.5 * cross.norm();
             cumulative.push(total);
+            normals.push(cross.try_normalize(0.0).unwrap_or_else(Vector3::z));
         }
         if total <= 0.0 || count == 0 {
             return Vec::new();
@@ -434,10 +437,7 @@ impl Mesh {
             let [a, b, c] = self.corners(tri);
             let position =
                 Point3::from(a.coords * bary[0] + b.coords * bary[1] + c.coords * bary[2]);
-            let normal = self
-                .triangle_cross(tri)
-                .try_normalize(0.0)
-                .unwrap_or_else(Vector3::z);
+            let normal = normals[tri];
             out.push(SurfaceSample {
                 position,
                 normal,
