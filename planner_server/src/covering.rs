@@ -15,8 +15,10 @@
 //!    `r_p ≥ r_q` make q redundant).
 //! 2. Per β, unit propagation (a row whose available views equal its need forces them on, which
 //!    forces their conflict neighbours off) proves many β infeasible without a solver.
-//! 3. A greedy construction finds feasible selections; a selection's own smallest spacing ratio
-//!    `min d(v,v') / max(d_min)` proves every grid β below it feasible at once.
+//! 3. The LP relaxation (with the clique inequalities of step 4) proves a β infeasible when it
+//!    is itself infeasible; otherwise its fractional values steer a randomised greedy
+//!    construction. A selection's own smallest spacing ratio `min d(v,v') / max(d_min)` proves
+//!    every grid β below it feasible at once.
 //! 4. HiGHS answers the remaining probes as pure feasibility problems, with the distance rule as
 //!    clique inequalities of the conflict graph (a much tighter relaxation than pairwise rows).
 //! 5. The final model at β* minimises Σx with the best known selection as a warm start and the
@@ -100,6 +102,8 @@ pub enum ProbeMethod {
     Propagation,
     /// The greedy heuristic found a selection.
     Heuristic,
+    /// The LP relaxation (with clique inequalities) is infeasible.
+    Relaxation,
     /// HiGHS decided it.
     Highs,
     /// HiGHS hit its time limit; treated as infeasible (β not certified).
@@ -421,6 +425,8 @@ impl CoveringProblem {
         beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
         rng: &mut ChaCha8Rng,
+        guide: &[f64],
+        noise: f64,
     ) -> Option<Vec<usize>> {
         let n = self.n_views;
         let (on, off) = forced;
@@ -484,8 +490,11 @@ impl CoveringProblem {
                             .filter(|&u| u != v && score[u] > 0.0 && self.conflict(v, u, beta))
                             .map(|u| score[u])
                             .sum();
-                        let value =
-                            score[v] - 0.25 * penalty + rng.random::<f64>() * 1e-3 * score[v];
+                        // The LP relaxation's value of the view steers the choice.
+                        let weight = guide.get(v).map_or(1.0, |x| x + 0.05);
+                        let value = (score[v] - 0.25 * penalty)
+                            * weight
+                            * (1.0 + noise * rng.random::<f64>());
                         if value > best_value {
                             best_value = value;
                             best = Some(v);
@@ -554,23 +563,35 @@ impl CoveringProblem {
         }
     }
 
+    /// LP-guided randomised greedy at `beta`. An infeasible LP relaxation proves the β infeasible.
     fn heuristic(
         &self,
         beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
         restarts: usize,
         seed: u64,
-    ) -> Option<Vec<usize>> {
+    ) -> Result<Guess, CoveringError> {
+        let Some(guide) = self.solve_lp(beta, forced)? else {
+            return Ok(Guess::Infeasible);
+        };
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut best: Option<Vec<usize>> = None;
-        for _ in 0..restarts.max(1) {
-            if let Some(s) = self.greedy(beta, forced, &mut rng) {
+        for k in 0..restarts.max(1) {
+            // The first run follows the LP exactly; later ones perturb it, then drop it.
+            let (g, noise) = if k == 0 {
+                (guide.as_slice(), 0.0)
+            } else if k % 3 == 2 {
+                (&[][..], 0.3)
+            } else {
+                (guide.as_slice(), 0.3)
+            };
+            if let Some(s) = self.greedy(beta, forced, &mut rng, g, noise) {
                 if best.as_ref().is_none_or(|b| s.len() < b.len()) {
                     best = Some(s);
                 }
             }
         }
-        best
+        Ok(best.map_or(Guess::Unknown, Guess::Found))
     }
 
     /// Greedy clique cover of the conflict graph's edges among views not forced off.
@@ -614,29 +635,31 @@ impl CoveringProblem {
         cliques
     }
 
-    /// Solves the model at `beta` with HiGHS. `minimise` selects the objective (else pure
-    /// feasibility); `cap` adds `Σx ≤ cap`; `start` is a warm start.
-    fn solve_highs(
+    /// The model at `beta` as HiGHS rows: covering rows over views not forced off, the distance
+    /// rule as clique inequalities, and optionally `Σx ≤ cap`.
+    fn model(
         &self,
         beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
-        minimise: bool,
+        integer: bool,
+        cost: f64,
         cap: Option<usize>,
-        start: Option<&[usize]>,
-        time_limit: f64,
-    ) -> Result<HighsOutcome, CoveringError> {
-        let n = self.n_views;
+    ) -> RowProblem {
         let (on, off) = forced;
         let mut pb = RowProblem::default();
-        let cols: Vec<highs::Col> = (0..n)
+        let cols: Vec<highs::Col> = (0..self.n_views)
             .map(|v| {
-                let cost = if minimise { 1.0 } else { 0.0 };
-                if bit(on, v) {
-                    pb.add_integer_column(cost, 1.0..=1.0)
+                let bounds = if bit(on, v) {
+                    1.0..=1.0
                 } else if bit(off, v) {
-                    pb.add_integer_column(cost, 0.0..=0.0)
+                    0.0..=0.0
                 } else {
-                    pb.add_integer_column(cost, 0.0..=1.0)
+                    0.0..=1.0
+                };
+                if integer {
+                    pb.add_integer_column(cost, bounds)
+                } else {
+                    pb.add_column(cost, bounds)
                 }
             })
             .collect();
@@ -655,6 +678,47 @@ impl CoveringProblem {
             let terms: Vec<(highs::Col, f64)> = cols.iter().map(|&c| (c, 1.0)).collect();
             pb.add_row(..=cap as f64, &terms);
         }
+        pb
+    }
+
+    /// LP relaxation at `beta` minimising Σx: the fractional solution, or `None` when even the
+    /// relaxation is infeasible (which proves the β infeasible).
+    fn solve_lp(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+    ) -> Result<Option<Vec<f64>>, CoveringError> {
+        let mut model = self
+            .model(beta, forced, false, 1.0, None)
+            .optimise(Sense::Minimise);
+        let _ = model.try_set_option("threads", 1);
+        let solved = model
+            .try_solve()
+            .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
+        Ok(match solved.status() {
+            HighsModelStatus::Optimal => Some(solved.get_solution().columns().to_vec()),
+            HighsModelStatus::Infeasible => None,
+            other => {
+                return Err(CoveringError::Solver(format!(
+                    "LP relaxation: unexpected status {other:?}"
+                )))
+            }
+        })
+    }
+
+    /// Solves the model at `beta` with HiGHS. `minimise` selects the objective (else pure
+    /// feasibility); `cap` adds `Σx ≤ cap`; `start` is a warm start.
+    fn solve_highs(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        minimise: bool,
+        cap: Option<usize>,
+        start: Option<&[usize]>,
+        time_limit: f64,
+    ) -> Result<HighsOutcome, CoveringError> {
+        let n = self.n_views;
+        let pb = self.model(beta, forced, true, if minimise { 1.0 } else { 0.0 }, cap);
         let mut model = pb.optimise(Sense::Minimise);
         for (name, value) in [
             ("mip_rel_gap", 0.0),
@@ -720,7 +784,11 @@ impl CoveringProblem {
         let mut calls = 0usize;
         let mut certified = true;
         let forced0 = self.propagate(0.0).ok_or(CoveringError::Infeasible)?;
-        let mut best = self.heuristic(0.0, &forced0, params.heuristic_restarts, 0);
+        let mut best = match self.heuristic(0.0, &forced0, params.heuristic_restarts, 0)? {
+            Guess::Found(s) => Some(s),
+            Guess::Infeasible => return Err(CoveringError::Infeasible),
+            Guess::Unknown => None,
+        };
         if best.is_none() {
             calls += 1;
             match self.solve_highs(0.0, &forced0, false, None, None, params.time_limit)? {
@@ -759,11 +827,24 @@ impl CoveringProblem {
             while b - a > 1 {
                 let mid = (a + b) / 2;
                 let t = Instant::now();
-                let found = self.propagate(grid[mid]).and_then(|f| {
-                    self.heuristic(grid[mid], &f, params.heuristic_restarts, mid as u64)
-                });
+                let found = match self.propagate(grid[mid]) {
+                    Some(f) => {
+                        self.heuristic(grid[mid], &f, params.heuristic_restarts, mid as u64)?
+                    }
+                    None => Guess::Infeasible,
+                };
                 match found {
-                    Some(s) => {
+                    Guess::Infeasible => {
+                        probes.push(BetaProbe {
+                            beta: grid[mid],
+                            feasible: false,
+                            method: ProbeMethod::Relaxation,
+                            ms: ms(t),
+                        });
+                        b = mid;
+                        hi = mid;
+                    }
+                    Guess::Found(s) => {
                         let k = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
                         probes.push(BetaProbe {
                             beta: grid[mid],
@@ -778,7 +859,14 @@ impl CoveringProblem {
                             t_incumbent = ms(t0);
                         }
                     }
-                    None => b = mid,
+                    Guess::Unknown => {
+                        tracing::debug!(
+                            beta = grid[mid],
+                            ms = ms(t),
+                            "heuristic found no selection"
+                        );
+                        b = mid;
+                    }
                 }
             }
         }
@@ -844,7 +932,7 @@ impl CoveringProblem {
             .propagate(beta)
             .ok_or_else(|| CoveringError::Solver("feasible β failed propagation".into()))?;
         // A better start for the final model: the heuristic at β* itself.
-        if let Some(s) = self.heuristic(beta, &forced, params.heuristic_restarts, 99) {
+        if let Guess::Found(s) = self.heuristic(beta, &forced, params.heuristic_restarts, 99)? {
             if s.len() < best.len() {
                 best = s;
                 t_incumbent = ms(t0);
@@ -854,10 +942,14 @@ impl CoveringProblem {
             return Err(CoveringError::Solver("incumbent violates the model".into()));
         }
         // Final: is there a selection with fewer views?
+        let t_final = Instant::now();
+        tracing::debug!(beta, views = best.len(), at_ms = ms(t0), "final model");
         let (optimal, gap) = if best.len() <= popcount(&forced.0) as usize {
             (true, 0.0)
         } else {
             calls += 1;
+            // Measured on the duck, mug and soccer ball: the cap plus the warm start is fastest;
+            // without the cap the proof takes 1.7–8× longer.
             match self.solve_highs(
                 beta,
                 &forced,
@@ -882,6 +974,12 @@ impl CoveringProblem {
                 }
             }
         };
+        tracing::debug!(
+            ms = ms(t_final),
+            optimal,
+            views = best.len(),
+            "final model solved"
+        );
         best.sort_unstable();
         Ok(CoveringSolution {
             selected: best,
@@ -897,6 +995,13 @@ impl CoveringProblem {
             solver_calls: calls,
         })
     }
+}
+
+/// What the heuristic learned about one β.
+enum Guess {
+    Found(Vec<usize>),
+    Infeasible,
+    Unknown,
 }
 
 enum HighsOutcome {
