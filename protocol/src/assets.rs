@@ -99,6 +99,9 @@ pub const OBJECTS: &[AssetObject] = &[
     },
 ];
 
+/// The xArm6 URDF inside the asset folder (`package://xarm_description` resolves beside it).
+pub const XARM6_URDF: &str = "pybullet_data/xarm/xarm6_robot.urdf";
+
 /// The objects the benchmarks and evaluations use by default.
 pub const DEFAULT_OBJECTS: &[&str] = &["duck", "soccerball", "mug", "jenga", "tray", "blob0"];
 

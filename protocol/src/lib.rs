@@ -9,6 +9,7 @@ pub mod assets;
 pub mod camera;
 pub mod geometry;
 pub mod image;
+pub mod local_path;
 pub mod mesh;
 pub mod mesh_io;
 pub mod shapes;

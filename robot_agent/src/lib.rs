@@ -1,2 +1,16 @@
-//! The robot side of osvp (kinematics, IK, collision model, motion, agent). Not built yet: the
-//! crate exists so the workspace layout is complete.
+//! The robot side of osvp, shared by real and simulated arms: kinematic chains (built-in UR5
+//! from DH, any arm from URDF), inverse kinematics of the eye-in-hand camera, the capsule
+//! collision model, collision-free point-to-point motion, reachability of a view space, and the
+//! [`robot::Robot`] hardware trait.
+
+pub mod arm;
+pub mod chain;
+pub mod collision;
+pub mod ik;
+pub mod motion;
+pub mod reachability;
+pub mod robot;
+pub mod urdf;
+
+pub use arm::{Arm, ArmConfig};
+pub use robot::{Capture, Robot, RobotError};

@@ -1,0 +1,566 @@
+//! Collision-free point-to-point motion between two configurations, time-parameterised with
+//! velocity and acceleration limits.
+//!
+//! Strategy, cheapest first:
+//! 1. the straight joint-space segment;
+//! 2. a detour that moves the camera along the line–arc–line path around the object's safety
+//!    sphere (`protocol::local_path`), looking at the object, with IK at each waypoint;
+//! 3. RRT-Connect in joint space (seeded, so runs repeat), then random shortcutting.
+//!
+//! Resolution: a segment is checked at configurations so close that no point of the arm moves
+//! more than `margin` between two checks (bounded by the arm's lever × the L1 joint step), with
+//! clearance > `margin` required at each. Any configuration in between is then within
+//! `margin / 2` of a checked one, so the whole segment is free (clearance > `margin / 2`).
+//!
+//! Timing: each straight segment runs rest-to-rest with the time-optimal trapezoidal profile
+//! synchronised over all joints, so the executed path is exactly the checked polyline.
+
+use nalgebra::{Isometry3, Point3};
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+
+use crate::arm::joint_distance;
+use crate::collision::CollisionChecker;
+use crate::ik::IkOptions;
+
+/// Motion planning options.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct MotionConfig {
+    /// Required clearance at checked configurations (m).
+    pub margin: f64,
+    /// Spacing of the Cartesian detour's waypoints along the arc (rad).
+    pub arc_step: f64,
+    /// The detour sphere's radius as a multiple of the safety sphere's.
+    pub detour_inflation: f64,
+    /// RRT-Connect extension step (rad, max-norm).
+    pub rrt_step: f64,
+    /// RRT-Connect iteration limit.
+    pub rrt_iterations: usize,
+    /// Shortcutting attempts after RRT-Connect.
+    pub shortcut_attempts: usize,
+    /// Seed of the sampler.
+    pub seed: u64,
+}
+
+impl Default for MotionConfig {
+    fn default() -> Self {
+        Self {
+            margin: 0.01,
+            arc_step: 0.15,
+            detour_inflation: 1.15,
+            rrt_step: 0.25,
+            rrt_iterations: 4000,
+            shortcut_attempts: 150,
+            seed: 11,
+        }
+    }
+}
+
+/// How a motion was found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MotionMethod {
+    /// Straight in joint space.
+    Direct,
+    /// Through the Cartesian line–arc–line path around the object.
+    CartesianDetour,
+    /// RRT-Connect.
+    RrtConnect,
+}
+
+/// Why no motion was found.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum MotionError {
+    /// The start configuration is not free.
+    #[error("the start configuration is in collision or outside the limits")]
+    StartInCollision,
+    /// The goal configuration is not free.
+    #[error("the goal configuration is in collision or outside the limits")]
+    GoalInCollision,
+    /// Wrong number of joint values.
+    #[error("expected {expected} joint values, got {got}")]
+    Dimension {
+        /// The arm's joint count.
+        expected: usize,
+        /// What was given.
+        got: usize,
+    },
+    /// Every strategy failed.
+    #[error("no collision-free motion found (RRT-Connect gave up after {0} iterations)")]
+    NotFound(usize),
+}
+
+/// A time-parameterised joint path: straight segments, each rest-to-rest.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Trajectory {
+    /// Joint waypoints (the first is the start).
+    pub waypoints: Vec<Vec<f64>>,
+    /// Duration of each segment (s), `waypoints.len() - 1` values.
+    pub segment_durations: Vec<f64>,
+    /// Normalised velocity limit of each segment's path parameter (1/s).
+    segment_speed: Vec<f64>,
+    /// Normalised acceleration limit of each segment's path parameter (1/s²).
+    segment_accel: Vec<f64>,
+}
+
+impl Trajectory {
+    /// Time-parameterises the polyline with per-joint velocity and acceleration limits.
+    pub fn new(waypoints: Vec<Vec<f64>>, max_velocity: &[f64], max_acceleration: &[f64]) -> Self {
+        let mut segment_durations = Vec::new();
+        let mut segment_speed = Vec::new();
+        let mut segment_accel = Vec::new();
+        for w in waypoints.windows(2) {
+            // Path parameter s ∈ [0, 1]: joint j moves Δq_j · s, so s's limits are the
+            // tightest v_j / |Δq_j| and a_j / |Δq_j|.
+            let mut v = f64::INFINITY;
+            let mut a = f64::INFINITY;
+            for (j, (x, y)) in w[0].iter().zip(&w[1]).enumerate() {
+                let d = (y - x).abs();
+                if d > 0.0 {
+                    v = v.min(max_velocity[j] / d);
+                    a = a.min(max_acceleration[j] / d);
+                }
+            }
+            let t = if v.is_infinite() {
+                0.0
+            } else if v * v / a <= 1.0 {
+                1.0 / v + v / a
+            } else {
+                2.0 * (1.0 / a).sqrt()
+            };
+            segment_durations.push(t);
+            segment_speed.push(v);
+            segment_accel.push(a);
+        }
+        Self {
+            waypoints,
+            segment_durations,
+            segment_speed,
+            segment_accel,
+        }
+    }
+
+    /// Total duration (s).
+    pub fn duration(&self) -> f64 {
+        self.segment_durations.iter().sum()
+    }
+
+    /// The configuration at time `t` (clamped to the trajectory).
+    pub fn sample(&self, t: f64) -> Vec<f64> {
+        let mut t = t.max(0.0);
+        for (k, &d) in self.segment_durations.iter().enumerate() {
+            if t <= d || k + 1 == self.segment_durations.len() {
+                let s = self.progress(k, t.min(d));
+                return self.waypoints[k]
+                    .iter()
+                    .zip(&self.waypoints[k + 1])
+                    .map(|(x, y)| x + (y - x) * s)
+                    .collect();
+            }
+            t -= d;
+        }
+        self.waypoints.first().cloned().unwrap_or_default()
+    }
+
+    /// Path parameter of segment `k` at time `t` into it (trapezoid or triangle).
+    fn progress(&self, k: usize, t: f64) -> f64 {
+        let (v, a, d) = (
+            self.segment_speed[k],
+            self.segment_accel[k],
+            self.segment_durations[k],
+        );
+        if d <= 0.0 {
+            return 1.0;
+        }
+        let v_peak = if v * v / a <= 1.0 { v } else { (a).sqrt() };
+        let t_acc = v_peak / a;
+        let s = if t < t_acc {
+            0.5 * a * t * t
+        } else if t <= d - t_acc {
+            0.5 * a * t_acc * t_acc + v_peak * (t - t_acc)
+        } else {
+            let r = d - t;
+            1.0 - 0.5 * a * r * r
+        };
+        s.clamp(0.0, 1.0)
+    }
+}
+
+/// A planned motion with its figures.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Motion {
+    /// The timed path.
+    pub trajectory: Trajectory,
+    /// How it was found.
+    pub method: MotionMethod,
+    /// Σ ‖Δq‖ over the segments (rad).
+    pub joint_length: f64,
+    /// Length of the camera's path in the world (m).
+    pub cartesian_length: f64,
+    /// Duration (s).
+    pub duration: f64,
+}
+
+/// Plans motions for one arm in one environment.
+pub struct MotionPlanner<'a> {
+    checker: &'a CollisionChecker,
+    config: MotionConfig,
+    /// The object's safety sphere for the Cartesian detour (centre, radius).
+    detour_sphere: Option<(Point3<f64>, f64)>,
+}
+
+impl<'a> MotionPlanner<'a> {
+    /// A planner; `detour_sphere` enables the Cartesian line–arc–line detour.
+    pub fn new(
+        checker: &'a CollisionChecker,
+        config: MotionConfig,
+        detour_sphere: Option<(Point3<f64>, f64)>,
+    ) -> Self {
+        Self {
+            checker,
+            config,
+            detour_sphere,
+        }
+    }
+
+    /// Whether `q` is free with the planning margin.
+    pub fn is_free(&self, q: &[f64]) -> bool {
+        self.checker.is_free(q, self.config.margin)
+    }
+
+    /// Whether the straight segment `a → b` is free at the planning resolution.
+    pub fn segment_free(&self, a: &[f64], b: &[f64]) -> bool {
+        let l1: f64 = a.iter().zip(b).map(|(x, y)| (x - y).abs()).sum();
+        let lever = self.checker.arm().lever();
+        let steps = ((l1 * lever / self.config.margin).ceil() as usize).max(1);
+        (0..=steps).all(|k| {
+            let s = k as f64 / steps as f64;
+            let q: Vec<f64> = a.iter().zip(b).map(|(x, y)| x + (y - x) * s).collect();
+            self.is_free(&q)
+        })
+    }
+
+    /// A collision-free motion from `from` to `to`.
+    pub fn plan(&self, from: &[f64], to: &[f64]) -> Result<Motion, MotionError> {
+        let n = self.checker.arm().dof();
+        for q in [from, to] {
+            if q.len() != n {
+                return Err(MotionError::Dimension {
+                    expected: n,
+                    got: q.len(),
+                });
+            }
+        }
+        if !self.is_free(from) {
+            return Err(MotionError::StartInCollision);
+        }
+        if !self.is_free(to) {
+            return Err(MotionError::GoalInCollision);
+        }
+        if self.segment_free(from, to) {
+            return Ok(self.finish(vec![from.to_vec(), to.to_vec()], MotionMethod::Direct));
+        }
+        if let Some(path) = self.cartesian_detour(from, to) {
+            let path = self.shortcut(path);
+            return Ok(self.finish(path, MotionMethod::CartesianDetour));
+        }
+        let path = self.rrt_connect(from, to)?;
+        let path = self.shortcut(path);
+        Ok(self.finish(path, MotionMethod::RrtConnect))
+    }
+
+    fn finish(&self, waypoints: Vec<Vec<f64>>, method: MotionMethod) -> Motion {
+        let arm = self.checker.arm();
+        let vmax: Vec<f64> = arm.chain.joints.iter().map(|j| j.max_velocity).collect();
+        let amax: Vec<f64> = arm
+            .chain
+            .joints
+            .iter()
+            .map(|j| j.max_acceleration)
+            .collect();
+        let joint_length = waypoints
+            .windows(2)
+            .map(|w| joint_distance(&w[0], &w[1]))
+            .sum();
+        let mut cartesian_length = 0.0;
+        for w in waypoints.windows(2) {
+            let steps = 32;
+            let mut prev = arm.camera_position(&w[0]);
+            for k in 1..=steps {
+                let s = k as f64 / steps as f64;
+                let q: Vec<f64> = w[0]
+                    .iter()
+                    .zip(&w[1])
+                    .map(|(x, y)| x + (y - x) * s)
+                    .collect();
+                let p = arm.camera_position(&q);
+                cartesian_length += (p - prev).norm();
+                prev = p;
+            }
+        }
+        let trajectory = Trajectory::new(waypoints, &vmax, &amax);
+        let duration = trajectory.duration();
+        Motion {
+            trajectory,
+            method,
+            joint_length,
+            cartesian_length,
+            duration,
+        }
+    }
+
+    /// Camera along the line–arc–line path around the (inflated) safety sphere, looking at its
+    /// centre; each waypoint's IK solution nearest the previous one.
+    fn cartesian_detour(&self, from: &[f64], to: &[f64]) -> Option<Vec<Vec<f64>>> {
+        let (center, radius) = self.detour_sphere?;
+        let arm = self.checker.arm();
+        let a = arm.camera_position(from);
+        let b = arm.camera_position(to);
+        let r = radius * self.config.detour_inflation;
+        let points =
+            protocol::local_path::local_path_points(&a, &b, &center, r, self.config.arc_step);
+        let mut path = vec![from.to_vec()];
+        let options = IkOptions::default();
+        for p in points.iter().skip(1).take(points.len().saturating_sub(2)) {
+            let pose: Isometry3<f64> = protocol::geometry::look_at(p, &center, None);
+            let prev = path.last()?.clone();
+            let q = arm
+                .ik_camera(&pose, &prev, &options)
+                .into_iter()
+                .filter(|q| self.is_free(q))
+                .min_by(|x, y| joint_distance(x, &prev).total_cmp(&joint_distance(y, &prev)))?;
+            if !self.segment_free(&prev, &q) {
+                return None;
+            }
+            path.push(q);
+        }
+        let last = path.last()?.clone();
+        if !self.segment_free(&last, to) {
+            return None;
+        }
+        path.push(to.to_vec());
+        Some(path)
+    }
+
+    fn random_config(&self, rng: &mut impl Rng) -> Vec<f64> {
+        self.checker
+            .arm()
+            .chain
+            .joints
+            .iter()
+            .map(|j| rng.random_range(j.lower..j.upper))
+            .collect()
+    }
+
+    /// Steps from `from` toward `to` by at most `rrt_step` (max-norm).
+    fn steer(&self, from: &[f64], to: &[f64]) -> Vec<f64> {
+        let d = from
+            .iter()
+            .zip(to)
+            .map(|(x, y)| (y - x).abs())
+            .fold(0.0, f64::max);
+        if d <= self.config.rrt_step {
+            return to.to_vec();
+        }
+        let s = self.config.rrt_step / d;
+        from.iter().zip(to).map(|(x, y)| x + (y - x) * s).collect()
+    }
+
+    fn rrt_connect(&self, from: &[f64], to: &[f64]) -> Result<Vec<Vec<f64>>, MotionError> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.config.seed);
+        // Trees as (configuration, parent index).
+        let mut trees: [Vec<(Vec<f64>, usize)>; 2] =
+            [vec![(from.to_vec(), 0)], vec![(to.to_vec(), 0)]];
+        let nearest = |tree: &Vec<(Vec<f64>, usize)>, q: &[f64]| {
+            let mut best = 0;
+            let mut best_d = f64::MAX;
+            for (i, (c, _)) in tree.iter().enumerate() {
+                let d = joint_distance(c, q);
+                if d < best_d {
+                    best_d = d;
+                    best = i;
+                }
+            }
+            best
+        };
+        for iteration in 0..self.config.rrt_iterations {
+            let (grow, other) = if iteration % 2 == 0 { (0, 1) } else { (1, 0) };
+            let target = self.random_config(&mut rng);
+            let near = nearest(&trees[grow], &target);
+            let new = self.steer(&trees[grow][near].0, &target);
+            if !self.segment_free(&trees[grow][near].0, &new) {
+                continue;
+            }
+            trees[grow].push((new.clone(), near));
+            let new_index = trees[grow].len() - 1;
+            // Connect: extend the other tree toward the new node until blocked or reached.
+            let mut at = nearest(&trees[other], &new);
+            loop {
+                let step = self.steer(&trees[other][at].0, &new);
+                if !self.segment_free(&trees[other][at].0, &step) {
+                    break;
+                }
+                trees[other].push((step.clone(), at));
+                at = trees[other].len() - 1;
+                if joint_distance(&step, &new) < 1e-12 {
+                    let trace = |tree: &Vec<(Vec<f64>, usize)>, mut i: usize| {
+                        let mut out = vec![tree[i].0.clone()];
+                        while i != 0 {
+                            i = tree[i].1;
+                            out.push(tree[i].0.clone());
+                        }
+                        out
+                    };
+                    let mut a = trace(&trees[grow], new_index);
+                    let mut b = trace(&trees[other], at);
+                    // `a` runs new → root(grow), `b` runs new → root(other).
+                    a.reverse();
+                    b.remove(0);
+                    a.extend(b);
+                    if grow == 1 {
+                        a.reverse();
+                    }
+                    return Ok(a);
+                }
+            }
+        }
+        Err(MotionError::NotFound(self.config.rrt_iterations))
+    }
+
+    /// Random shortcutting: replaces sub-paths by straight segments where those are free.
+    fn shortcut(&self, mut path: Vec<Vec<f64>>) -> Vec<Vec<f64>> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.config.seed ^ 0x5eed);
+        for _ in 0..self.config.shortcut_attempts {
+            if path.len() <= 2 {
+                break;
+            }
+            let i = rng.random_range(0..path.len() - 2);
+            let j = rng.random_range(i + 2..path.len());
+            if self.segment_free(&path[i], &path[j]) {
+                path.drain(i + 1..j);
+            }
+        }
+        path
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::arm::{Arm, ArmConfig, PoseConfig};
+    use crate::collision::{Environment, SafetyVolume, Table};
+
+    fn setup(object: Option<SafetyVolume>) -> CollisionChecker {
+        let arm = Arm::from_config(&ArmConfig::ur5_at(PoseConfig::identity())).expect("arm");
+        CollisionChecker::new(
+            arm,
+            &Environment {
+                table: Some(Table::default()),
+                object,
+            },
+        )
+        .expect("checker")
+    }
+
+    /// Validates a motion at 10× the planning resolution with zero margin.
+    fn assert_free_everywhere(checker: &CollisionChecker, motion: &Motion) {
+        let t_total = motion.duration;
+        let samples = 4000;
+        for k in 0..=samples {
+            let q = motion
+                .trajectory
+                .sample(t_total * k as f64 / samples as f64);
+            assert!(checker.is_free(&q, 0.0), "collision at sample {k}");
+        }
+        for w in motion.trajectory.waypoints.windows(2) {
+            let steps = 2000;
+            for k in 0..=steps {
+                let s = k as f64 / steps as f64;
+                let q: Vec<f64> = w[0]
+                    .iter()
+                    .zip(&w[1])
+                    .map(|(x, y)| x + (y - x) * s)
+                    .collect();
+                assert!(checker.is_free(&q, 0.0));
+            }
+        }
+    }
+
+    #[test]
+    fn trajectory_respects_limits_and_ends_at_the_goal() {
+        let a = vec![0.0, 0.0];
+        let b = vec![2.0, -0.5];
+        let tr = Trajectory::new(vec![a.clone(), b.clone()], &[1.0, 1.0], &[2.0, 2.0]);
+        // Joint 0 limits: 2 rad at 1 rad/s, 2 rad/s² → 2/1 + 1/2 = 2.5 s.
+        assert!((tr.duration() - 2.5).abs() < 1e-12);
+        assert_eq!(tr.sample(0.0), a);
+        assert_eq!(tr.sample(10.0), b);
+        let dt = 1e-3;
+        let mut prev = tr.sample(0.0);
+        let mut prev_v = 0.0;
+        let mut t = dt;
+        while t <= tr.duration() {
+            let q = tr.sample(t);
+            let v = (q[0] - prev[0]) / dt;
+            assert!(v.abs() <= 1.0 + 1e-6, "velocity {v}");
+            assert!(
+                ((v - prev_v) / dt).abs() <= 2.0 + 1e-3 || t < 2.0 * dt,
+                "accel"
+            );
+            prev = q;
+            prev_v = v;
+            t += dt;
+        }
+        // Short moves are triangular: 0.1 rad at 2 rad/s² → 2√(0.05) s.
+        let tr = Trajectory::new(vec![vec![0.0], vec![0.1]], &[1.0], &[2.0]);
+        assert!((tr.duration() - 2.0 * 0.05f64.sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn direct_motion_in_free_space() {
+        let checker = setup(None);
+        let planner = MotionPlanner::new(&checker, MotionConfig::default(), None);
+        let from = checker.arm().home.clone();
+        let mut to = from.clone();
+        to[0] += 0.8;
+        to[5] -= 0.5;
+        let motion = planner.plan(&from, &to).expect("plans");
+        assert_eq!(motion.method, MotionMethod::Direct);
+        assert!((motion.joint_length - (0.8f64.powi(2) + 0.25).sqrt()).abs() < 1e-12);
+        assert!(motion.cartesian_length > 0.0 && motion.duration > 0.0);
+        assert_free_everywhere(&checker, &motion);
+    }
+
+    #[test]
+    fn motion_around_the_object_is_collision_free() {
+        // An object 0.5 m in front of the base, the camera on opposite sides of it.
+        let center = Point3::new(0.5, 0.0, 0.1);
+        let checker = setup(Some(SafetyVolume::Sphere {
+            center,
+            radius: 0.12,
+        }));
+        let arm = checker.arm().clone();
+        let planner = MotionPlanner::new(&checker, MotionConfig::default(), Some((center, 0.12)));
+        let pick = |eye: Point3<f64>| {
+            let pose = protocol::geometry::look_at(&eye, &center, None);
+            arm.ik_camera(&pose, &arm.home, &IkOptions::default())
+                .into_iter()
+                .filter(|q| planner.is_free(q))
+                .min_by(|a, b| {
+                    joint_distance(a, &arm.home).total_cmp(&joint_distance(b, &arm.home))
+                })
+                .expect("reachable view")
+        };
+        let from = pick(Point3::new(0.5, -0.3, 0.25));
+        let to = pick(Point3::new(0.5, 0.3, 0.25));
+        let motion = planner.plan(&from, &to).expect("plans");
+        assert_free_everywhere(&checker, &motion);
+        let end = motion.trajectory.waypoints.last().expect("waypoints");
+        assert_eq!(end, &to);
+        // RRT-Connect alone (no detour sphere) also finds a valid path.
+        let planner = MotionPlanner::new(&checker, MotionConfig::default(), None);
+        let motion = planner.plan(&from, &to).expect("plans");
+        assert_free_everywhere(&checker, &motion);
+        assert!(planner.plan(&from, &[0.0; 3]).is_err());
+    }
+}
