@@ -7,6 +7,7 @@
 
 pub mod assets;
 pub mod camera;
+pub mod dataset;
 pub mod geometry;
 pub mod image;
 pub mod local_path;

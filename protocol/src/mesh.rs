@@ -31,31 +31,72 @@ impl Texture {
     pub fn sample(&self, uv: [f32; 2]) -> [f32; 3] {
         let w = self.width as usize;
         let h = self.height as usize;
-        if w == 0 || h == 0 || self.rgb.len() < 3 * w * h {
+        if w == 0
+            || h == 0
+            || self.rgb.len() < 3 * w * h
+            || !(uv[0].is_finite() && uv[1].is_finite())
+        {
             return DEFAULT_COLOR;
         }
-        let u = uv[0] - uv[0].floor();
-        let v = uv[1] - uv[1].floor();
+        // Hot in the renderer: no libm floor and no integer division (u, v ∈ [0, 1) after the
+        // wrap, so the neighbours are at most one texel outside and wrap by a comparison).
+        let u = uv[0] - floor(uv[0]);
+        let v = uv[1] - floor(uv[1]);
         let x = u * w as f32 - 0.5;
         let y = (1.0 - v) * h as f32 - 0.5;
-        let x0f = x.floor();
-        let y0f = y.floor();
+        let x0f = floor(x);
+        let y0f = floor(y);
         let fx = x - x0f;
         let fy = y - y0f;
-        let wrap = |i: i64, n: usize| i.rem_euclid(n as i64) as usize;
+        let wrap = |i: i64, n: usize| -> usize {
+            if i < 0 {
+                n - 1
+            } else if i as usize >= n {
+                i as usize - n
+            } else {
+                i as usize
+            }
+        };
         let x0 = wrap(x0f as i64, w);
         let x1 = wrap(x0f as i64 + 1, w);
         let y0 = wrap(y0f as i64, h);
         let y1 = wrap(y0f as i64 + 1, h);
-        let px = |xx: usize, yy: usize, c: usize| f32::from(self.rgb[3 * (yy * w + xx) + c]);
+        let (r0, r1) = (3 * y0 * w, 3 * y1 * w);
+        let (i00, i10, i01, i11) = (r0 + 3 * x0, r0 + 3 * x1, r1 + 3 * x0, r1 + 3 * x1);
+        let rgb = &self.rgb;
         let mut out = [0.0; 3];
         for (c, o) in out.iter_mut().enumerate() {
-            let top = px(x0, y0, c) * (1.0 - fx) + px(x1, y0, c) * fx;
-            let bottom = px(x0, y1, c) * (1.0 - fx) + px(x1, y1, c) * fx;
-            *o = (top * (1.0 - fy) + bottom * fy) / 255.0;
+            let top = f32::from(rgb[i00 + c]) * (1.0 - fx) + f32::from(rgb[i10 + c]) * fx;
+            let bottom = f32::from(rgb[i01 + c]) * (1.0 - fx) + f32::from(rgb[i11 + c]) * fx;
+            *o = (top * (1.0 - fy) + bottom * fy) * (1.0 / 255.0);
         }
         out
     }
+}
+
+/// `floor` without a libm call on targets lacking SSE4.1 (exact for |x| < 2²³, the only range
+/// texture coordinates are meaningful in).
+fn floor(x: f32) -> f32 {
+    if x.abs() >= 8_388_608.0 {
+        return x;
+    }
+    let t = x as i32 as f32;
+    if t > x {
+        t - 1.0
+    } else {
+        t
+    }
+}
+
+/// Where a triangle's colour comes from.
+#[derive(Clone, Copy, Debug)]
+pub enum TriangleColorRule<'a> {
+    /// Sampled from the texture at the interpolated UV.
+    Texture(&'a Arc<Texture>),
+    /// Interpolated vertex colours.
+    VertexColors,
+    /// One colour (the material's, or the default grey).
+    Flat([f32; 3]),
 }
 
 /// A surface material: a diffuse colour and an optional diffuse texture.
@@ -286,36 +327,49 @@ impl Mesh {
         self.materials.get(m)
     }
 
+    /// Where one triangle's colour comes from, following the precedence in the module
+    /// documentation (the renderer and [`Mesh::color_at`] share this rule).
+    pub fn triangle_color_rule(&self, triangle: usize) -> TriangleColorRule<'_> {
+        let material = self.material_of(triangle);
+        if let Some(texture) = material.and_then(|m| m.texture.as_ref()) {
+            if !self.tex_coords.is_empty() {
+                // OBJ multiplies map_Kd by Kd; files in the wild use Kd = 0.64 or 0.8 with
+                // textures meant to be seen as is, so the texture alone is used.
+                return TriangleColorRule::Texture(texture);
+            }
+        }
+        if !self.vertex_colors.is_empty() {
+            return TriangleColorRule::VertexColors;
+        }
+        TriangleColorRule::Flat(material.map_or(DEFAULT_COLOR, |m| m.diffuse))
+    }
+
     /// Colour at barycentric coordinates `bary` (weights of the three corners) of a triangle,
     /// following the precedence in the module documentation.
     pub fn color_at(&self, triangle: usize, bary: [f64; 3]) -> [f32; 3] {
         let tri = self.triangles[triangle];
-        let material = self.material_of(triangle);
-        if let Some(texture) = material.and_then(|m| m.texture.as_ref()) {
-            if !self.tex_coords.is_empty() {
+        match self.triangle_color_rule(triangle) {
+            TriangleColorRule::Texture(texture) => {
                 let mut uv = [0.0f32; 2];
                 for (k, &i) in tri.iter().enumerate() {
                     let t = self.tex_coords[i as usize];
                     uv[0] += bary[k] as f32 * t[0];
                     uv[1] += bary[k] as f32 * t[1];
                 }
-                let texel = texture.sample(uv);
-                // OBJ multiplies map_Kd by Kd; files in the wild use Kd = 0.64 or 0.8 with textures
-                // meant to be seen as is, so the texture alone is used.
-                return texel;
+                texture.sample(uv)
             }
-        }
-        if !self.vertex_colors.is_empty() {
-            let mut c = [0.0f32; 3];
-            for (k, &i) in tri.iter().enumerate() {
-                let vc = self.vertex_colors[i as usize];
-                for ch in 0..3 {
-                    c[ch] += bary[k] as f32 * vc[ch];
+            TriangleColorRule::VertexColors => {
+                let mut c = [0.0f32; 3];
+                for (k, &i) in tri.iter().enumerate() {
+                    let vc = self.vertex_colors[i as usize];
+                    for ch in 0..3 {
+                        c[ch] += bary[k] as f32 * vc[ch];
+                    }
                 }
+                c
             }
-            return c;
+            TriangleColorRule::Flat(c) => c,
         }
-        material.map_or(DEFAULT_COLOR, |m| m.diffuse)
     }
 
     /// Applies a similarity transform to the positions (in place).

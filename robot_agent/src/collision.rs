@@ -17,7 +17,8 @@
 
 use nalgebra::Point3;
 use parry3d::math::{Pose, Vector};
-use parry3d::shape::{Ball, Capsule, ConvexPolyhedron, Cuboid, Shape};
+use parry3d::query::PointQuery;
+use parry3d::shape::{Capsule, ConvexPolyhedron, Cuboid, Shape};
 
 use crate::arm::{Arm, WorldCapsule};
 
@@ -84,11 +85,31 @@ pub enum Contact {
     Links(usize, usize),
 }
 
+enum ObstacleShape {
+    /// Closed form against capsules (segment–point distance).
+    Ball { center: Vector, radius: f32 },
+    /// GJK through parry3d's dispatcher.
+    General { shape: Box<dyn Shape>, pose: Pose },
+}
+
 struct Obstacle {
-    shape: Box<dyn Shape>,
-    pose: Pose,
+    shape: ObstacleShape,
     contact: fn(usize) -> Contact,
     skip_links: usize,
+}
+
+impl Obstacle {
+    fn distance(&self, capsule: &Capsule) -> f64 {
+        match &self.shape {
+            ObstacleShape::Ball { center, radius } => {
+                let d = capsule.segment.distance_to_local_point(*center, true);
+                f64::from((d - capsule.radius - radius).max(0.0))
+            }
+            ObstacleShape::General { shape, pose } => {
+                distance(&Pose::IDENTITY, capsule, pose, shape.as_ref())
+            }
+        }
+    }
 }
 
 /// A collision checker for one arm in one environment.
@@ -117,16 +138,18 @@ impl CollisionChecker {
         if let Some(t) = environment.table {
             let thickness = 0.05;
             obstacles.push(Obstacle {
-                shape: Box::new(Cuboid::new(Vector::new(
-                    t.half_extents_xy[0] as f32,
-                    t.half_extents_xy[1] as f32,
-                    thickness * 0.5,
-                ))),
-                pose: Pose::translation(
-                    t.center_xy[0] as f32,
-                    t.center_xy[1] as f32,
-                    (t.top_z - f64::from(thickness) * 0.5) as f32,
-                ),
+                shape: ObstacleShape::General {
+                    shape: Box::new(Cuboid::new(Vector::new(
+                        t.half_extents_xy[0] as f32,
+                        t.half_extents_xy[1] as f32,
+                        thickness * 0.5,
+                    ))),
+                    pose: Pose::translation(
+                        t.center_xy[0] as f32,
+                        t.center_xy[1] as f32,
+                        (t.top_z - f64::from(thickness) * 0.5) as f32,
+                    ),
+                },
                 contact: Contact::Table,
                 skip_links: 2,
             });
@@ -139,8 +162,10 @@ impl CollisionChecker {
                     )));
                 }
                 obstacles.push(Obstacle {
-                    shape: Box::new(Ball::new(*radius as f32)),
-                    pose: Pose::from_translation(to_parry(center)),
+                    shape: ObstacleShape::Ball {
+                        center: to_parry(center),
+                        radius: *radius as f32,
+                    },
                     contact: Contact::Object,
                     skip_links: 0,
                 });
@@ -151,8 +176,10 @@ impl CollisionChecker {
                     CollisionError::SafetyVolume("the hull points are degenerate".into())
                 })?;
                 obstacles.push(Obstacle {
-                    shape: Box::new(hull),
-                    pose: Pose::IDENTITY,
+                    shape: ObstacleShape::General {
+                        shape: Box::new(hull),
+                        pose: Pose::IDENTITY,
+                    },
                     contact: Contact::Object,
                     skip_links: 0,
                 });
@@ -199,19 +226,13 @@ impl CollisionChecker {
                 if c.link < obstacle.skip_links {
                     continue;
                 }
-                if distance(
-                    &Pose::IDENTITY,
-                    shape,
-                    &obstacle.pose,
-                    obstacle.shape.as_ref(),
-                ) <= margin
-                {
+                if obstacle.distance(shape) <= margin {
                     return Some((obstacle.contact)(c.link));
                 }
             }
         }
         for &(i, j) in &self.self_pairs {
-            if distance(&Pose::IDENTITY, &shapes[i], &Pose::IDENTITY, &shapes[j]) <= margin {
+            if capsule_capsule(&shapes[i], &shapes[j]) <= margin {
                 return Some(Contact::Links(capsules[i].link, capsules[j].link));
             }
         }
@@ -231,22 +252,12 @@ impl CollisionChecker {
         for obstacle in &self.obstacles {
             for (c, shape) in capsules.iter().zip(&shapes) {
                 if c.link >= obstacle.skip_links {
-                    best = best.min(distance(
-                        &Pose::IDENTITY,
-                        shape,
-                        &obstacle.pose,
-                        obstacle.shape.as_ref(),
-                    ));
+                    best = best.min(obstacle.distance(shape));
                 }
             }
         }
         for &(i, j) in &self.self_pairs {
-            best = best.min(distance(
-                &Pose::IDENTITY,
-                &shapes[i],
-                &Pose::IDENTITY,
-                &shapes[j],
-            ));
+            best = best.min(capsule_capsule(&shapes[i], &shapes[j]));
         }
         best
     }
@@ -258,13 +269,16 @@ fn distance(p1: &Pose, s1: &dyn Shape, p2: &Pose, s2: &dyn Shape) -> f64 {
     parry3d::query::distance(p1, s1, p2, s2).map_or(0.0, |d| f64::from(d.distance))
 }
 
+/// Capsule–capsule distance in closed form (segment–segment distance minus the radii); GJK
+/// through the generic dispatcher costs ~10× more and dominates motion planning.
+fn capsule_capsule(a: &Capsule, b: &Capsule) -> f64 {
+    let d =
+        parry3d::query::details::distance_segment_segment(&Pose::IDENTITY, &a.segment, &b.segment);
+    f64::from((d - a.radius - b.radius).max(0.0))
+}
+
 fn capsule_distance(a: &WorldCapsule, b: &WorldCapsule) -> f64 {
-    distance(
-        &Pose::IDENTITY,
-        &capsule_shape(a),
-        &Pose::IDENTITY,
-        &capsule_shape(b),
-    )
+    capsule_capsule(&capsule_shape(a), &capsule_shape(b))
 }
 
 #[cfg(test)]

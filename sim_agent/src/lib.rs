@@ -1,3 +1,8 @@
-//! The simulated osvp world. So far: procedurally generated test objects (see the binary's
-//! `generate-object`); the scene, renderer, simulated arm and fleet come with the simulation
-//! issues.
+//! The simulated osvp world: the scene (table, object, lighting), a deterministic CPU renderer,
+//! the simulated arm implementing [`robot_agent::Robot`], and free-camera dataset rendering.
+
+pub mod free_camera;
+pub mod render;
+pub mod scene;
+pub mod sim_arm;
+pub mod workcell;

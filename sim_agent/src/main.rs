@@ -1,9 +1,15 @@
 //! `sim_agent`: the simulated world's command line.
 
 use std::path::PathBuf;
+use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
+use nalgebra::Point3;
+use protocol::{Camera, Intrinsics};
+use sim_agent::free_camera::{render_dataset, RenderOptions};
+use sim_agent::render::{Lighting, Renderer};
+use sim_agent::workcell::{Workcell, WorkcellConfig};
 
 #[derive(Parser)]
 #[command(name = "sim_agent", version, about = "osvp simulated world")]
@@ -14,6 +20,53 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Renders an object from a hemisphere view space (free camera) into a nerfstudio /
+    /// Instant-NGP dataset: transforms.json, images/, masks/, object.obj.
+    Render {
+        /// Catalogue name (duck, soccerball, mug, ...), a mesh file, or `generated`.
+        #[arg(long)]
+        object: String,
+        /// Number of hemisphere views.
+        #[arg(long, default_value_t = 144)]
+        views: usize,
+        /// View sphere radius as a multiple of the object radius.
+        #[arg(long, default_value_t = 3.0)]
+        radius_factor: f64,
+        /// Object radius in world units (default: normalised to 1 as `plan` does).
+        #[arg(long)]
+        size: Option<f64>,
+        /// Image width (intrinsics scale from the default 640 × 480 camera).
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        /// Image height.
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        /// Output dataset folder (replaced atomically).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Reachability of the object's 144 candidate views for a UR5 at the realistic table
+    /// layout (object 0.2 m across, 0.5 m in front of the base).
+    Reachability {
+        /// Object name, file or `generated`.
+        #[arg(long, default_value = "generated")]
+        object: String,
+        /// Distance of the object in front of the base (m).
+        #[arg(long, default_value_t = 0.5)]
+        distance: f64,
+        /// Object radius (m).
+        #[arg(long, default_value_t = 0.1)]
+        radius: f64,
+    },
+    /// Benchmarks: rendering, IK, reachability and motion planning (medians).
+    Bench {
+        /// Repetitions for each figure.
+        #[arg(long, default_value_t = 5)]
+        repeats: usize,
+        /// Only these parts (render, ik, reachability, motion); all by default.
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
+    },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
         /// Output OBJ path.
@@ -35,8 +88,71 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v[v.len() / 2]
+}
+
 fn run() -> Result<()> {
     match Cli::parse().command {
+        Command::Render {
+            object,
+            views,
+            radius_factor,
+            size,
+            width,
+            height,
+            out,
+        } => {
+            if width == 0 || height == 0 {
+                anyhow::bail!("image size must be positive, got {width} × {height}");
+            }
+            let options = RenderOptions {
+                views,
+                radius_factor,
+                size,
+                intrinsics: Intrinsics::default().scaled_to(width, height),
+            };
+            let bar = indicatif::ProgressBar::new(views as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template("rendering {bar:40} {pos}/{len} views")
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            let start = Instant::now();
+            let summary = render_dataset(&object, &options, &out, &|| bar.inc(1))?;
+            bar.finish_and_clear();
+            println!(
+                "wrote {} frames of {object} (radius {}, views at {}) to {} in {:.1} s",
+                summary.frames,
+                summary.object_radius,
+                summary.view_radius,
+                out.display(),
+                start.elapsed().as_secs_f64()
+            );
+            Ok(())
+        }
+        Command::Reachability {
+            object,
+            distance,
+            radius,
+        } => {
+            let mut config = WorkcellConfig::ur5_default(&object);
+            config.placement.xy = [distance, 0.0];
+            config.placement.radius = radius;
+            let cell = Workcell::new(config)?;
+            let reach = cell.reachability();
+            println!(
+                "UR5, {object} of radius {radius} m at {distance} m: {} of {} candidate views reachable (checked in {:.1} ms)",
+                reach.count(),
+                reach.views.len(),
+                reach.elapsed.as_secs_f64() * 1e3
+            );
+            Ok(())
+        }
+        Command::Bench { repeats, only } => bench(repeats.max(1), &only),
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -48,4 +164,181 @@ fn run() -> Result<()> {
             Ok(())
         }
     }
+}
+
+/// A textured UV sphere of about 10 000 triangles (the renderer's benchmark object): one 512²
+/// texture wrapped once around it, as a scanned object's atlas would be.
+fn benchmark_object() -> protocol::Mesh {
+    let mut mesh = protocol::shapes::uv_sphere(Point3::origin(), 1.0, 100, 50, [1.0; 3]);
+    mesh.tex_coords = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let u = (p.y.atan2(p.x) / std::f64::consts::TAU + 0.5) as f32;
+            let v = (p.z.clamp(-1.0, 1.0).acos() / std::f64::consts::PI) as f32;
+            [u, 1.0 - v]
+        })
+        .collect();
+    let texture = protocol::shapes::checker_texture(512, 16, [220, 60, 40], [40, 80, 200]);
+    for m in &mut mesh.materials {
+        m.texture = Some(std::sync::Arc::new(texture.clone()));
+    }
+    mesh
+}
+
+fn bench(repeats: usize, only: &[String]) -> Result<()> {
+    let wanted = |part: &str| only.is_empty() || only.iter().any(|o| o == part);
+    if wanted("render") {
+        bench_render(repeats);
+    }
+    if wanted("ik") {
+        bench_ik(repeats)?;
+    }
+    if wanted("reachability") || wanted("motion") {
+        bench_reachability_and_motion(repeats)?;
+    }
+    Ok(())
+}
+
+fn bench_render(repeats: usize) {
+    // One core, 640 × 480, the object filling a typical view (radius 1 seen from 3).
+    let eye = Point3::new(2.2, -1.6, 1.2);
+    let mut objects = vec![("textured sphere".to_string(), benchmark_object())];
+    if let Ok((mesh, up)) = sim_agent::scene::load_object("soccerball") {
+        if let Ok(scene) = sim_agent::scene::Scene::free(&mesh, up, 1.0) {
+            objects.push(("soccerball".to_string(), scene.object));
+        }
+    }
+    for (name, mesh) in objects {
+        let triangles = mesh.triangles.len();
+        let renderer = Renderer::new(vec![(mesh, true)], [0, 0, 0], Lighting::default());
+        let camera = Camera {
+            intrinsics: Intrinsics::default(),
+            world_from_camera: protocol::geometry::look_at(&eye, &Point3::origin(), None),
+        };
+        let mut times = Vec::new();
+        for _ in 0..repeats * 6 {
+            let t = Instant::now();
+            let frame = renderer.render(&camera);
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            std::hint::black_box(frame);
+        }
+        println!(
+            "render: 640x480, {name}, {triangles} textured triangles: median {:.2} ms/frame over {} frames (one core)",
+            median(times.clone()),
+            times.len()
+        );
+    }
+}
+
+fn bench_ik(repeats: usize) -> Result<()> {
+    // IK: closed form (UR5) per pose.
+    let chain = robot_agent::chain::Chain::ur5();
+    let options = robot_agent::ik::IkOptions::default();
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+    let poses: Vec<_> = (0..2000)
+        .map(|_| {
+            let q: Vec<f64> = (0..6)
+                .map(|_| rand::Rng::random_range(&mut rng, -3.1..3.1))
+                .collect();
+            chain.fk(&q)
+        })
+        .collect();
+    let mut per_pose = Vec::new();
+    for _ in 0..repeats {
+        let t = Instant::now();
+        for p in &poses {
+            std::hint::black_box(robot_agent::ik::solve(&chain, p, &[0.0; 6], &options));
+        }
+        per_pose.push(t.elapsed().as_secs_f64() * 1e6 / poses.len() as f64);
+    }
+    println!(
+        "ik: UR5 closed form, all solutions: median {:.1} µs/pose",
+        median(per_pose)
+    );
+    let xarm = protocol::assets::assets_dir().join(protocol::assets::XARM6_URDF);
+    if xarm.is_file() {
+        let chain = robot_agent::urdf::chain_from_urdf(
+            &xarm,
+            &robot_agent::urdf::UrdfOptions {
+                base_link: Some("link_base".into()),
+                tip_link: Some("link6".into()),
+                ..Default::default()
+            },
+        )?;
+        let mut per_pose = Vec::new();
+        let mut solved = 0usize;
+        let mut total = 0usize;
+        for _ in 0..repeats {
+            let t = Instant::now();
+            for _ in 0..500 {
+                let q: Vec<f64> = chain
+                    .joints
+                    .iter()
+                    .map(|j| rand::Rng::random_range(&mut rng, j.lower.max(-3.1)..j.upper.min(3.1)))
+                    .collect();
+                let seed: Vec<f64> = q
+                    .iter()
+                    .map(|v| v + rand::Rng::random_range(&mut rng, -0.3..0.3))
+                    .collect();
+                let sols = robot_agent::ik::solve(&chain, &chain.fk(&q), &seed, &options);
+                solved += usize::from(!sols.is_empty());
+                total += 1;
+            }
+            per_pose.push(t.elapsed().as_secs_f64() * 1e6 / 500.0);
+        }
+        println!(
+            "ik: xArm6 numeric (seed within 0.3 rad): median {:.0} µs/pose, solved {solved}/{total}",
+            median(per_pose)
+        );
+    }
+    Ok(())
+}
+
+fn bench_reachability_and_motion(repeats: usize) -> Result<()> {
+    // Reachability and motion at the realistic layout.
+    let cell = Workcell::new(WorkcellConfig::ur5_default("generated"))?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let mut times = Vec::new();
+    let mut reach = None;
+    for _ in 0..repeats {
+        let r = pool.install(|| cell.reachability());
+        times.push(r.elapsed.as_secs_f64() * 1e3);
+        reach = Some(r);
+    }
+    let reach = reach.context("no reachability run")?;
+    println!(
+        "reachability: UR5, object radius 0.1 m at 0.5 m, 144 views: {} reachable, median {:.1} ms (one core)",
+        reach.count(),
+        median(times)
+    );
+    let configs: Vec<Vec<f64>> = reach
+        .views
+        .iter()
+        .filter_map(|v| v.joints.clone())
+        .collect();
+    let planner = robot_agent::motion::MotionPlanner::new(
+        &cell.checker,
+        robot_agent::motion::MotionConfig::default(),
+        Some((cell.view_space.center, cell.safety_radius)),
+    );
+    let mut plan_ms = Vec::new();
+    let mut methods = std::collections::BTreeMap::new();
+    let mut failures = 0;
+    for w in configs.windows(2).step_by(3) {
+        let t = Instant::now();
+        match planner.plan(&w[0], &w[1]) {
+            Ok(m) => {
+                *methods.entry(format!("{:?}", m.method)).or_insert(0usize) += 1;
+            }
+            Err(_) => failures += 1,
+        }
+        plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    println!(
+        "motion: {} view-to-view motions: median {:.2} ms, methods {methods:?}, failures {failures}",
+        plan_ms.len(),
+        median(plan_ms)
+    );
+    Ok(())
 }
