@@ -463,7 +463,7 @@ fn tsp_highs(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Point3;
+    use nalgebra::{Point3, Vector3};
     use rand::{Rng, SeedableRng};
 
     fn brute_force(cost: &[f64], n: usize, start: usize) -> f64 {

@@ -2,6 +2,7 @@
 //! eye-in-hand camera on its flange (the hand–eye transform). Camera poses are OpenCV
 //! `world_from_camera`.
 
+use std::f64::consts::FRAC_PI_2;
 use std::path::PathBuf;
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion};
@@ -85,7 +86,7 @@ impl ArmConfig {
                 rpy: [0.0, 0.0, 0.0],
             },
             camera_radius: 0.04,
-            home: vec![0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0],
+            home: vec![0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0],
         }
     }
 }

@@ -128,7 +128,7 @@ impl Chain {
     ) -> Result<Self, ChainError> {
         let mut joints = Vec::with_capacity(6);
         for (i, &(lower, upper)) in limits.iter().enumerate() {
-            if !(lower < upper) {
+            if lower.partial_cmp(&upper) != Some(std::cmp::Ordering::Less) {
                 return Err(ChainError::Invalid(format!(
                     "joint {} has lower limit {lower} ≥ upper {upper}",
                     i + 1

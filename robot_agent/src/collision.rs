@@ -308,7 +308,7 @@ mod tests {
         );
         // Shoulder lifted down by 90° puts the upper arm through the table top.
         let mut down = home.clone();
-        down[1] = 1.5708;
+        down[1] = std::f64::consts::FRAC_PI_2;
         assert!(matches!(
             checker.first_contact(&down, 0.0),
             Some(Contact::Table(_))
@@ -362,7 +362,8 @@ mod tests {
         let checker = CollisionChecker::new(ur5(), &Environment::default()).expect("checker");
         assert!(!checker.self_pairs().is_empty());
         // Elbow fully folded: the forearm lies on the upper arm / wrist hits the base column.
-        let q = [0.0, -1.5708, 3.1, -1.5708, -1.5708, 0.0];
+        use std::f64::consts::FRAC_PI_2 as H;
+        let q = [0.0, -H, 3.1, -H, -H, 0.0];
         assert!(matches!(
             checker.first_contact(&q, 0.0),
             Some(Contact::Links(_, _))

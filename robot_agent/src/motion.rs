@@ -5,7 +5,8 @@
 //! 1. the straight joint-space segment;
 //! 2. a detour that moves the camera along the line–arc–line path around the object's safety
 //!    sphere (`protocol::local_path`), looking at the object, with IK at each waypoint;
-//! 3. RRT-Connect in joint space (seeded, so runs repeat), then random shortcutting.
+//! 3. RRT-Connect in joint space (seeded, so runs repeat), then random shortcutting;
+//! 4. straight to the home configuration and straight on from there.
 //!
 //! Resolution: a segment is checked at configurations so close that no point of the arm moves
 //! more than `margin` between two checks (bounded by the arm's lever × the L1 joint step), with
@@ -66,6 +67,8 @@ pub enum MotionMethod {
     CartesianDetour,
     /// RRT-Connect.
     RrtConnect,
+    /// Straight to the home configuration and on from there.
+    ViaHome,
 }
 
 /// Why no motion was found.
@@ -85,6 +88,9 @@ pub enum MotionError {
         /// What was given.
         got: usize,
     },
+    /// No IK solution of the target pose is within limits and collision-free.
+    #[error("the target pose has no collision-free IK solution")]
+    Unreachable,
     /// Every strategy failed.
     #[error("no collision-free motion found (RRT-Connect gave up after {0} iterations)")]
     NotFound(usize),
@@ -264,9 +270,52 @@ impl<'a> MotionPlanner<'a> {
             let path = self.shortcut(path);
             return Ok(self.finish(path, MotionMethod::CartesianDetour));
         }
-        let path = self.rrt_connect(from, to)?;
-        let path = self.shortcut(path);
-        Ok(self.finish(path, MotionMethod::RrtConnect))
+        match self.rrt_connect(from, to) {
+            Ok(path) => {
+                let path = self.shortcut(path);
+                Ok(self.finish(path, MotionMethod::RrtConnect))
+            }
+            Err(e) => {
+                // Last resort: retract through the home configuration, a known-good hub.
+                let home = &self.checker.arm().home;
+                if self.is_free(home)
+                    && self.segment_free(from, home)
+                    && self.segment_free(home, to)
+                {
+                    let path = vec![from.to_vec(), home.clone(), to.to_vec()];
+                    return Ok(self.finish(path, MotionMethod::ViaHome));
+                }
+                Err(e)
+            }
+        }
+    }
+
+    /// A motion from `from` to the camera pose `world_from_camera`: the IK solutions that are
+    /// within limits and free, nearest `from` first (each joint in its representation nearest
+    /// `from`), trying the next solution when no motion to one is found.
+    pub fn plan_to_camera_pose(
+        &self,
+        from: &[f64],
+        world_from_camera: &Isometry3<f64>,
+    ) -> Result<(Vec<f64>, Motion), MotionError> {
+        let arm = self.checker.arm();
+        let mut solutions: Vec<Vec<f64>> = arm
+            .ik_camera(world_from_camera, from, &IkOptions::default())
+            .into_iter()
+            .filter(|q| self.is_free(q))
+            .collect();
+        if solutions.is_empty() {
+            return Err(MotionError::Unreachable);
+        }
+        solutions.sort_by(|a, b| joint_distance(a, from).total_cmp(&joint_distance(b, from)));
+        let mut last = MotionError::Unreachable;
+        for goal in solutions {
+            match self.plan(from, &goal) {
+                Ok(motion) => return Ok((goal, motion)),
+                Err(e) => last = e,
+            }
+        }
+        Err(last)
     }
 
     fn finish(&self, waypoints: Vec<Vec<f64>>, method: MotionMethod) -> Motion {

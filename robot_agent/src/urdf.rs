@@ -395,7 +395,7 @@ pub fn chain_from_urdf(path: &Path, options: &UrdfOptions) -> Result<Chain, Urdf
                 link_points[last].extend(pts.into_iter().map(|p| pending * p));
             }
             "revolute" | "continuous" => {
-                if !(j.lower < j.upper) {
+                if j.lower.partial_cmp(&j.upper) != Some(std::cmp::Ordering::Less) {
                     return Err(invalid(format!(
                         "joint {} has lower limit {} ≥ upper {}",
                         j.name, j.lower, j.upper

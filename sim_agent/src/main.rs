@@ -312,10 +312,15 @@ fn bench_reachability_and_motion(repeats: usize) -> Result<()> {
         reach.count(),
         median(times)
     );
-    let configs: Vec<Vec<f64>> = reach
+    // Visit the reachable views in index order from home, choosing at each the IK solution
+    // nearest the current joints, as the agent does.
+    let targets: Vec<_> = cell
+        .view_space
         .views
         .iter()
-        .filter_map(|v| v.joints.clone())
+        .zip(&reach.views)
+        .filter(|(_, r)| r.joints.is_some())
+        .map(|(v, _)| v.world_from_camera)
         .collect();
     let planner = robot_agent::motion::MotionPlanner::new(
         &cell.checker,
@@ -325,16 +330,29 @@ fn bench_reachability_and_motion(repeats: usize) -> Result<()> {
     let mut plan_ms = Vec::new();
     let mut methods = std::collections::BTreeMap::new();
     let mut failures = 0;
-    for w in configs.windows(2).step_by(3) {
+    let mut current = cell.arm.home.clone();
+    let (mut joint_total, mut cartesian_total, mut duration_total) = (0.0, 0.0, 0.0);
+    for target in &targets {
         let t = Instant::now();
-        match planner.plan(&w[0], &w[1]) {
-            Ok(m) => {
+        match planner.plan_to_camera_pose(&current, target) {
+            Ok((goal, m)) => {
                 *methods.entry(format!("{:?}", m.method)).or_insert(0usize) += 1;
+                joint_total += m.joint_length;
+                cartesian_total += m.cartesian_length;
+                duration_total += m.duration;
+                current = goal;
             }
-            Err(_) => failures += 1,
+            Err(e) => {
+                failures += 1;
+                eprintln!("motion failed: {e}");
+            }
         }
         plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
+    println!(
+        "motion totals over {} views: joint {joint_total:.1} rad, camera {cartesian_total:.2} m, duration {duration_total:.1} s",
+        targets.len()
+    );
     println!(
         "motion: {} view-to-view motions: median {:.2} ms, methods {methods:?}, failures {failures}",
         plan_ms.len(),

@@ -586,21 +586,23 @@ mod tests {
     fn textures_are_perspective_correct_on_a_slanted_plane() {
         // A 2 × 2 quad in the z = 0 plane with a 16-cell checker, seen obliquely.
         let texture = protocol::shapes::checker_texture(256, 16, [230, 40, 40], [30, 30, 200]);
-        let mut quad = Mesh::default();
-        quad.positions = vec![
-            Point3::new(-1.0, -1.0, 0.0),
-            Point3::new(1.0, -1.0, 0.0),
-            Point3::new(1.0, 1.0, 0.0),
-            Point3::new(-1.0, 1.0, 0.0),
-        ];
-        quad.tex_coords = vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]];
-        quad.triangles = vec![[0, 1, 2], [0, 2, 3]];
-        quad.triangle_materials = vec![0, 0];
-        quad.materials = vec![Material {
-            name: "checker".into(),
-            diffuse: [1.0; 3],
-            texture: Some(std::sync::Arc::new(texture.clone())),
-        }];
+        let quad = Mesh {
+            positions: vec![
+                Point3::new(-1.0, -1.0, 0.0),
+                Point3::new(1.0, -1.0, 0.0),
+                Point3::new(1.0, 1.0, 0.0),
+                Point3::new(-1.0, 1.0, 0.0),
+            ],
+            tex_coords: vec![[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]],
+            triangles: vec![[0, 1, 2], [0, 2, 3]],
+            triangle_materials: vec![0, 0],
+            materials: vec![Material {
+                name: "checker".into(),
+                diffuse: [1.0; 3],
+                texture: Some(std::sync::Arc::new(texture.clone())),
+            }],
+            vertex_colors: Vec::new(),
+        };
         let renderer = Renderer::new(vec![(quad, true)], [0, 0, 0], Lighting::unlit());
         let camera = cam(Point3::new(0.0, -2.2, 1.0), Point3::new(0.0, 0.2, 0.0));
         let frame = renderer.render(&camera);
