@@ -83,3 +83,36 @@ fn ur5_reaches_views_and_moves_between_them_collision_free() {
     let traj = robot_agent::motion::Trajectory::new(vec![elsewhere, current], &[1.0; 6], &[1.0; 6]);
     assert!(robot.execute(&traj).is_err());
 }
+
+#[test]
+fn xarm6_from_urdf_reaches_views_in_the_same_cell() {
+    let path = protocol::assets::assets_dir().join(protocol::assets::XARM6_URDF);
+    if !path.is_file() {
+        eprintln!("skipping: {} not installed", path.display());
+        return;
+    }
+    let mut config = WorkcellConfig::ur5_default("generated");
+    config.arm = robot_agent::ArmConfig {
+        model: robot_agent::arm::ArmModelConfig::Urdf {
+            path,
+            base_link: Some("link_base".into()),
+            tip_link: Some("link6".into()),
+        },
+        home: vec![0.0, -0.5, -0.8, 0.0, 1.3, 0.0],
+        ..config.arm
+    };
+    config.placement.xy = [0.4, 0.0];
+    let cell = Workcell::new(config).expect("cell");
+    let reach = cell.reachability();
+    let count = reach.count();
+    assert!(count > 20, "{count} of 144 reachable");
+    for (view, r) in cell.view_space.views.iter().zip(&reach.views) {
+        if let Some(q) = &r.joints {
+            assert!(cell.arm.chain.within_limits(q));
+            assert!(cell.checker.is_free(q, cell.config.clearance));
+            let e = pose_error(&cell.arm.world_from_camera(q), &view.world_from_camera);
+            assert!(e.norm() < 1e-6);
+        }
+    }
+    eprintln!("xArm6: {count} of 144 views reachable in {:?}", reach.elapsed);
+}
