@@ -7,7 +7,9 @@
 //! Pixel `(i, j)` samples the continuous image point `(i + 0.5, j + 0.5)` (see
 //! `protocol::dataset`). Triangles crossing the near plane are clipped. Rendering runs in two
 //! passes — visibility (nearest triangle and its perspective-correct barycentrics per pixel),
-//! then shading — so each visible pixel is shaded once.
+//! then shading — so each visible pixel is shaded once. Closed, outward-wound meshes skip
+//! triangles facing away from a camera outside their bounding box (they are always hidden);
+//! open or inconsistently wound meshes are drawn two-sided.
 
 use nalgebra::{Point3, Vector3};
 use protocol::mesh::TriangleColorRule;
@@ -143,6 +145,50 @@ struct Prepared {
     colors: Vec<TriangleColor>,
     /// Index of the mesh's first triangle in the renderer's global numbering.
     first_triangle: u32,
+    /// Whether the mesh is closed with consistent outward winding, so that triangles facing
+    /// away from a camera outside its bounding box are hidden and can be skipped.
+    cull_back_faces: bool,
+    /// Bounding box (min, max).
+    bounds: (Point3<f64>, Point3<f64>),
+}
+
+/// Whether every edge of the non-degenerate triangles (vertices welded by position) is shared
+/// by exactly two triangles with opposite directions, and the enclosed volume is positive.
+fn is_closed_outward(mesh: &Mesh) -> bool {
+    use std::collections::HashMap;
+    let (lo, hi) = mesh.bounds();
+    // Weld at a nanometre-scale grid relative to the size (seams and poles of generated
+    // meshes differ in the last bits); a vertex split by the grid only disables culling.
+    let eps = (hi - lo).norm().max(1e-300) * 1e-9;
+    let mut weld: HashMap<[i64; 3], u32> = HashMap::new();
+    let ids: Vec<u32> = mesh
+        .positions
+        .iter()
+        .map(|p| {
+            let key = [p.x, p.y, p.z].map(|c| (c / eps).round() as i64);
+            let next = weld.len() as u32;
+            *weld.entry(key).or_insert(next)
+        })
+        .collect();
+    let mut edges: HashMap<(u32, u32), i32> = HashMap::new();
+    let mut volume = 0.0;
+    for (t, tri) in mesh.triangles.iter().enumerate() {
+        let w = tri.map(|i| ids[i as usize]);
+        if w[0] == w[1] || w[1] == w[2] || w[0] == w[2] {
+            continue;
+        }
+        for k in 0..3 {
+            let (a, b) = (w[k], w[(k + 1) % 3]);
+            *edges.entry((a, b)).or_insert(0) += 1;
+        }
+        let [a, b, c] = mesh.corners(t);
+        volume += a.coords.dot(&b.coords.cross(&c.coords));
+    }
+    volume > 0.0
+        && !edges.is_empty()
+        && edges
+            .iter()
+            .all(|(&(a, b), &n)| n == 1 && edges.get(&(b, a)) == Some(&1))
 }
 
 /// A renderer over a fixed set of meshes (world coordinates).
@@ -157,10 +203,14 @@ pub struct Renderer {
 
 const NO_HIT: u32 = u32::MAX;
 
+thread_local! {
+    static HITS: std::cell::RefCell<Vec<Hit>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
 /// The visibility buffer entry of one pixel.
 #[derive(Clone, Copy)]
 struct Hit {
-    /// Global triangle index, or [`NO_HIT`].
+    /// Global triangle index ([`NO_HIT`] until first written).
     triangle: u32,
     /// Perspective-correct weights of corners 1 and 2.
     w: [f32; 2],
@@ -217,6 +267,8 @@ impl Renderer {
                     .collect();
                 let prepared = Prepared {
                     first_triangle,
+                    cull_back_faces: is_closed_outward(&mesh),
+                    bounds: mesh.bounds(),
                     mesh,
                     is_object,
                     shade,
@@ -244,14 +296,27 @@ impl Renderer {
     pub fn render(&self, camera: &Camera) -> Frame {
         let intr = &camera.intrinsics;
         let (w, h) = (intr.width as usize, intr.height as usize);
-        let mut depth = vec![f32::INFINITY; w * h];
-        let mut hits = vec![
-            Hit {
-                triangle: NO_HIT,
-                w: [0.0; 2],
-            };
-            w * h
-        ];
+        let depth = vec![f32::INFINITY; w * h];
+        // The visibility buffer is reused per thread and not cleared: a pixel's entry is valid
+        // only where its depth is finite (depth is cleared every frame).
+        HITS.with(|cell| {
+            let mut hits = cell.borrow_mut();
+            if hits.len() < w * h {
+                hits.resize(
+                    w * h,
+                    Hit {
+                        triangle: NO_HIT,
+                        w: [0.0; 2],
+                    },
+                );
+            }
+            self.render_into(camera, &mut hits[..w * h], depth)
+        })
+    }
+
+    fn render_into(&self, camera: &Camera, hits: &mut [Hit], mut depth: Vec<f32>) -> Frame {
+        let intr = &camera.intrinsics;
+        let (w, h) = (intr.width as usize, intr.height as usize);
         let camera_from_world = camera.world_from_camera.inverse();
         let raster = Raster {
             fx: intr.fx as f32,
@@ -276,12 +341,29 @@ impl Renderer {
             }
             let mut target = Target {
                 depth: &mut depth,
-                hits: &mut hits,
+                hits,
             };
+            let eye = camera.world_from_camera.translation.vector;
+            let (lo, hi) = prepared.bounds;
+            let outside = (0..3).any(|k| eye[k] < lo[k] || eye[k] > hi[k]);
+            let cull = prepared.cull_back_faces && outside;
             for (ti, tri) in mesh.triangles.iter().enumerate() {
                 let id = prepared.first_triangle + ti as u32;
                 let idx = [tri[0] as usize, tri[1] as usize, tri[2] as usize];
                 let v = idx.map(|i| cam[i]);
+                if cull {
+                    // Facing away: the outward normal points along the ray to the triangle.
+                    let e1 = [v[1][0] - v[0][0], v[1][1] - v[0][1], v[1][2] - v[0][2]];
+                    let e2 = [v[2][0] - v[0][0], v[2][1] - v[0][1], v[2][2] - v[0][2]];
+                    let n = [
+                        e1[1] * e2[2] - e1[2] * e2[1],
+                        e1[2] * e2[0] - e1[0] * e2[2],
+                        e1[0] * e2[1] - e1[1] * e2[0],
+                    ];
+                    if n[0] * v[0][0] + n[1] * v[0][1] + n[2] * v[0][2] > 0.0 {
+                        continue;
+                    }
+                }
                 let front = v.iter().filter(|p| p[2] >= near).count();
                 if front == 0 {
                     continue;
@@ -299,7 +381,7 @@ impl Renderer {
                 }
             }
         }
-        self.shade(intr, &hits, depth)
+        self.shade(intr, hits, depth)
     }
 
     /// The shading pass over the visibility buffer.
@@ -316,12 +398,13 @@ impl Renderer {
             }
             found
         };
-        for ((hit, out), m) in hits
+        for (((hit, out), m), z) in hits
             .iter()
             .zip(image.data.chunks_exact_mut(3))
             .zip(mask.data.iter_mut())
+            .zip(&depth)
         {
-            if hit.triangle == NO_HIT {
+            if !z.is_finite() {
                 out.copy_from_slice(&self.background);
                 continue;
             }
@@ -647,6 +730,29 @@ mod tests {
             }
         }
         assert!(checked > 500, "{checked}");
+    }
+
+    #[test]
+    fn closed_meshes_are_detected_for_back_face_culling() {
+        let sphere = protocol::shapes::uv_sphere(Point3::origin(), 1.0, 40, 20, [1.0; 3]);
+        assert!(is_closed_outward(&sphere));
+        assert!(is_closed_outward(&cuboid([1.0; 3])));
+        // Inverted winding or a missing triangle: drawn two-sided.
+        let mut inverted = cuboid([1.0; 3]);
+        for t in &mut inverted.triangles {
+            t.swap(1, 2);
+        }
+        assert!(!is_closed_outward(&inverted));
+        let mut open = cuboid([1.0; 3]);
+        open.triangles.pop();
+        open.triangle_materials.pop();
+        assert!(!is_closed_outward(&open));
+        // Culling changes nothing in the image: inverted (two-sided) and outward cubes render
+        // the same pixels.
+        let a = Renderer::new(vec![(cuboid([1.0; 3]), true)], [0, 0, 0], Lighting::unlit());
+        let b = Renderer::new(vec![(inverted, true)], [0, 0, 0], Lighting::unlit());
+        let camera = cam(Point3::new(2.0, -2.5, 1.5), Point3::origin());
+        assert_eq!(a.render(&camera).image, b.render(&camera).image);
     }
 
     #[test]

@@ -114,5 +114,8 @@ fn xarm6_from_urdf_reaches_views_in_the_same_cell() {
             assert!(e.norm() < 1e-6);
         }
     }
-    eprintln!("xArm6: {count} of 144 views reachable in {:?}", reach.elapsed);
+    eprintln!(
+        "xArm6: {count} of 144 views reachable in {:?}",
+        reach.elapsed
+    );
 }
