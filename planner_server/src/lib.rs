@@ -1,14 +1,17 @@
 //! The DM-OSVP++ planning pipeline as plain functions, usable without any network.
 //!
-//! Stages (numbers as in `shared/SPEC.md`): [`view_space`] (3), [`surface_set`] (7),
+//! Stages (numbers as in `shared/SPEC.md`): [`localization`] (2), [`view_space`] (3), [`surface_set`] (7),
 //! [`visibility`] (8), [`complexity`] (9), [`covering`] (10), [`path`] (11); [`planners`] holds
-//! the planner variants and [`plan`] runs the whole offline pipeline from a mesh to a plan.
+//! the planner variants, [`proxy`] the proxy-model backends (6), and [`plan`] runs the whole
+//! offline pipeline from a mesh to a plan.
 
 pub mod complexity;
 pub mod covering;
+pub mod localization;
 pub mod path;
 pub mod plan;
 pub mod planners;
+pub mod proxy;
 pub mod surface_set;
 pub mod view_space;
 pub mod visibility;
