@@ -218,9 +218,10 @@ pub fn carve(
         return Err(LocalizationError::NoViews);
     }
     let extent = region.max - region.min;
-    if !(config.voxel_size > 0.0 && config.voxel_size.is_finite())
-        || !extent.iter().all(|e| e.is_finite() && *e > 0.0)
-    {
+    let usable = config.voxel_size > 0.0
+        && config.voxel_size.is_finite()
+        && extent.iter().all(|e| e.is_finite() && *e > 0.0);
+    if !usable {
         return Err(LocalizationError::Config(format!(
             "region {:?}..{:?} with voxel size {}",
             region.min, region.max, config.voxel_size
@@ -660,7 +661,12 @@ mod tests {
             mask: Mask::new(320, 240),
         };
         assert_eq!(
-            localize(&[empty.clone()], &region(), &CarvingConfig::default()).err(),
+            localize(
+                std::slice::from_ref(&empty),
+                &region(),
+                &CarvingConfig::default()
+            )
+            .err(),
             Some(LocalizationError::ObjectNotInView(0))
         );
         assert_eq!(

@@ -9,6 +9,7 @@ pub mod collision;
 pub mod ik;
 pub mod motion;
 pub mod reachability;
+pub mod reference_views;
 pub mod robot;
 pub mod urdf;
 

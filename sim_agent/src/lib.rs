@@ -2,6 +2,7 @@
 //! the simulated arm implementing [`robot_agent::Robot`], and free-camera dataset rendering.
 
 pub mod free_camera;
+pub mod localization_eval;
 pub mod render;
 pub mod scene;
 pub mod sim_arm;

@@ -67,6 +67,36 @@ enum Command {
         #[arg(long, value_delimiter = ',')]
         only: Vec<String>,
     },
+    /// Localization with 1–4 carving views on random placements of the objects (the paper's
+    /// carving table), as Markdown.
+    EvalLocalization {
+        /// Objects (default: the installed asset objects, else `generated`).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// Random placements per object.
+        #[arg(long, default_value_t = 3)]
+        trials: usize,
+        /// Seed of the placements.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// |views planned on the hull proxy − views planned on the true mesh| for α and the number
+    /// of reference views (the paper's reference-view table), as Markdown.
+    EvalProxy {
+        /// Objects (default: the installed asset objects, else `generated`).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// α values.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "1,2,3,4,5,6,7,8,9,10,11,12,13,14,15"
+        )]
+        alphas: Vec<f64>,
+        /// Reference-view counts.
+        #[arg(long, value_delimiter = ',', default_value = "1,2,3,5")]
+        references: Vec<usize>,
+    },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
         /// Output OBJ path.
@@ -153,6 +183,63 @@ fn run() -> Result<()> {
             Ok(())
         }
         Command::Bench { repeats, only } => bench(repeats.max(1), &only),
+        Command::EvalLocalization {
+            objects,
+            trials,
+            seed,
+        } => {
+            let objects = default_objects(objects);
+            let bar = indicatif::ProgressBar::new_spinner();
+            bar.set_message(format!(
+                "localizing {} objects × {trials} placements",
+                objects.len()
+            ));
+            let results =
+                sim_agent::localization_eval::evaluate_localization(&objects, trials.max(1), seed)
+                    .map_err(anyhow::Error::msg)?;
+            bar.finish_and_clear();
+            println!(
+                "Localization on {} placements of {} (radius 0.06–0.11 m, 4 mm voxels):\n",
+                results.len(),
+                objects.join(", ")
+            );
+            println!(
+                "{}",
+                sim_agent::localization_eval::localization_table(&results)
+            );
+            Ok(())
+        }
+        Command::EvalProxy {
+            objects,
+            alphas,
+            references,
+        } => {
+            let objects = default_objects(objects);
+            let bar = indicatif::ProgressBar::new(objects.len() as u64);
+            let mut trials = Vec::new();
+            for object in &objects {
+                bar.set_message(object.clone());
+                let base = planner_server::plan::PlanConfig::default();
+                trials.push(
+                    sim_agent::localization_eval::evaluate_proxy(
+                        object,
+                        &alphas,
+                        &references,
+                        &base,
+                    )
+                    .map_err(anyhow::Error::msg)
+                    .with_context(|| format!("object {object}"))?,
+                );
+                bar.inc(1);
+            }
+            bar.finish_and_clear();
+            println!(
+                "Hull proxy vs true mesh, setraw-uni-com, 144 views, objects {}:\n",
+                objects.join(", ")
+            );
+            println!("{}", sim_agent::localization_eval::proxy_table(&trials));
+            Ok(())
+        }
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -163,6 +250,23 @@ fn run() -> Result<()> {
             println!("wrote {}", out.display());
             Ok(())
         }
+    }
+}
+
+/// The given objects, or the installed asset objects, or the generated one.
+fn default_objects(objects: Vec<String>) -> Vec<String> {
+    if !objects.is_empty() {
+        return objects;
+    }
+    let installed: Vec<String> = protocol::assets::DEFAULT_OBJECTS
+        .iter()
+        .filter(|o| protocol::assets::resolve(o).is_ok())
+        .map(|o| o.to_string())
+        .collect();
+    if installed.is_empty() {
+        vec![sim_agent::scene::GENERATED_OBJECT.to_string()]
+    } else {
+        installed
     }
 }
 
