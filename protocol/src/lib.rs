@@ -3,16 +3,19 @@
 //! Everything two parties of the fleet must agree on lives here and only here: poses and their
 //! naming (`a_from_b`), camera models and the OpenCV/OpenGL conventions, images, coloured meshes and
 //! how they are read from files, and the names of the everyday objects the simulator uses.
-//! There is no runtime and no network code in this crate.
+//! The fleet's wire messages ([`messages`], one `encode`/`decode` pair) and every Zenoh key
+//! expression ([`keys`]) live here too. There is no runtime and no network code in this crate.
 
 pub mod assets;
 pub mod camera;
 pub mod dataset;
 pub mod geometry;
 pub mod image;
+pub mod keys;
 pub mod local_path;
 pub mod mesh;
 pub mod mesh_io;
+pub mod messages;
 pub mod shapes;
 
 pub use camera::{Camera, Intrinsics};

@@ -1,0 +1,743 @@
+//! The fleet's wire messages: one versioned [`Message`] enum, postcard-encoded, with exactly
+//! one [`encode`] / [`decode`] pair. The wire form is `(version: u16, message)`; decoding
+//! rejects other versions before looking at the body, rejects trailing bytes and anything
+//! larger than [`MAX_MESSAGE_BYTES`], and never panics on arbitrary input. Decoded messages are
+//! validated ([`Message::validate`]): finite poses, unit quaternions, consistent image sizes,
+//! valid ids.
+
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::Intrinsics;
+use crate::image::{Mask, RgbImage};
+use crate::keys::valid_id;
+
+/// The protocol version spoken by this build.
+pub const PROTOCOL_VERSION: u16 = 1;
+
+/// Largest accepted encoded message (64 MiB: a few dozen PNG captures).
+pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
+
+/// A rigid pose on the wire: translation (m) and unit quaternion `[x, y, z, w]`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WirePose {
+    /// Translation.
+    pub translation: [f64; 3],
+    /// Rotation quaternion `[x, y, z, w]`.
+    pub rotation: [f64; 4],
+}
+
+impl From<&Isometry3<f64>> for WirePose {
+    fn from(p: &Isometry3<f64>) -> Self {
+        let q = p.rotation.coords;
+        Self {
+            translation: p.translation.vector.into(),
+            rotation: [q.x, q.y, q.z, q.w],
+        }
+    }
+}
+
+impl WirePose {
+    /// The isometry; `None` unless finite with a unit quaternion (within 1e-6).
+    pub fn isometry(&self) -> Option<Isometry3<f64>> {
+        let [x, y, z, w] = self.rotation;
+        let q = Quaternion::new(w, x, y, z);
+        let finite = self
+            .translation
+            .iter()
+            .chain(&self.rotation)
+            .all(|v| v.is_finite());
+        if !finite || (q.norm() - 1.0).abs() > 1e-6 {
+            return None;
+        }
+        Some(Isometry3::from_parts(
+            Translation3::new(
+                self.translation[0],
+                self.translation[1],
+                self.translation[2],
+            ),
+            UnitQuaternion::from_quaternion(q),
+        ))
+    }
+}
+
+/// How image bytes are encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ImageEncoding {
+    /// PNG file bytes.
+    Png,
+    /// Raw RGB8 rows, `3 · width · height` bytes.
+    Rgb8,
+    /// Raw single-channel rows (masks), `width · height` bytes.
+    Gray8,
+}
+
+/// An image on the wire.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WireImage {
+    /// Width (px).
+    pub width: u32,
+    /// Height (px).
+    pub height: u32,
+    /// Encoding of `data`.
+    pub encoding: ImageEncoding,
+    /// The bytes.
+    pub data: Vec<u8>,
+}
+
+impl WireImage {
+    /// Raw RGB8 from an image.
+    pub fn rgb(image: &RgbImage) -> Self {
+        Self {
+            width: image.width,
+            height: image.height,
+            encoding: ImageEncoding::Rgb8,
+            data: image.data.clone(),
+        }
+    }
+
+    /// Raw mask bytes.
+    pub fn mask(mask: &Mask) -> Self {
+        Self {
+            width: mask.width,
+            height: mask.height,
+            encoding: ImageEncoding::Gray8,
+            data: mask.data.clone(),
+        }
+    }
+
+    fn check_size(&self) -> Result<(), String> {
+        let pixels = u64::from(self.width) * u64::from(self.height);
+        if pixels == 0 || pixels > 64 << 20 {
+            return Err(format!("image size {}×{}", self.width, self.height));
+        }
+        let expected = match self.encoding {
+            ImageEncoding::Png => return Ok(()),
+            ImageEncoding::Rgb8 => 3 * pixels,
+            ImageEncoding::Gray8 => pixels,
+        };
+        if self.data.len() as u64 != expected {
+            return Err(format!(
+                "{}×{} {:?} image has {} bytes, expected {expected}",
+                self.width,
+                self.height,
+                self.encoding,
+                self.data.len()
+            ));
+        }
+        Ok(())
+    }
+
+    /// Decodes to an RGB image.
+    pub fn to_rgb(&self) -> Result<RgbImage, String> {
+        self.check_size()?;
+        match self.encoding {
+            ImageEncoding::Rgb8 => Ok(RgbImage {
+                width: self.width,
+                height: self.height,
+                data: self.data.clone(),
+            }),
+            ImageEncoding::Gray8 => Ok(RgbImage {
+                width: self.width,
+                height: self.height,
+                data: self.data.iter().flat_map(|&v| [v, v, v]).collect(),
+            }),
+            ImageEncoding::Png => {
+                let img = image::load_from_memory_with_format(&self.data, image::ImageFormat::Png)
+                    .map_err(|e| format!("PNG: {e}"))?
+                    .to_rgb8();
+                if img.width() != self.width || img.height() != self.height {
+                    return Err("PNG size differs from the declared size".into());
+                }
+                Ok(RgbImage {
+                    width: self.width,
+                    height: self.height,
+                    data: img.into_raw(),
+                })
+            }
+        }
+    }
+
+    /// Decodes to a mask (non-zero = object).
+    pub fn to_mask(&self) -> Result<Mask, String> {
+        self.check_size()?;
+        match self.encoding {
+            ImageEncoding::Gray8 => Ok(Mask {
+                width: self.width,
+                height: self.height,
+                data: self.data.clone(),
+            }),
+            _ => {
+                let rgb = self.to_rgb()?;
+                Ok(Mask {
+                    width: rgb.width,
+                    height: rgb.height,
+                    data: rgb
+                        .data
+                        .chunks_exact(3)
+                        .map(|c| c[0].max(c[1]).max(c[2]))
+                        .collect(),
+                })
+            }
+        }
+    }
+}
+
+/// A posed capture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PosedCapture {
+    /// Camera intrinsics.
+    pub intrinsics: Intrinsics,
+    /// `world_from_camera`, OpenCV axes.
+    pub world_from_camera: WirePose,
+    /// The image.
+    pub image: WireImage,
+    /// The object mask, when the agent has one.
+    pub mask: Option<WireImage>,
+}
+
+/// Which arm an agent drives (for reachability bookkeeping and monitoring).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RobotDescription {
+    /// Arm model name (`ur5`, or the URDF's robot name).
+    pub arm: String,
+    /// Joint count.
+    pub dof: u32,
+    /// The arm base in the world.
+    pub world_from_base: WirePose,
+    /// The camera's intrinsics.
+    pub intrinsics: Intrinsics,
+}
+
+/// Machine-readable error kinds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum ErrorKind {
+    /// The message could not be decoded or validated.
+    BadMessage,
+    /// The protocol version is not supported.
+    UnsupportedVersion,
+    /// The request is not valid in the job's current state.
+    WrongState,
+    /// Localization failed (e.g. object not in view).
+    Localization,
+    /// Planning failed.
+    Planning,
+    /// The proxy stage failed.
+    Proxy,
+    /// Execution failed on the robot.
+    Execution,
+    /// The job was cancelled.
+    Cancelled,
+    /// Anything else.
+    Internal,
+}
+
+/// A job's stage, as reported to agents and monitoring.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum JobStage {
+    /// Waiting for the carving captures.
+    Localize,
+    /// Waiting for reachability and the reference captures.
+    Reference,
+    /// Building the proxy model.
+    Proxy,
+    /// Solving the covering.
+    Covering,
+    /// Solving the path.
+    Path,
+    /// The robot executes the plan.
+    Executing,
+    /// Finished.
+    Done,
+    /// Failed.
+    Failed,
+    /// Cancelled.
+    Cancelled,
+}
+
+/// Every message of the fleet.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// Agent → server: a robot joins (or rejoins after a restart, naming its current job).
+    Hello {
+        /// Robot id.
+        robot: String,
+        /// The agent's protocol version.
+        protocol_version: u16,
+        /// The arm.
+        description: RobotDescription,
+        /// The job the agent is in the middle of, if any.
+        resume_job: Option<String>,
+    },
+    /// Server → agent: accepted; the carving poses to capture for a new job.
+    HelloAck {
+        /// The job id (new, or the resumed one).
+        job: String,
+        /// The job's stage.
+        stage: JobStage,
+        /// Carving poses (`world_from_camera`).
+        carving_poses: Vec<WirePose>,
+    },
+    /// Agent → server: the carving captures.
+    CarvingCapture {
+        /// Job id.
+        job: String,
+        /// Captures in pose order.
+        captures: Vec<PosedCapture>,
+    },
+    /// Server → agent: the candidate views around the localized object.
+    ViewSpace {
+        /// Job id.
+        job: String,
+        /// Object centre.
+        center: [f64; 3],
+        /// Object size.
+        size: f64,
+        /// Candidate camera poses.
+        candidates: Vec<WirePose>,
+        /// How many reference views to capture.
+        reference_count: u32,
+    },
+    /// Agent → server: which candidates are reachable, and the reference captures.
+    Reachability {
+        /// Job id.
+        job: String,
+        /// One flag per candidate.
+        reachable: Vec<bool>,
+        /// Candidate indices of the reference captures.
+        reference_views: Vec<u32>,
+        /// The reference captures.
+        captures: Vec<PosedCapture>,
+    },
+    /// Server → agent: the plan: candidate indices in visiting order.
+    Plan {
+        /// Job id.
+        job: String,
+        /// Visiting order (candidate indices).
+        path: Vec<u32>,
+        /// Poses of the path's views.
+        poses: Vec<WirePose>,
+        /// Movement cost of the path (m).
+        movement_cost: f64,
+    },
+    /// Agent → server: execution progress.
+    Progress {
+        /// Job id.
+        job: String,
+        /// Views captured so far.
+        captured: u32,
+        /// Views in the plan.
+        total: u32,
+        /// Candidate indices found unreachable at execution.
+        unreachable: Vec<u32>,
+    },
+    /// Agent → server: one captured view of the plan (uploaded as it is taken).
+    CaptureUpload {
+        /// Job id.
+        job: String,
+        /// Position in the path.
+        sequence: u32,
+        /// Candidate index.
+        view: u32,
+        /// The capture.
+        capture: PosedCapture,
+    },
+    /// Agent → server: all views done.
+    ExecutionDone {
+        /// Job id.
+        job: String,
+        /// Views captured.
+        captured: u32,
+        /// Views reported unreachable.
+        unreachable: Vec<u32>,
+    },
+    /// Either way: an error.
+    Error {
+        /// Job id, when it concerns one.
+        job: Option<String>,
+        /// Kind.
+        kind: ErrorKind,
+        /// Human-readable message.
+        message: String,
+    },
+    /// Either way: cancel a job.
+    Cancel {
+        /// Job id.
+        job: String,
+        /// Why.
+        reason: String,
+    },
+    /// Server → agent: the server is at capacity for this request.
+    Busy {
+        /// Retry after this many milliseconds.
+        retry_after_ms: u64,
+    },
+    /// Server → worker: build a proxy.
+    ProxyRequest {
+        /// Job id.
+        job: String,
+        /// Object centre.
+        center: [f64; 3],
+        /// Object size.
+        size: f64,
+        /// Reference captures.
+        references: Vec<PosedCapture>,
+    },
+    /// Worker → server: the proxy mesh (world frame, vertex colours).
+    ProxyReply {
+        /// Job id.
+        job: String,
+        /// Vertex positions.
+        positions: Vec<[f32; 3]>,
+        /// Triangles.
+        triangles: Vec<[u32; 3]>,
+        /// Vertex colours in `[0, 1]`.
+        colors: Vec<[f32; 3]>,
+    },
+}
+
+/// Why bytes could not be decoded (or a message encoded).
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum WireError {
+    /// Larger than [`MAX_MESSAGE_BYTES`].
+    #[error("message of {0} bytes exceeds the limit of {MAX_MESSAGE_BYTES}")]
+    TooLarge(usize),
+    /// Another protocol version.
+    #[error("unsupported protocol version {got} (this build speaks {PROTOCOL_VERSION})")]
+    Version {
+        /// What the message carried.
+        got: u16,
+    },
+    /// Not a valid message.
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    /// Bytes after the message.
+    #[error("{0} trailing bytes after the message")]
+    TrailingBytes(usize),
+    /// Decoded but inconsistent.
+    #[error("invalid message: {0}")]
+    Invalid(String),
+}
+
+/// Encodes a message with the protocol version.
+pub fn encode(message: &Message) -> Result<Vec<u8>, WireError> {
+    let bytes = postcard::to_stdvec(&(PROTOCOL_VERSION, message))
+        .map_err(|e| WireError::Malformed(e.to_string()))?;
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::TooLarge(bytes.len()));
+    }
+    Ok(bytes)
+}
+
+/// Decodes and validates a message (see the module documentation).
+pub fn decode(bytes: &[u8]) -> Result<Message, WireError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::TooLarge(bytes.len()));
+    }
+    let (version, rest): (u16, &[u8]) =
+        postcard::take_from_bytes(bytes).map_err(|e| WireError::Malformed(e.to_string()))?;
+    if version != PROTOCOL_VERSION {
+        return Err(WireError::Version { got: version });
+    }
+    let (message, rest): (Message, &[u8]) =
+        postcard::take_from_bytes(rest).map_err(|e| WireError::Malformed(e.to_string()))?;
+    if !rest.is_empty() {
+        return Err(WireError::TrailingBytes(rest.len()));
+    }
+    message.validate().map_err(WireError::Invalid)?;
+    Ok(message)
+}
+
+fn check_poses(poses: &[WirePose]) -> Result<(), String> {
+    match poses.iter().position(|p| p.isometry().is_none()) {
+        Some(i) => Err(format!("pose {i} is not finite with a unit quaternion")),
+        None => Ok(()),
+    }
+}
+
+fn check_capture(c: &PosedCapture) -> Result<(), String> {
+    c.intrinsics.validate()?;
+    check_poses(&[c.world_from_camera])?;
+    c.image.check_size()?;
+    if c.image.width != c.intrinsics.width || c.image.height != c.intrinsics.height {
+        return Err("image size differs from the intrinsics".into());
+    }
+    if let Some(m) = &c.mask {
+        m.check_size()?;
+        if m.width != c.image.width || m.height != c.image.height {
+            return Err("mask size differs from the image".into());
+        }
+    }
+    Ok(())
+}
+
+fn check_id(id: &str) -> Result<(), String> {
+    if valid_id(id) {
+        Ok(())
+    } else {
+        Err(format!("invalid id '{id}'"))
+    }
+}
+
+impl Message {
+    /// Checks ids, poses, images and sizes.
+    pub fn validate(&self) -> Result<(), String> {
+        match self {
+            Message::Hello {
+                robot,
+                description,
+                resume_job,
+                ..
+            } => {
+                check_id(robot)?;
+                if let Some(j) = resume_job {
+                    check_id(j)?;
+                }
+                description.intrinsics.validate()?;
+                check_poses(&[description.world_from_base])
+            }
+            Message::HelloAck {
+                job, carving_poses, ..
+            } => {
+                check_id(job)?;
+                check_poses(carving_poses)
+            }
+            Message::CarvingCapture { job, captures } => {
+                check_id(job)?;
+                captures.iter().try_for_each(check_capture)
+            }
+            Message::ViewSpace {
+                job,
+                center,
+                size,
+                candidates,
+                ..
+            } => {
+                check_id(job)?;
+                if !(center.iter().all(|c| c.is_finite()) && size.is_finite() && *size > 0.0) {
+                    return Err("view space centre/size not finite".into());
+                }
+                check_poses(candidates)
+            }
+            Message::Reachability {
+                job,
+                reachable,
+                reference_views,
+                captures,
+            } => {
+                check_id(job)?;
+                if reference_views.len() != captures.len() {
+                    return Err("one capture per reference view".into());
+                }
+                if reference_views
+                    .iter()
+                    .any(|&v| v as usize >= reachable.len())
+                {
+                    return Err("reference view index out of range".into());
+                }
+                captures.iter().try_for_each(check_capture)
+            }
+            Message::Plan {
+                job,
+                path,
+                poses,
+                movement_cost,
+            } => {
+                check_id(job)?;
+                if path.len() != poses.len() || !movement_cost.is_finite() {
+                    return Err("plan path and poses differ in length".into());
+                }
+                check_poses(poses)
+            }
+            Message::Progress { job, .. }
+            | Message::ExecutionDone { job, .. }
+            | Message::Cancel { job, .. } => check_id(job),
+            Message::CaptureUpload { job, capture, .. } => {
+                check_id(job)?;
+                check_capture(capture)
+            }
+            Message::Error { job, .. } => job.as_deref().map_or(Ok(()), check_id),
+            Message::Busy { .. } => Ok(()),
+            Message::ProxyRequest {
+                job,
+                center,
+                size,
+                references,
+            } => {
+                check_id(job)?;
+                if !(center.iter().all(|c| c.is_finite()) && size.is_finite() && *size > 0.0) {
+                    return Err("proxy request centre/size not finite".into());
+                }
+                references.iter().try_for_each(check_capture)
+            }
+            Message::ProxyReply {
+                job,
+                positions,
+                triangles,
+                colors,
+            } => {
+                check_id(job)?;
+                if colors.len() != positions.len() {
+                    return Err("one colour per vertex".into());
+                }
+                if triangles
+                    .iter()
+                    .any(|t| t.iter().any(|&i| i as usize >= positions.len()))
+                {
+                    return Err("triangle index out of range".into());
+                }
+                if positions.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err("non-finite vertex".into());
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn capture() -> PosedCapture {
+        let intr = Intrinsics::default().scaled_to(4, 3);
+        PosedCapture {
+            intrinsics: intr,
+            world_from_camera: WirePose::from(&Isometry3::translation(0.1, 0.2, 0.3)),
+            image: WireImage::rgb(&RgbImage::new(4, 3)),
+            mask: Some(WireImage::mask(&Mask::new(4, 3))),
+        }
+    }
+
+    fn samples() -> Vec<Message> {
+        vec![
+            Message::Hello {
+                robot: "r1".into(),
+                protocol_version: PROTOCOL_VERSION,
+                description: RobotDescription {
+                    arm: "ur5".into(),
+                    dof: 6,
+                    world_from_base: WirePose::from(&Isometry3::identity()),
+                    intrinsics: Intrinsics::default(),
+                },
+                resume_job: None,
+            },
+            Message::CarvingCapture {
+                job: "j1".into(),
+                captures: vec![capture(), capture()],
+            },
+            Message::Reachability {
+                job: "j1".into(),
+                reachable: vec![true, false, true],
+                reference_views: vec![2],
+                captures: vec![capture()],
+            },
+            Message::Error {
+                job: None,
+                kind: ErrorKind::BadMessage,
+                message: "x".into(),
+            },
+            Message::ProxyReply {
+                job: "j1".into(),
+                positions: vec![[0.0; 3]; 3],
+                triangles: vec![[0, 1, 2]],
+                colors: vec![[0.5; 3]; 3],
+            },
+        ]
+    }
+
+    #[test]
+    fn round_trip() {
+        for m in samples() {
+            let bytes = encode(&m).expect("encodes");
+            assert_eq!(decode(&bytes).expect("decodes"), m);
+        }
+    }
+
+    #[test]
+    fn trailing_truncated_wrong_version_and_invalid_are_rejected() {
+        let m = &samples()[1];
+        let bytes = encode(m).expect("encodes");
+        let mut trailing = bytes.clone();
+        trailing.push(0);
+        assert_eq!(decode(&trailing), Err(WireError::TrailingBytes(1)));
+        for cut in [0, 1, bytes.len() / 2, bytes.len() - 1] {
+            assert!(
+                matches!(decode(&bytes[..cut]), Err(WireError::Malformed(_))),
+                "cut {cut}"
+            );
+        }
+        let other = postcard::to_stdvec(&(PROTOCOL_VERSION + 1, m)).expect("encodes");
+        assert_eq!(
+            decode(&other),
+            Err(WireError::Version {
+                got: PROTOCOL_VERSION + 1
+            })
+        );
+        assert!(matches!(
+            decode(&vec![0u8; MAX_MESSAGE_BYTES + 1]),
+            Err(WireError::TooLarge(_))
+        ));
+        // Structurally valid but inconsistent: a non-unit quaternion and a bad id.
+        let mut c = capture();
+        c.world_from_camera.rotation = [0.0, 0.0, 0.0, 2.0];
+        let bad = Message::CarvingCapture {
+            job: "j1".into(),
+            captures: vec![c],
+        };
+        let bytes = postcard::to_stdvec(&(PROTOCOL_VERSION, &bad)).expect("encodes");
+        assert!(matches!(decode(&bytes), Err(WireError::Invalid(_))));
+        let bad = Message::Cancel {
+            job: "a/b".into(),
+            reason: String::new(),
+        };
+        let bytes = postcard::to_stdvec(&(PROTOCOL_VERSION, &bad)).expect("encodes");
+        assert!(matches!(decode(&bytes), Err(WireError::Invalid(_))));
+    }
+
+    #[test]
+    fn random_bytes_never_panic() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let valid = encode(&samples()[2]).expect("encodes");
+        for _ in 0..5000 {
+            let mut bytes = valid.clone();
+            let flips = rng.random_range(1..6);
+            for _ in 0..flips {
+                let i = rng.random_range(0..bytes.len());
+                bytes[i] = rng.random();
+            }
+            let _ = decode(&bytes);
+            let len = rng.random_range(0..64);
+            let noise: Vec<u8> = (0..len).map(|_| rng.random()).collect();
+            let _ = decode(&noise);
+        }
+    }
+
+    #[test]
+    fn wire_images_decode_and_check_sizes() {
+        let mut img = RgbImage::new(3, 2);
+        img.data[0] = 200;
+        let png = WireImage {
+            width: 3,
+            height: 2,
+            encoding: ImageEncoding::Png,
+            data: crate::dataset::encode_png(&img).expect("png"),
+        };
+        assert_eq!(png.to_rgb().expect("decodes"), img);
+        let short = WireImage {
+            width: 3,
+            height: 2,
+            encoding: ImageEncoding::Rgb8,
+            data: vec![0; 5],
+        };
+        assert!(short.to_rgb().is_err());
+        let huge = WireImage {
+            width: u32::MAX,
+            height: u32::MAX,
+            encoding: ImageEncoding::Png,
+            data: vec![],
+        };
+        assert!(huge.to_rgb().is_err());
+    }
+}
