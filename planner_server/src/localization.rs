@@ -327,6 +327,36 @@ fn inside_cone(s: &Silhouette, borders: &[bool; 4], p: &Point3<f64>) -> bool {
     s.mask.data[v as usize * intr.width as usize + u as usize] != 0
 }
 
+/// The fixed overview (carving) poses, in order: from above (tilted 6° towards −y), from the
+/// −y side at 12° elevation, from the +y side at 12°, and from −x at 35°; all `distance` from a
+/// point 5 cm above the region's floor centre. Returns up to 4 poses (`world_from_camera`).
+///
+/// Why these: two cones bound an object best when they are orthogonal, and a low side view
+/// bounds the height with nearly horizontal rays; measured on the asset objects, a 12° side
+/// view halves the 2-view size error of a 35° one (`sim_agent eval-localization`).
+pub fn overview_poses(
+    region: &CarvingRegion,
+    distance: f64,
+    count: usize,
+) -> Vec<nalgebra::Isometry3<f64>> {
+    let c = Point3::new(
+        0.5 * (region.min.x + region.max.x),
+        0.5 * (region.min.y + region.max.y),
+        region.min.z + 0.05,
+    );
+    let (low, mid) = (12f64.to_radians(), 35f64.to_radians());
+    let dirs = [
+        Vector3::new(0.0, -0.1, 1.0).normalize(),
+        Vector3::new(0.0, -low.cos(), low.sin()),
+        Vector3::new(0.0, low.cos(), low.sin()),
+        Vector3::new(-mid.cos(), 0.0, mid.sin()),
+    ];
+    dirs.iter()
+        .take(count.min(4))
+        .map(|d| protocol::geometry::look_at(&(c + d * distance), &c, None))
+        .collect()
+}
+
 /// Localizes the object from carving views (see the module documentation).
 pub fn localize(
     silhouettes: &[Silhouette],

@@ -3,6 +3,7 @@
 //! collision model, collision-free point-to-point motion, reachability of a view space, and the
 //! [`robot::Robot`] hardware trait.
 
+pub mod agent;
 pub mod arm;
 pub mod chain;
 pub mod collision;

@@ -4,7 +4,7 @@
 
 use nalgebra::{Point3, Vector3};
 use planner_server::localization::{
-    localize, CarvingConfig, CarvingRegion, Localization, Silhouette,
+    localize, overview_poses, CarvingConfig, CarvingRegion, Localization, Silhouette,
 };
 use planner_server::plan::{plan_in_world, PlanConfig};
 use planner_server::proxy::{HullProxy, PosedImage, ProxyBackend, ProxyInput};
@@ -23,36 +23,18 @@ pub fn table_region(center_xy: [f64; 2], half_xy: f64, height: f64) -> CarvingRe
     }
 }
 
-/// The fixed overview poses, in order: from above (tilted 6° towards −y), from the −y side
-/// at 12° elevation, from the +y side at 12°, and from the robot's side (−x) at 35°; all
-/// `distance` from a point 5 cm above the region's floor centre. Returns up to 4 poses.
-///
-/// Why these: two cones bound an object best when they are orthogonal, and a low side view
-/// bounds the height with nearly horizontal rays; measured on the asset objects, a 12° side
-/// view halves the 2-view size error of a 35° one (`sim_agent eval-localization`).
+/// Cameras at the fixed overview poses ([`overview_poses`]).
 pub fn overview_cameras(
     region: &CarvingRegion,
     distance: f64,
     count: usize,
     intrinsics: Intrinsics,
 ) -> Vec<Camera> {
-    let c = Point3::new(
-        0.5 * (region.min.x + region.max.x),
-        0.5 * (region.min.y + region.max.y),
-        region.min.z + 0.05,
-    );
-    let (low, mid) = (12f64.to_radians(), 35f64.to_radians());
-    let dirs = [
-        Vector3::new(0.0, -0.1, 1.0).normalize(),
-        Vector3::new(0.0, -low.cos(), low.sin()),
-        Vector3::new(0.0, low.cos(), low.sin()),
-        Vector3::new(-mid.cos(), 0.0, mid.sin()),
-    ];
-    dirs.iter()
-        .take(count.min(4))
-        .map(|d| Camera {
+    overview_poses(region, distance, count)
+        .into_iter()
+        .map(|world_from_camera| Camera {
             intrinsics,
-            world_from_camera: protocol::geometry::look_at(&(c + d * distance), &c, None),
+            world_from_camera,
         })
         .collect()
 }

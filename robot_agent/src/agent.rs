@@ -1,0 +1,480 @@
+//! The agent: one robot's side of a job over Zenoh, driving a [`Robot`].
+//!
+//! State machine: hello → capture the carving views → (view space) compute reachability and
+//! capture the reference views → (plan) move to each planned view with IK nearest the current
+//! joints and a collision-free motion, capture, upload → done. Captures are also written to a
+//! local dataset. A view that no motion reaches is skipped and reported as unreachable.
+//! The agent holds a liveliness token for its whole session, so the server cancels its job if
+//! the agent dies.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use protocol::keys;
+use protocol::messages::{
+    self, ErrorKind, Message, PosedCapture, RobotDescription, WireImage, WirePose,
+};
+use serde::Serialize;
+use zenoh::Wait;
+
+use crate::collision::{CollisionChecker, Environment, SafetyVolume, Table};
+use crate::motion::{MotionConfig, MotionPlanner};
+use crate::reachability::reachability;
+use crate::reference_views::reference_views;
+use crate::robot::{Capture, Robot};
+
+/// Agent configuration.
+#[derive(Clone, Debug)]
+pub struct AgentConfig {
+    /// Robot id (a single key chunk).
+    pub robot: String,
+    /// How long to wait for each server reply.
+    pub reply_timeout: Duration,
+    /// Motion planning options.
+    pub motion: MotionConfig,
+    /// Safety sphere radius as a multiple of the object size.
+    pub safety_margin: f64,
+    /// Where the local dataset is written (`{out}/transforms.json`, ...), if anywhere.
+    pub out: Option<PathBuf>,
+}
+
+impl AgentConfig {
+    /// Defaults for a robot id.
+    pub fn new(robot: &str) -> Self {
+        Self {
+            robot: robot.into(),
+            reply_timeout: Duration::from_secs(300),
+            motion: MotionConfig::default(),
+            safety_margin: 1.2,
+            out: None,
+        }
+    }
+}
+
+/// Why a job failed on the agent side.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    /// Zenoh failed.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// No reply in time.
+    #[error("no reply from the server within {0:?} (waiting for {1})")]
+    Timeout(Duration, &'static str),
+    /// The server reported an error.
+    #[error("server error ({kind:?}): {message}")]
+    Server {
+        /// Kind.
+        kind: ErrorKind,
+        /// Message.
+        message: String,
+    },
+    /// The job was cancelled.
+    #[error("job cancelled: {0}")]
+    Cancelled(String),
+    /// The robot failed.
+    #[error("robot: {0}")]
+    Robot(String),
+    /// Bad configuration.
+    #[error("invalid agent configuration: {0}")]
+    Config(String),
+}
+
+fn zerr(e: impl std::fmt::Display) -> AgentError {
+    AgentError::Zenoh(e.to_string())
+}
+
+/// What the agent did.
+#[derive(Clone, Debug, Serialize)]
+pub struct AgentReport {
+    /// Robot id.
+    pub robot: String,
+    /// Job id.
+    pub job: String,
+    /// Views in the plan.
+    pub planned: usize,
+    /// Views captured.
+    pub captured: usize,
+    /// Candidate indices found unreachable at execution.
+    pub unreachable: Vec<u32>,
+    /// Movement cost of the plan (m).
+    pub movement_cost: f64,
+    /// Seconds from hello to the plan.
+    pub planning_s: f64,
+    /// Seconds of execution.
+    pub execution_s: f64,
+    /// Poses of the captured plan views, in order (for the caller's dataset checks).
+    #[serde(skip)]
+    pub captures: Vec<Capture>,
+}
+
+fn posed(capture: &Capture) -> PosedCapture {
+    PosedCapture {
+        intrinsics: capture.camera.intrinsics,
+        world_from_camera: WirePose::from(&capture.camera.world_from_camera),
+        image: WireImage::rgb(&capture.image),
+        mask: capture.mask.as_ref().map(WireImage::mask),
+    }
+}
+
+/// Client-mode Zenoh configuration connecting to `connect`, multicast scouting off.
+pub fn client_config(connect: &[String]) -> Result<zenoh::Config, AgentError> {
+    let mut config = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(zerr);
+    set(&mut config, "mode", "\"client\"")?;
+    set(
+        &mut config,
+        "connect/endpoints",
+        &format!(
+            "[{}]",
+            connect
+                .iter()
+                .map(|e| format!("\"{e}\""))
+                .collect::<Vec<_>>()
+                .join(",")
+        ),
+    )?;
+    set(&mut config, "scouting/multicast/enabled", "false")?;
+    Ok(config)
+}
+
+struct Link<'a> {
+    session: &'a zenoh::Session,
+    uplink: String,
+    downlink: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    timeout: Duration,
+}
+
+impl Link<'_> {
+    fn send(&self, message: &Message) -> Result<(), AgentError> {
+        let bytes = messages::encode(message).map_err(|e| AgentError::Config(e.to_string()))?;
+        self.session
+            .put(&self.uplink, bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .map_err(zerr)
+    }
+
+    /// Waits for the next message accepted by `want`; server errors and cancels end the wait.
+    fn wait_for<T>(
+        &self,
+        what: &'static str,
+        mut want: impl FnMut(Message) -> Option<T>,
+    ) -> Result<T, AgentError> {
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(AgentError::Timeout(self.timeout, what));
+            }
+            let Some(sample) = self.downlink.recv_timeout(left).map_err(zerr)? else {
+                continue;
+            };
+            let message = match messages::decode(&sample.payload().to_bytes()) {
+                Ok(m) => m,
+                Err(e) => {
+                    tracing::warn!("undecodable message from the server: {e}");
+                    continue;
+                }
+            };
+            match message {
+                Message::Error { kind, message, .. } => {
+                    return Err(AgentError::Server { kind, message })
+                }
+                Message::Cancel { reason, .. } => return Err(AgentError::Cancelled(reason)),
+                Message::Busy { retry_after_ms } => {
+                    std::thread::sleep(Duration::from_millis(retry_after_ms.min(10_000)));
+                }
+                other => {
+                    if let Some(t) = want(other) {
+                        return Ok(t);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Runs one job to completion on an open session.
+pub fn run_job(
+    session: &zenoh::Session,
+    config: &AgentConfig,
+    robot: &mut dyn Robot,
+) -> Result<AgentReport, AgentError> {
+    let started = Instant::now();
+    let uplink =
+        keys::robot_uplink(&config.robot).map_err(|e| AgentError::Config(e.to_string()))?;
+    let downlink_key =
+        keys::robot_downlink(&config.robot).map_err(|e| AgentError::Config(e.to_string()))?;
+    let alive_key =
+        keys::agent_liveliness(&config.robot).map_err(|e| AgentError::Config(e.to_string()))?;
+    let _token = session
+        .liveliness()
+        .declare_token(alive_key)
+        .wait()
+        .map_err(zerr)?;
+    let link = Link {
+        session,
+        uplink,
+        downlink: session
+            .declare_subscriber(downlink_key)
+            .wait()
+            .map_err(zerr)?,
+        timeout: config.reply_timeout,
+    };
+    let arm = robot.arm().clone();
+    let home = robot
+        .joints()
+        .map_err(|e| AgentError::Robot(e.to_string()))?;
+    let intrinsics = robot
+        .capture()
+        .map_err(|e| AgentError::Robot(e.to_string()))?
+        .camera
+        .intrinsics;
+    link.send(&Message::Hello {
+        robot: config.robot.clone(),
+        protocol_version: messages::PROTOCOL_VERSION,
+        description: RobotDescription {
+            arm: arm.chain.name.clone(),
+            dof: arm.dof() as u32,
+            world_from_base: WirePose::from(&arm.world_from_base),
+            intrinsics,
+        },
+        resume_job: None,
+    })?;
+    let (job, carving_poses) = link.wait_for("hello ack", |m| match m {
+        Message::HelloAck {
+            job, carving_poses, ..
+        } => Some((job, carving_poses)),
+        _ => None,
+    })?;
+    let fail = |link: &Link<'_>, e: AgentError| -> AgentError {
+        let _ = link.send(&Message::Error {
+            job: Some(job.clone()),
+            kind: ErrorKind::Execution,
+            message: e.to_string(),
+        });
+        e
+    };
+
+    // Carving: the object is not known yet; keep the arm out of the whole carving region by
+    // treating the view targets' surroundings conservatively (table + region box below the
+    // poses' common target).
+    let carving_env = Environment {
+        table: Some(Table::default()),
+        object: carving_keep_out(&carving_poses),
+    };
+    let checker = CollisionChecker::new(arm.clone(), &carving_env)
+        .map_err(|e| fail(&link, AgentError::Robot(e.to_string())))?;
+    let planner = MotionPlanner::new(&checker, config.motion.clone(), None);
+    let mut carving = Vec::new();
+    for pose in &carving_poses {
+        let target = pose
+            .isometry()
+            .ok_or_else(|| fail(&link, AgentError::Config("bad carving pose".into())))?;
+        let capture = move_and_capture(robot, &planner, &target)
+            .map_err(|e| fail(&link, e))?
+            .ok_or_else(|| {
+                fail(
+                    &link,
+                    AgentError::Robot("a carving pose is unreachable".into()),
+                )
+            })?;
+        carving.push(posed(&capture));
+    }
+    link.send(&Message::CarvingCapture {
+        job: job.clone(),
+        captures: carving,
+    })?;
+
+    let (center, size, candidates, reference_count) = link.wait_for("view space", |m| match m {
+        Message::ViewSpace {
+            center,
+            size,
+            candidates,
+            reference_count,
+            ..
+        } => Some((Point3::from(center), size, candidates, reference_count)),
+        _ => None,
+    })?;
+    let candidates: Vec<Isometry3<f64>> =
+        candidates.iter().filter_map(WirePose::isometry).collect();
+    let safety = size * config.safety_margin;
+    let env = Environment {
+        table: Some(Table::default()),
+        object: Some(SafetyVolume::Sphere {
+            center,
+            radius: safety,
+        }),
+    };
+    let checker = CollisionChecker::new(arm.clone(), &env)
+        .map_err(|e| fail(&link, AgentError::Robot(e.to_string())))?;
+    let planner = MotionPlanner::new(&checker, config.motion.clone(), Some((center, safety)));
+    let current = robot
+        .joints()
+        .map_err(|e| AgentError::Robot(e.to_string()))?;
+    let reach = reachability(&checker, &candidates, &current, config.motion.margin);
+    let mask = reach.mask();
+    let directions: Vec<Vector3<f64>> = candidates
+        .iter()
+        .map(|p| Point3::from(p.translation.vector) - center)
+        .collect();
+    let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
+    let mut refs = Vec::new();
+    let mut ref_views = Vec::new();
+    for index in reference_views(&directions, &mask, &axes, reference_count as usize) {
+        if let Some(capture) =
+            move_and_capture(robot, &planner, &candidates[index]).map_err(|e| fail(&link, e))?
+        {
+            refs.push(posed(&capture));
+            ref_views.push(index as u32);
+        }
+    }
+    link.send(&Message::Reachability {
+        job: job.clone(),
+        reachable: mask,
+        reference_views: ref_views,
+        captures: refs,
+    })?;
+
+    let (path, poses, movement_cost) = link.wait_for("plan", |m| match m {
+        Message::Plan {
+            path,
+            poses,
+            movement_cost,
+            ..
+        } => Some((path, poses, movement_cost)),
+        _ => None,
+    })?;
+    let planning_s = started.elapsed().as_secs_f64();
+    let t_exec = Instant::now();
+    let mut captures = Vec::new();
+    let mut unreachable = Vec::new();
+    for (sequence, (view, pose)) in path.iter().zip(&poses).enumerate() {
+        let Some(target) = pose.isometry() else {
+            unreachable.push(*view);
+            continue;
+        };
+        match move_and_capture(robot, &planner, &target).map_err(|e| fail(&link, e))? {
+            Some(capture) => {
+                link.send(&Message::CaptureUpload {
+                    job: job.clone(),
+                    sequence: sequence as u32,
+                    view: *view,
+                    capture: posed(&capture),
+                })?;
+                captures.push(capture);
+            }
+            None => unreachable.push(*view),
+        }
+        link.send(&Message::Progress {
+            job: job.clone(),
+            captured: captures.len() as u32,
+            total: path.len() as u32,
+            unreachable: unreachable.clone(),
+        })?;
+    }
+    link.send(&Message::ExecutionDone {
+        job: job.clone(),
+        captured: captures.len() as u32,
+        unreachable: unreachable.clone(),
+    })?;
+    // Park at home (best effort) so the next job starts from a known configuration.
+    if let Ok(current) = robot.joints() {
+        if let Ok(motion) = planner.plan(&current, &home) {
+            let _ = robot.execute(&motion.trajectory);
+        }
+    }
+    if let (Some(out), Some(first)) = (&config.out, captures.first()) {
+        let frames: Vec<protocol::dataset::DatasetFrame> = captures
+            .iter()
+            .map(|c| protocol::dataset::DatasetFrame {
+                image: c.image.clone(),
+                mask: c.mask.clone(),
+                world_from_camera: c.camera.world_from_camera,
+            })
+            .collect();
+        let info = protocol::dataset::DatasetInfo {
+            units: "m".into(),
+            camera_convention:
+                "transform_matrix = camera-to-world, OpenGL camera axes; not re-centred".into(),
+            object_center: Some(center.coords.into()),
+            object_radius: Some(size),
+            source: format!("osvp agent {} job {job}", config.robot),
+        };
+        protocol::dataset::write_dataset(out, &first.camera.intrinsics, &frames, info, &|_| Ok(()))
+            .map_err(|e| AgentError::Robot(e.to_string()))?;
+    }
+    Ok(AgentReport {
+        robot: config.robot.clone(),
+        job,
+        planned: path.len(),
+        captured: captures.len(),
+        unreachable,
+        movement_cost,
+        planning_s,
+        execution_s: t_exec.elapsed().as_secs_f64(),
+        captures,
+    })
+}
+
+/// A keep-out sphere around the carving poses' common target (the region centre), while the
+/// object's place is unknown: radius 60 % of the distance to the nearest pose.
+fn carving_keep_out(poses: &[WirePose]) -> Option<SafetyVolume> {
+    let isos: Vec<Isometry3<f64>> = poses.iter().filter_map(WirePose::isometry).collect();
+    let first = isos.first()?;
+    // Target: along the first camera's optical axis, at the point closest to the others' axes
+    // (for one pose: 0.45 m ahead).
+    let axis = |p: &Isometry3<f64>| {
+        (
+            Point3::from(p.translation.vector),
+            p.rotation * Vector3::z(),
+        )
+    };
+    let (o, d) = axis(first);
+    let mut t_best = 0.45;
+    if let Some(second) = isos.get(1) {
+        let (o2, d2) = axis(second);
+        let w = o - o2;
+        let (a, b, c, dd, e) = (d.dot(&d), d.dot(&d2), d2.dot(&d2), d.dot(&w), d2.dot(&w));
+        let den = a * c - b * b;
+        if den.abs() > 1e-9 {
+            t_best = (b * e - c * dd) / den;
+        }
+    }
+    let target = o + d * t_best;
+    let nearest = isos
+        .iter()
+        .map(|p| (Point3::from(p.translation.vector) - target).norm())
+        .fold(f64::MAX, f64::min);
+    Some(SafetyVolume::Sphere {
+        center: target,
+        radius: 0.6 * nearest,
+    })
+}
+
+/// Moves to the camera pose (IK nearest the current joints, collision-free motion) and
+/// captures; `None` when no collision-free motion reaches it.
+fn move_and_capture(
+    robot: &mut dyn Robot,
+    planner: &MotionPlanner<'_>,
+    world_from_camera: &Isometry3<f64>,
+) -> Result<Option<Capture>, AgentError> {
+    let current = robot
+        .joints()
+        .map_err(|e| AgentError::Robot(e.to_string()))?;
+    let motion = match planner.plan_to_camera_pose(&current, world_from_camera) {
+        Ok((_, motion)) => motion,
+        Err(e) => {
+            tracing::info!("view skipped: {e}");
+            return Ok(None);
+        }
+    };
+    robot
+        .execute(&motion.trajectory)
+        .map_err(|e| AgentError::Robot(e.to_string()))?;
+    robot
+        .capture()
+        .map(Some)
+        .map_err(|e| AgentError::Robot(e.to_string()))
+}
