@@ -158,7 +158,7 @@ struct Job {
 enum Outcome {
     Localized {
         job: String,
-        result: Result<(Localization, ViewSpace), String>,
+        result: Result<Box<(Localization, ViewSpace)>, String>,
         ms: f64,
     },
     Proxied {
@@ -598,7 +598,7 @@ impl State {
                                 config.radius_factor * loc.size,
                                 config.views,
                             )
-                            .map(|vs| (loc, vs))
+                            .map(|vs| Box::new((loc, vs)))
                             .map_err(|e| e.to_string())
                         });
                     let _ = tx.send(Outcome::Localized {
@@ -753,7 +753,8 @@ impl State {
                 }
                 j.record.times.localize_ms = ms;
                 match result {
-                    Ok((loc, view_space)) => {
+                    Ok(boxed) => {
+                        let (loc, view_space) = *boxed;
                         let center = loc.center;
                         let size = loc.size;
                         j.candidates = view_space
