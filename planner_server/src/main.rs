@@ -26,6 +26,39 @@ enum Command {
     Plan(PlanArgs),
     /// Time every stage on the asset objects and print a table.
     Bench(BenchArgs),
+    /// Run the planning server (a Zenoh router) until interrupted.
+    Serve(ServeArgs),
+    /// Print the server's JSON status (or any monitoring key).
+    Status(StatusArgs),
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// Zenoh endpoint to listen on.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    listen: Vec<String>,
+    /// Where datasets are archived.
+    #[arg(long, default_value = "osvp-state")]
+    state_dir: std::path::PathBuf,
+    /// Concurrent proxy builds.
+    #[arg(long, default_value_t = 1)]
+    gpu_slots: usize,
+    /// α of the covering.
+    #[arg(long, default_value_t = 6.0)]
+    alpha: f64,
+    /// Candidate views.
+    #[arg(long, default_value_t = 144)]
+    views: usize,
+}
+
+#[derive(clap::Args)]
+struct StatusArgs {
+    /// Zenoh endpoint of the server.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    connect: Vec<String>,
+    /// Key expression to query.
+    #[arg(long, default_value = "osvp/server/status")]
+    key: String,
 }
 
 #[derive(Args)]
@@ -279,6 +312,8 @@ fn main() -> std::process::ExitCode {
     let result = match cli.command {
         Command::Plan(args) => run_plan(args),
         Command::Bench(args) => run_bench(args),
+        Command::Serve(args) => run_serve(args),
+        Command::Status(args) => run_status(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -288,4 +323,73 @@ fn main() -> std::process::ExitCode {
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+fn run_serve(args: ServeArgs) -> Result<()> {
+    let mut config = planner_server::server::ServerConfig {
+        listen: args.listen.clone(),
+        state_dir: args.state_dir,
+        gpu_slots: args.gpu_slots,
+        ..Default::default()
+    };
+    config.plan.alpha = args.alpha;
+    config.plan.views = args.views;
+    let server = planner_server::server::start(config)?;
+    tracing::info!("planning server listening on {:?}", args.listen);
+    // Serve until the process is stopped (SIGINT/SIGTERM end it).
+    loop {
+        std::thread::sleep(std::time::Duration::from_secs(3600));
+        let _ = &server;
+    }
+}
+
+fn run_status(args: StatusArgs) -> Result<()> {
+    use zenoh::Wait;
+    let config = robot_agent_free_client_config(&args.connect)?;
+    let session = zenoh::open(config)
+        .wait()
+        .map_err(anyhow::Error::from_boxed)?;
+    let replies = session
+        .get(&args.key)
+        .timeout(std::time::Duration::from_secs(5))
+        .wait()
+        .map_err(anyhow::Error::from_boxed)?;
+    let mut any = false;
+    while let Ok(reply) = replies.recv() {
+        match reply.result() {
+            Ok(sample) => {
+                any = true;
+                println!(
+                    "{}: {}",
+                    sample.key_expr(),
+                    String::from_utf8_lossy(&sample.payload().to_bytes())
+                );
+            }
+            Err(e) => eprintln!(
+                "error reply: {}",
+                String::from_utf8_lossy(&e.payload().to_bytes())
+            ),
+        }
+    }
+    let _ = session.close().wait();
+    if !any {
+        anyhow::bail!("no reply on {} from {:?}", args.key, args.connect);
+    }
+    Ok(())
+}
+
+/// A client configuration (multicast off) for monitoring queries.
+fn robot_agent_free_client_config(connect: &[String]) -> Result<zenoh::Config> {
+    let mut config = zenoh::Config::default();
+    let endpoints = serde_json::to_string(connect)?;
+    for (k, v) in [
+        ("mode", "\"client\"".to_string()),
+        ("connect/endpoints", endpoints),
+        ("scouting/multicast/enabled", "false".to_string()),
+    ] {
+        config
+            .insert_json5(k, &v)
+            .map_err(anyhow::Error::from_boxed)?;
+    }
+    Ok(config)
 }

@@ -97,6 +97,36 @@ enum Command {
         #[arg(long, value_delimiter = ',', default_value = "1,2,3,5")]
         references: Vec<usize>,
     },
+    /// Simulated arms that each run one job against a planning server.
+    Fleet {
+        /// Server endpoint.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: Vec<String>,
+        /// Number of robots.
+        #[arg(long, default_value_t = 3)]
+        robots: usize,
+        /// Objects, round-robin (default: installed assets, else `generated`).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// Seed of the object placements.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Server + simulated fleet in one process (each its own Zenoh session on loopback).
+    Demo {
+        /// Number of robots.
+        #[arg(long, default_value_t = 3)]
+        robots: usize,
+        /// Objects, round-robin (default: installed assets, else `generated`).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// Output folder.
+        #[arg(long, default_value = "out/demo")]
+        out: PathBuf,
+    },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
         /// Output OBJ path.
@@ -240,6 +270,49 @@ fn run() -> Result<()> {
             println!("{}", sim_agent::localization_eval::proxy_table(&trials));
             Ok(())
         }
+        Command::Fleet {
+            connect,
+            robots,
+            objects,
+            seed,
+            out,
+        } => fleet(connect, robots, default_objects(objects), seed, &out),
+        Command::Demo {
+            robots,
+            objects,
+            out,
+        } => {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")?
+                .local_addr()?
+                .port();
+            let endpoint = format!("tcp/127.0.0.1:{port}");
+            let config = planner_server::server::ServerConfig {
+                listen: vec![endpoint.clone()],
+                state_dir: out.join("server"),
+                ..Default::default()
+            };
+            let server = planner_server::server::start(config)?;
+            let t = Instant::now();
+            fleet(vec![endpoint], robots, default_objects(objects), 1, &out)?;
+            println!(
+                "demo: {robots} robots in {:.1} s",
+                t.elapsed().as_secs_f64()
+            );
+            for j in server.jobs() {
+                println!(
+                    "  {} {}: {:?}, localize {:.0} ms, proxy {:.0} ms, plan {:.0} ms, execute {:.0} ms",
+                    j.job,
+                    j.robot,
+                    j.stage,
+                    j.times.localize_ms,
+                    j.times.proxy_ms,
+                    j.times.plan_ms,
+                    j.times.execute_ms
+                );
+            }
+            server.stop();
+            Ok(())
+        }
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -251,6 +324,65 @@ fn run() -> Result<()> {
             Ok(())
         }
     }
+}
+
+fn fleet(
+    connect: Vec<String>,
+    robots: usize,
+    objects: Vec<String>,
+    seed: u64,
+    out: &std::path::Path,
+) -> Result<()> {
+    if robots == 0 {
+        anyhow::bail!("--robots must be at least 1");
+    }
+    let config = sim_agent::fleet::FleetConfig {
+        connect,
+        robots,
+        objects,
+        seed,
+        out: out.to_path_buf(),
+        image_size: (640, 480),
+    };
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    bar.set_message(format!("{robots} simulated arms running their jobs"));
+    let results = sim_agent::fleet::run_fleet(&config);
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let summary = serde_json::to_vec_pretty(&results)?;
+    std::fs::write(out.join("summary.json"), summary)?;
+    println!("| robot | object | job | planned | captured | unreachable | movement (m) | planning (s) | execution (s) |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let mut failed = 0;
+    for r in &results {
+        match &r.report {
+            Ok(rep) => println!(
+                "| {} | {} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} |",
+                r.robot,
+                r.object,
+                rep.job,
+                rep.planned,
+                rep.captured,
+                rep.unreachable.len(),
+                rep.movement_cost,
+                rep.planning_s,
+                rep.execution_s
+            ),
+            Err(e) => {
+                failed += 1;
+                println!("| {} | {} | failed: {e} | | | | | | |", r.robot, r.object);
+            }
+        }
+    }
+    println!(
+        "datasets in {}/<robot>/transforms.json, summary in summary.json",
+        out.display()
+    );
+    if failed > 0 {
+        anyhow::bail!("{failed} of {robots} robots failed");
+    }
+    Ok(())
 }
 
 /// The given objects, or the installed asset objects, or the generated one.
