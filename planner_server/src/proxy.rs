@@ -259,12 +259,7 @@ impl ProxyBackend for OracleProxy {
 pub fn degrade(mesh: &Mesh, d: &Degradation) -> Mesh {
     let mut out = mesh.clone();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(d.seed);
-    let c = mesh.vertex_centroid();
-    let size = mesh
-        .positions
-        .iter()
-        .map(|p| (p - c).norm())
-        .fold(0.0, f64::max);
+    let (c, size) = crate::plan::center_and_size(mesh);
     if d.displacement > 0.0 && size > 0.0 {
         // Sum of a few random plane waves of wavelength ~ the object size: smooth bumps.
         let waves: Vec<(Vector3<f64>, f64)> = (0..6)

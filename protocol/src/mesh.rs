@@ -40,12 +40,12 @@ impl Texture {
         }
         // Hot in the renderer: no libm floor and no integer division (u, v ∈ [0, 1) after the
         // wrap, so the neighbours are at most one texel outside and wrap by a comparison).
-        let u = uv[0] - floor(uv[0]);
-        let v = uv[1] - floor(uv[1]);
+        let u = uv[0] - fast_floor(uv[0]);
+        let v = uv[1] - fast_floor(uv[1]);
         let x = u * w as f32 - 0.5;
         let y = (1.0 - v) * h as f32 - 0.5;
-        let x0f = floor(x);
-        let y0f = floor(y);
+        let x0f = fast_floor(x);
+        let y0f = fast_floor(y);
         let fx = x - x0f;
         let fy = y - y0f;
         let wrap = |i: i64, n: usize| -> usize {
@@ -75,8 +75,9 @@ impl Texture {
 }
 
 /// `floor` without a libm call on targets lacking SSE4.1 (exact for |x| < 2²³, the only range
-/// texture coordinates are meaningful in).
-fn floor(x: f32) -> f32 {
+/// texture coordinates are meaningful in); the texture samplers' hot path.
+#[inline]
+pub fn fast_floor(x: f32) -> f32 {
     if x.abs() >= 8_388_608.0 {
         return x;
     }

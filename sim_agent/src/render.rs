@@ -12,7 +12,7 @@
 //! open or inconsistently wound meshes are drawn two-sided.
 
 use nalgebra::{Point3, Vector3};
-use protocol::mesh::TriangleColorRule;
+use protocol::mesh::{fast_floor, TriangleColorRule};
 use protocol::{Camera, Mask, Mesh, RgbImage};
 
 /// World-fixed lighting.
@@ -114,19 +114,6 @@ impl PackedTexture {
             *o = (top * (256 - fy) + bottom * fy + 32768) >> 16;
         }
         out
-    }
-}
-
-#[inline]
-fn fast_floor(x: f32) -> f32 {
-    if x.abs() >= 8_388_608.0 {
-        return x;
-    }
-    let t = x as i32 as f32;
-    if t > x {
-        t - 1.0
-    } else {
-        t
     }
 }
 
