@@ -76,8 +76,11 @@ pub struct Workcell {
     pub scene: Scene,
     /// The arm.
     pub arm: Arm,
-    /// Collision model (table + safety sphere).
+    /// Collision model the planning side uses (table + safety sphere).
     pub checker: Arc<CollisionChecker>,
+    /// The physical world the simulated arm enforces: the table and the object's convex hull
+    /// (a real object, not a keep-out margin).
+    pub physical: Arc<CollisionChecker>,
     /// Renderer of the scene.
     pub renderer: Arc<Renderer>,
     /// The object's view space (ground-truth centre and size).
@@ -106,12 +109,20 @@ impl Workcell {
                 }),
             },
         )?;
+        let physical = CollisionChecker::new(
+            arm.clone(),
+            &Environment {
+                table: Some(Table::default()),
+                object: Some(SafetyVolume::ConvexHull(scene.object.positions.clone())),
+            },
+        )?;
         let view_space = ViewSpace::hemisphere(center, config.radius_factor * size, config.views)?;
         let renderer = Arc::new(scene.renderer());
         Ok(Self {
             scene,
             arm,
             checker: Arc::new(checker),
+            physical: Arc::new(physical),
             renderer,
             view_space,
             safety_radius,
@@ -130,13 +141,14 @@ impl Workcell {
         reachability(&self.checker, &poses, &self.arm.home, self.config.clearance)
     }
 
-    /// A simulated arm in this cell, at home, validating trajectories against the cell.
+    /// A simulated arm in this cell, at home, refusing trajectories that hit the table or the
+    /// object itself.
     pub fn sim_arm(&self, intrinsics: Intrinsics) -> SimArm {
         SimArm::new(
             self.arm.clone(),
             self.renderer.clone(),
             intrinsics,
-            Some(self.checker.clone()),
+            Some(self.physical.clone()),
         )
     }
 }

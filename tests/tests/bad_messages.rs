@@ -1,0 +1,93 @@
+//! Malformed, truncated, wrong-version and oversized messages on a robot's uplink get an error
+//! reply on its downlink, and the server keeps serving: a valid hello still gets its ack.
+
+use std::time::Duration;
+
+use nalgebra::Isometry3;
+use planner_server::server::{start, ServerConfig};
+use protocol::keys;
+use protocol::messages::{self, ErrorKind, Message, RobotDescription, WirePose};
+use zenoh::Wait;
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
+}
+
+#[test]
+fn bad_messages_get_error_replies_and_the_server_keeps_serving() {
+    let state = tempfile::tempdir().expect("tempdir");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let server = start(ServerConfig {
+        listen: vec![endpoint.clone()],
+        state_dir: state.path().to_path_buf(),
+        ..ServerConfig::default()
+    })
+    .expect("server starts");
+    let session =
+        zenoh::open(robot_agent::agent::client_config(&[endpoint]).expect("client config"))
+            .wait()
+            .expect("client session");
+    let robot = "probe";
+    let down = session
+        .declare_subscriber(keys::robot_downlink(robot).expect("key"))
+        .wait()
+        .expect("subscriber");
+    std::thread::sleep(Duration::from_millis(300));
+    let up = keys::robot_uplink(robot).expect("key");
+    let hello = Message::Hello {
+        robot: robot.into(),
+        protocol_version: messages::PROTOCOL_VERSION,
+        description: RobotDescription {
+            arm: "ur5".into(),
+            dof: 6,
+            world_from_base: WirePose::from(&Isometry3::identity()),
+            intrinsics: protocol::Intrinsics::default(),
+        },
+        resume_job: None,
+    };
+    let valid = messages::encode(&hello).expect("encodes");
+    let mut trailing = valid.clone();
+    trailing.extend_from_slice(&[1, 2, 3]);
+    let wrong_version =
+        postcard::to_stdvec(&(messages::PROTOCOL_VERSION + 7, &hello)).expect("encodes");
+    let cases: Vec<(Vec<u8>, ErrorKind)> = vec![
+        (vec![0xff; 5], ErrorKind::BadMessage),
+        (valid[..valid.len() / 2].to_vec(), ErrorKind::BadMessage),
+        (trailing, ErrorKind::BadMessage),
+        (wrong_version, ErrorKind::UnsupportedVersion),
+        (
+            vec![0u8; messages::MAX_MESSAGE_BYTES + 10],
+            ErrorKind::BadMessage,
+        ),
+    ];
+    for (bytes, expected) in cases {
+        session
+            .put(&up, bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .wait()
+            .expect("put");
+        let sample = down
+            .recv_timeout(Duration::from_secs(10))
+            .expect("channel")
+            .expect("an error reply");
+        match messages::decode(&sample.payload().to_bytes()).expect("reply decodes") {
+            Message::Error { kind, .. } => assert_eq!(kind, expected),
+            other => panic!("expected an error, got {other:?}"),
+        }
+    }
+    session.put(&up, valid).wait().expect("put");
+    let sample = down
+        .recv_timeout(Duration::from_secs(10))
+        .expect("channel")
+        .expect("an ack");
+    assert!(matches!(
+        messages::decode(&sample.payload().to_bytes()),
+        Ok(Message::HelloAck { .. })
+    ));
+    drop(down);
+    let _ = session.close().wait();
+    server.stop();
+}
