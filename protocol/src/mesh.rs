@@ -48,19 +48,10 @@ impl Texture {
         let y0f = fast_floor(y);
         let fx = x - x0f;
         let fy = y - y0f;
-        let wrap = |i: i64, n: usize| -> usize {
-            if i < 0 {
-                n - 1
-            } else if i as usize >= n {
-                i as usize - n
-            } else {
-                i as usize
-            }
-        };
-        let x0 = wrap(x0f as i64, w);
-        let x1 = wrap(x0f as i64 + 1, w);
-        let y0 = wrap(y0f as i64, h);
-        let y1 = wrap(y0f as i64 + 1, h);
+        let x0 = wrap_texel(x0f as i64, w);
+        let x1 = wrap_texel(x0f as i64 + 1, w);
+        let y0 = wrap_texel(y0f as i64, h);
+        let y1 = wrap_texel(y0f as i64 + 1, h);
         let (r0, r1) = (3 * y0 * w, 3 * y1 * w);
         let (i00, i10, i01, i11) = (r0 + 3 * x0, r0 + 3 * x1, r1 + 3 * x0, r1 + 3 * x1);
         let rgb = &self.rgb;
@@ -71,6 +62,19 @@ impl Texture {
             *o = (top * (1.0 - fy) + bottom * fy) * (1.0 / 255.0);
         }
         out
+    }
+}
+
+/// A texel index at most one texel outside `[0, n)` wrapped into it (textures repeat); the
+/// samplers' neighbours never reach further, so a comparison replaces the division.
+#[inline]
+pub fn wrap_texel(i: i64, n: usize) -> usize {
+    if i < 0 {
+        n - 1
+    } else if i as usize >= n {
+        i as usize - n
+    } else {
+        i as usize
     }
 }
 

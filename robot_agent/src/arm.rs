@@ -260,3 +260,8 @@ pub fn joint_distance(a: &[f64], b: &[f64]) -> f64 {
         .sum::<f64>()
         .sqrt()
 }
+
+/// The configuration a fraction `s` of the way along the straight joint segment `a → b`.
+pub fn interpolate(a: &[f64], b: &[f64], s: f64) -> Vec<f64> {
+    a.iter().zip(b).map(|(x, y)| x + (y - x) * s).collect()
+}

@@ -20,7 +20,7 @@ use nalgebra::{Isometry3, Point3};
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
-use crate::arm::joint_distance;
+use crate::arm::{interpolate, joint_distance};
 use crate::collision::CollisionChecker;
 use crate::ik::IkOptions;
 
@@ -157,11 +157,7 @@ impl Trajectory {
         for (k, &d) in self.segment_durations.iter().enumerate() {
             if t <= d || k + 1 == self.segment_durations.len() {
                 let s = self.progress(k, t.min(d));
-                return self.waypoints[k]
-                    .iter()
-                    .zip(&self.waypoints[k + 1])
-                    .map(|(x, y)| x + (y - x) * s)
-                    .collect();
+                return interpolate(&self.waypoints[k], &self.waypoints[k + 1], s);
             }
             t -= d;
         }
@@ -241,7 +237,7 @@ impl<'a> MotionPlanner<'a> {
         let steps = ((l1 * lever / self.config.margin).ceil() as usize).max(1);
         (0..=steps).all(|k| {
             let s = k as f64 / steps as f64;
-            let q: Vec<f64> = a.iter().zip(b).map(|(x, y)| x + (y - x) * s).collect();
+            let q = interpolate(a, b, s);
             self.is_free(&q)
         })
     }
@@ -337,11 +333,7 @@ impl<'a> MotionPlanner<'a> {
             let mut prev = arm.camera_position(&w[0]);
             for k in 1..=steps {
                 let s = k as f64 / steps as f64;
-                let q: Vec<f64> = w[0]
-                    .iter()
-                    .zip(&w[1])
-                    .map(|(x, y)| x + (y - x) * s)
-                    .collect();
+                let q = interpolate(&w[0], &w[1], s);
                 let p = arm.camera_position(&q);
                 cartesian_length += (p - prev).norm();
                 prev = p;
@@ -412,7 +404,7 @@ impl<'a> MotionPlanner<'a> {
             return to.to_vec();
         }
         let s = self.config.rrt_step / d;
-        from.iter().zip(to).map(|(x, y)| x + (y - x) * s).collect()
+        interpolate(from, to, s)
     }
 
     fn rrt_connect(&self, from: &[f64], to: &[f64]) -> Result<Vec<Vec<f64>>, MotionError> {
@@ -525,11 +517,7 @@ mod tests {
             let steps = 2000;
             for k in 0..=steps {
                 let s = k as f64 / steps as f64;
-                let q: Vec<f64> = w[0]
-                    .iter()
-                    .zip(&w[1])
-                    .map(|(x, y)| x + (y - x) * s)
-                    .collect();
+                let q = interpolate(&w[0], &w[1], s);
                 assert!(checker.is_free(&q, 0.0));
             }
         }

@@ -12,7 +12,7 @@
 //! open or inconsistently wound meshes are drawn two-sided.
 
 use nalgebra::{Point3, Vector3};
-use protocol::mesh::{fast_floor, TriangleColorRule};
+use protocol::mesh::{fast_floor, wrap_texel, TriangleColorRule};
 use protocol::{Camera, Mask, Mesh, RgbImage};
 
 /// World-fixed lighting.
@@ -92,17 +92,8 @@ impl PackedTexture {
         let y = (v * (self.h * 256) as f32) as i64 - 128;
         let (fx, fy) = ((x & 255) as u32, (y & 255) as u32);
         let (x0, y0) = (x >> 8, y >> 8);
-        let wrap = |i: i64, n: usize| -> usize {
-            if i < 0 {
-                n - 1
-            } else if i as usize >= n {
-                i as usize - n
-            } else {
-                i as usize
-            }
-        };
-        let (x0, x1) = (wrap(x0, self.w), wrap(x0 + 1, self.w));
-        let (y0, y1) = (wrap(y0, self.h), wrap(y0 + 1, self.h));
+        let (x0, x1) = (wrap_texel(x0, self.w), wrap_texel(x0 + 1, self.w));
+        let (y0, y1) = (wrap_texel(y0, self.h), wrap_texel(y0 + 1, self.h));
         let t = &self.texels;
         let (a, b) = (t[y0 * self.w + x0], t[y0 * self.w + x1]);
         let (c, d) = (t[y1 * self.w + x0], t[y1 * self.w + x1]);

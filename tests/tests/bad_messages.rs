@@ -9,17 +9,10 @@ use protocol::keys;
 use protocol::messages::{self, ErrorKind, Message, RobotDescription, WirePose};
 use zenoh::Wait;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
-
 #[test]
 fn bad_messages_get_error_replies_and_the_server_keeps_serving() {
     let state = tempfile::tempdir().expect("tempdir");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = osvp_tests::free_loopback_endpoint();
     let server = start(ServerConfig {
         listen: vec![endpoint.clone()],
         state_dir: state.path().to_path_buf(),

@@ -7,18 +7,11 @@ use nalgebra::{Matrix4, Vector4};
 use planner_server::server::{start, ServerConfig};
 use protocol::messages::JobStage;
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free port")
-}
-
 #[test]
 fn three_robots_complete_their_jobs() {
     let state = tempfile::tempdir().expect("tempdir");
     let out = tempfile::tempdir().expect("tempdir");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = osvp_tests::free_loopback_endpoint();
     let mut config = ServerConfig {
         listen: vec![endpoint.clone()],
         state_dir: state.path().to_path_buf(),
