@@ -34,21 +34,33 @@ enum Command {
 
 #[derive(clap::Args)]
 struct ServeArgs {
-    /// Zenoh endpoint to listen on.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    /// Server configuration file (TOML, the fields of `ServerConfig`); flags override it.
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+    /// Zenoh endpoint to listen on [default: tcp/127.0.0.1:7447].
+    #[arg(long)]
     listen: Vec<String>,
-    /// Where datasets are archived.
-    #[arg(long, default_value = "osvp-state")]
-    state_dir: std::path::PathBuf,
-    /// Concurrent proxy builds.
-    #[arg(long, default_value_t = 1)]
-    gpu_slots: usize,
-    /// α of the covering.
-    #[arg(long, default_value_t = 6.0)]
-    alpha: f64,
-    /// Candidate views.
-    #[arg(long, default_value_t = 144)]
-    views: usize,
+    /// Zenoh endpoint of another server's router to join.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// The store and the dataset archive [default: osvp-state].
+    #[arg(long)]
+    state_dir: Option<std::path::PathBuf>,
+    /// Concurrent proxy builds [default: 1].
+    #[arg(long)]
+    gpu_slots: Option<usize>,
+    /// Threads of the CPU pool for localization, covering and path [default: all cores].
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Unfinished jobs accepted at once; beyond it hellos get "busy" [default: 64].
+    #[arg(long)]
+    max_active_jobs: Option<usize>,
+    /// α of the covering [default: 6].
+    #[arg(long)]
+    alpha: Option<f64>,
+    /// Candidate views [default: 144].
+    #[arg(long)]
+    views: Option<usize>,
 }
 
 #[derive(clap::Args)]
@@ -326,17 +338,46 @@ fn main() -> std::process::ExitCode {
 }
 
 fn run_serve(args: ServeArgs) -> Result<()> {
-    let mut config = planner_server::server::ServerConfig {
-        listen: args.listen.clone(),
-        state_dir: args.state_dir,
-        gpu_slots: args.gpu_slots,
-        ..Default::default()
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            toml::from_str::<planner_server::server::ServerConfig>(&text)
+                .with_context(|| format!("parsing {}", path.display()))?
+        }
+        None => planner_server::server::ServerConfig::default(),
     };
-    config.plan.alpha = args.alpha;
-    config.plan.views = args.views;
+    if !args.listen.is_empty() {
+        config.listen = args.listen;
+    }
+    if !args.connect.is_empty() {
+        config.connect = args.connect;
+    }
+    if let Some(v) = args.state_dir {
+        config.state_dir = v;
+    }
+    if let Some(v) = args.gpu_slots {
+        config.gpu_slots = v;
+    }
+    if let Some(v) = args.max_active_jobs {
+        config.max_active_jobs = v;
+    }
+    if let Some(v) = args.alpha {
+        config.plan.alpha = v;
+    }
+    if let Some(v) = args.views {
+        config.plan.views = v;
+    }
+    if let Some(n) = args.workers {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("setting up the CPU pool")?;
+    }
+    let listen = config.listen.clone();
     let server = planner_server::server::start(config)?;
-    tracing::info!("planning server listening on {:?}", args.listen);
-    // Serve until the process is stopped (SIGINT/SIGTERM end it).
+    tracing::info!("planning server listening on {listen:?}");
+    // Serve until the process is stopped (SIGINT/SIGTERM end it; the store makes that safe).
     loop {
         std::thread::sleep(std::time::Duration::from_secs(3600));
         let _ = &server;

@@ -111,11 +111,13 @@ pub enum DatasetError {
     },
 }
 
-/// Builds the `transforms.json` content for frames with shared intrinsics.
+/// Builds the `transforms.json` content for frames with shared intrinsics; image paths are
+/// `{folder}images/frame_NNNNN.png` (`folder` is empty or ends with `/`).
 pub fn transforms(
     intrinsics: &Intrinsics,
     frames: &[DatasetFrame],
     info: DatasetInfo,
+    folder: &str,
 ) -> Transforms {
     Transforms {
         camera_model: "OPENCV".into(),
@@ -129,8 +131,11 @@ pub fn transforms(
             .iter()
             .enumerate()
             .map(|(i, f)| FrameEntry {
-                file_path: format!("images/frame_{i:05}.png"),
-                mask_path: f.mask.as_ref().map(|_| format!("masks/frame_{i:05}.png")),
+                file_path: format!("{folder}images/frame_{i:05}.png"),
+                mask_path: f
+                    .mask
+                    .as_ref()
+                    .map(|_| format!("{folder}masks/frame_{i:05}.png")),
                 transform_matrix: to_row_major(&opengl_c2w(&f.world_from_camera)),
             })
             .collect(),
@@ -217,31 +222,8 @@ pub fn write_dataset(
         std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
     }
     let result = (|| {
-        for sub in ["images", "masks"] {
-            std::fs::create_dir_all(tmp.join(sub)).map_err(io(&tmp.join(sub)))?;
-        }
-        let content = transforms(intrinsics, frames, info);
-        for (f, entry) in frames.iter().zip(&content.frames) {
-            let path = tmp.join(&entry.file_path);
-            let png = encode_png(&f.image).map_err(|reason| DatasetError::Encode {
-                path: path.clone(),
-                reason,
-            })?;
-            std::fs::write(&path, png).map_err(io(&path))?;
-            if let (Some(m), Some(rel)) = (&f.mask, &entry.mask_path) {
-                let path = tmp.join(rel);
-                let png = encode_mask_png(m).map_err(|reason| DatasetError::Encode {
-                    path: path.clone(),
-                    reason,
-                })?;
-                std::fs::write(&path, png).map_err(io(&path))?;
-            }
-        }
+        let content = write_split(&tmp, "transforms.json", "", intrinsics, frames, info)?;
         extra(&tmp).map_err(DatasetError::Extra)?;
-        let json_path = tmp.join("transforms.json");
-        let json = serde_json::to_vec_pretty(&content)
-            .map_err(|e| DatasetError::Invalid(e.to_string()))?;
-        std::fs::write(&json_path, json).map_err(io(&json_path))?;
         Ok(content)
     })();
     let content = match result {
@@ -258,9 +240,59 @@ pub fn write_dataset(
     Ok(content)
 }
 
+/// Writes one split of a dataset into an existing folder: the images and masks under
+/// `{dir}/{folder}images|masks/`, then `{dir}/{json_name}` last (so a reader that finds the JSON
+/// finds every file it names). The training split is `("transforms.json", "")`; a held-out test
+/// split is e.g. `("transforms_test.json", "test/")`. Not atomic by itself: [`write_dataset`]
+/// calls it inside its temporary folder.
+pub fn write_split(
+    dir: &Path,
+    json_name: &str,
+    folder: &str,
+    intrinsics: &Intrinsics,
+    frames: &[DatasetFrame],
+    info: DatasetInfo,
+) -> Result<Transforms, DatasetError> {
+    let io = |path: &Path| {
+        let path = path.to_path_buf();
+        move |reason| DatasetError::Io { path, reason }
+    };
+    for sub in ["images", "masks"] {
+        let d = dir.join(format!("{folder}{sub}"));
+        std::fs::create_dir_all(&d).map_err(io(&d))?;
+    }
+    let content = transforms(intrinsics, frames, info, folder);
+    for (f, entry) in frames.iter().zip(&content.frames) {
+        let path = dir.join(&entry.file_path);
+        let png = encode_png(&f.image).map_err(|reason| DatasetError::Encode {
+            path: path.clone(),
+            reason,
+        })?;
+        std::fs::write(&path, png).map_err(io(&path))?;
+        if let (Some(m), Some(rel)) = (&f.mask, &entry.mask_path) {
+            let path = dir.join(rel);
+            let png = encode_mask_png(m).map_err(|reason| DatasetError::Encode {
+                path: path.clone(),
+                reason,
+            })?;
+            std::fs::write(&path, png).map_err(io(&path))?;
+        }
+    }
+    let json_path = dir.join(json_name);
+    let json =
+        serde_json::to_vec_pretty(&content).map_err(|e| DatasetError::Invalid(e.to_string()))?;
+    std::fs::write(&json_path, json).map_err(io(&json_path))?;
+    Ok(content)
+}
+
 /// Reads `transforms.json` from a dataset folder.
 pub fn read_transforms(dir: &Path) -> Result<Transforms, DatasetError> {
-    let path = dir.join("transforms.json");
+    read_split(dir, "transforms.json")
+}
+
+/// Reads one split's JSON (e.g. `transforms_test.json`) from a dataset folder.
+pub fn read_split(dir: &Path, json_name: &str) -> Result<Transforms, DatasetError> {
+    let path = dir.join(json_name);
     let text = std::fs::read(&path).map_err(|reason| DatasetError::Io {
         path: path.clone(),
         reason,

@@ -39,6 +39,11 @@ pub fn server_job(job: &str) -> Result<String, InvalidId> {
     Ok(format!("{PREFIX}/server/jobs/{}", checked(job)?))
 }
 
+/// `osvp/server/jobs/*` — what the server's job queryable is declared on.
+pub fn all_server_jobs() -> String {
+    format!("{PREFIX}/server/jobs/*")
+}
+
 /// `osvp/robot/{robot}/status` — queryable on the agent; reply: JSON agent state, progress and
 /// current job.
 pub fn robot_status(robot: &str) -> Result<String, InvalidId> {

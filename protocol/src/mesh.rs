@@ -377,6 +377,36 @@ impl Mesh {
         }
     }
 
+    /// One colour per vertex: the mean over the vertex's triangles of the colour at that corner
+    /// (texture at the vertex's UV, vertex colour, material or default). For meshes that must
+    /// travel without textures (the proxy reply); detail between vertices is lost.
+    pub fn baked_vertex_colors(&self) -> Vec<[f32; 3]> {
+        let mut sum = vec![[0.0f32; 3]; self.positions.len()];
+        let mut count = vec![0u32; self.positions.len()];
+        for (t, tri) in self.triangles.iter().enumerate() {
+            for (k, &i) in tri.iter().enumerate() {
+                let mut bary = [0.0; 3];
+                bary[k] = 1.0;
+                let c = self.color_at(t, bary);
+                let (s, n) = (&mut sum[i as usize], &mut count[i as usize]);
+                for ch in 0..3 {
+                    s[ch] += c[ch];
+                }
+                *n += 1;
+            }
+        }
+        sum.iter()
+            .zip(&count)
+            .map(|(s, &n)| {
+                if n == 0 {
+                    DEFAULT_COLOR
+                } else {
+                    s.map(|v| v / n as f32)
+                }
+            })
+            .collect()
+    }
+
     /// Applies a similarity transform to the positions (in place).
     pub fn transform(&mut self, to_from_mesh: &Similarity3<f64>) {
         for p in &mut self.positions {

@@ -372,10 +372,23 @@ pub enum Message {
         /// Retry after this many milliseconds.
         retry_after_ms: u64,
     },
+    /// Server → agent: what the server holds of a job (reply to `ExecutionDone` and to a
+    /// resuming hello in the executing stage). Captures missing from `received` are to be
+    /// uploaded again; the job is over for the agent once `stage` is `Done`.
+    JobStatus {
+        /// Job id.
+        job: String,
+        /// The job's stage on the server.
+        stage: JobStage,
+        /// Sequences of the captures the server has stored (acknowledged), ascending.
+        received: Vec<u32>,
+    },
     /// Server → worker: build a proxy.
     ProxyRequest {
         /// Job id.
         job: String,
+        /// Robot whose object it is.
+        robot: String,
         /// Object centre.
         center: [f64; 3],
         /// Object size.
@@ -446,6 +459,38 @@ pub fn decode(bytes: &[u8]) -> Result<Message, WireError> {
     }
     message.validate().map_err(WireError::Invalid)?;
     Ok(message)
+}
+
+/// The wire reply carrying a proxy mesh (world frame): positions, triangles and one colour per
+/// vertex (baked from the mesh's colour source).
+pub fn proxy_reply(job: &str, mesh: &crate::Mesh) -> Message {
+    Message::ProxyReply {
+        job: job.to_string(),
+        positions: mesh
+            .positions
+            .iter()
+            .map(|p| [p.x as f32, p.y as f32, p.z as f32])
+            .collect(),
+        triangles: mesh.triangles.clone(),
+        colors: mesh.baked_vertex_colors(),
+    }
+}
+
+/// The mesh of a (validated) `ProxyReply`'s fields.
+pub fn proxy_mesh(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    colors: &[[f32; 3]],
+) -> crate::Mesh {
+    crate::Mesh {
+        positions: positions
+            .iter()
+            .map(|p| nalgebra::Point3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+            .collect(),
+        triangles: triangles.to_vec(),
+        vertex_colors: colors.to_vec(),
+        ..crate::Mesh::default()
+    }
 }
 
 fn check_poses(poses: &[WirePose]) -> Result<(), String> {
@@ -558,13 +603,16 @@ impl Message {
             }
             Message::Error { job, .. } => job.as_deref().map_or(Ok(()), check_id),
             Message::Busy { .. } => Ok(()),
+            Message::JobStatus { job, .. } => check_id(job),
             Message::ProxyRequest {
                 job,
+                robot,
                 center,
                 size,
                 references,
             } => {
                 check_id(job)?;
+                check_id(robot)?;
                 if !(center.iter().all(|c| c.is_finite()) && size.is_finite() && *size > 0.0) {
                     return Err("proxy request centre/size not finite".into());
                 }
@@ -644,7 +692,48 @@ mod tests {
                 triangles: vec![[0, 1, 2]],
                 colors: vec![[0.5; 3]; 3],
             },
+            Message::ProxyRequest {
+                job: "j1".into(),
+                robot: "r1".into(),
+                center: [0.5, 0.0, 0.1],
+                size: 0.08,
+                references: vec![capture()],
+            },
+            Message::JobStatus {
+                job: "j1".into(),
+                stage: JobStage::Executing,
+                received: vec![0, 1, 3],
+            },
         ]
+    }
+
+    #[test]
+    fn proxy_mesh_survives_the_wire_with_baked_colours() {
+        let mesh = crate::Mesh {
+            positions: vec![
+                nalgebra::Point3::new(0.0, 0.0, 0.0),
+                nalgebra::Point3::new(1.0, 0.0, 0.0),
+                nalgebra::Point3::new(0.0, 1.0, 0.0),
+                nalgebra::Point3::new(0.0, 0.0, 1.0),
+            ],
+            triangles: vec![[0, 2, 1], [0, 1, 3]],
+            vertex_colors: vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [0.5; 3]],
+            ..crate::Mesh::default()
+        };
+        let bytes = encode(&proxy_reply("j1", &mesh)).expect("encodes");
+        let Message::ProxyReply {
+            positions,
+            triangles,
+            colors,
+            ..
+        } = decode(&bytes).expect("decodes")
+        else {
+            panic!("not a proxy reply");
+        };
+        let back = proxy_mesh(&positions, &triangles, &colors);
+        assert_eq!(back.positions, mesh.positions);
+        assert_eq!(back.triangles, mesh.triangles);
+        assert_eq!(back.vertex_colors, mesh.vertex_colors);
     }
 
     #[test]

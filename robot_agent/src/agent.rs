@@ -8,12 +8,13 @@
 //! the agent dies.
 
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use protocol::keys;
 use protocol::messages::{
-    self, ErrorKind, Message, PosedCapture, RobotDescription, WireImage, WirePose,
+    self, ErrorKind, JobStage, Message, PosedCapture, RobotDescription, WireImage, WirePose,
 };
 use serde::Serialize;
 use zenoh::Wait;
@@ -24,19 +25,34 @@ use crate::reachability::reachability;
 use crate::reference_views::reference_views;
 use crate::robot::{Capture, Robot};
 
+/// Called on every change of the agent's state (progress bars, logs).
+#[derive(Clone)]
+pub struct ProgressHook(pub Arc<dyn Fn(&AgentStatus) + Send + Sync>);
+
+impl std::fmt::Debug for ProgressHook {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("ProgressHook")
+    }
+}
+
 /// Agent configuration.
 #[derive(Clone, Debug)]
 pub struct AgentConfig {
     /// Robot id (a single key chunk).
     pub robot: String,
-    /// How long to wait for each server reply.
+    /// How long to wait for each server reply (a server restart in between extends it).
     pub reply_timeout: Duration,
+    /// While waiting, re-announce the job this often when nothing arrives (covers a server
+    /// restart whose liveliness change was missed).
+    pub resync_interval: Duration,
     /// Motion planning options.
     pub motion: MotionConfig,
     /// Safety sphere radius as a multiple of the object size.
     pub safety_margin: f64,
     /// Where the local dataset is written (`{out}/transforms.json`, ...), if anywhere.
     pub out: Option<PathBuf>,
+    /// Progress callback.
+    pub on_progress: Option<ProgressHook>,
 }
 
 impl AgentConfig {
@@ -45,9 +61,11 @@ impl AgentConfig {
         Self {
             robot: robot.into(),
             reply_timeout: Duration::from_secs(300),
+            resync_interval: Duration::from_secs(10),
             motion: MotionConfig::default(),
             safety_margin: 1.2,
             out: None,
+            on_progress: None,
         }
     }
 }
@@ -84,6 +102,29 @@ fn zerr(e: impl std::fmt::Display) -> AgentError {
     AgentError::Zenoh(e.to_string())
 }
 
+/// The agent's state (JSON on `osvp/robot/{robot}/status`).
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct AgentStatus {
+    /// Robot id.
+    pub robot: String,
+    /// Current job.
+    pub job: Option<String>,
+    /// What the agent is doing.
+    pub phase: String,
+    /// Plan views captured.
+    pub captured: usize,
+    /// Plan views.
+    pub total: usize,
+    /// Plan views found unreachable.
+    pub unreachable: usize,
+    /// Whether the server's liveliness token is present.
+    pub server_present: bool,
+    /// Times the agent re-announced its job to a (restarted) server.
+    pub resumes: u32,
+    /// The error that ended the job, if any.
+    pub error: Option<String>,
+}
+
 /// What the agent did.
 #[derive(Clone, Debug, Serialize)]
 pub struct AgentReport {
@@ -103,6 +144,10 @@ pub struct AgentReport {
     pub planning_s: f64,
     /// Seconds of execution.
     pub execution_s: f64,
+    /// Times the job was resumed with a (restarted) server.
+    pub resumes: u32,
+    /// Capture uploads the server did not acknowledge the first time and got again.
+    pub reuploads: usize,
     /// Poses of the captured plan views, in order (for the caller's dataset checks).
     #[serde(skip)]
     pub captures: Vec<Capture>,
@@ -125,24 +170,46 @@ pub fn client_config(connect: &[String]) -> Result<zenoh::Config, AgentError> {
     set(
         &mut config,
         "connect/endpoints",
-        &format!(
-            "[{}]",
-            connect
-                .iter()
-                .map(|e| format!("\"{e}\""))
-                .collect::<Vec<_>>()
-                .join(",")
-        ),
+        &serde_json::to_string(connect).map_err(|e| AgentError::Config(e.to_string()))?,
     )?;
     set(&mut config, "scouting/multicast/enabled", "false")?;
     Ok(config)
 }
 
+/// Opens a client session on `connect`, retrying every 250 ms for up to `patience` while no
+/// router answers (agents and workers may start before the server). Once open, Zenoh itself
+/// reconnects to a restarted router and re-declares the session's subscribers and tokens.
+pub fn open_client(connect: &[String], patience: Duration) -> Result<zenoh::Session, AgentError> {
+    let config = client_config(connect)?;
+    let deadline = Instant::now() + patience;
+    loop {
+        match zenoh::open(config.clone()).wait() {
+            Ok(session) => return Ok(session),
+            Err(e) if Instant::now() >= deadline => return Err(zerr(e)),
+            Err(_) => std::thread::sleep(Duration::from_millis(250)),
+        }
+    }
+}
+
+type SampleSubscriber =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// The agent's side of the conversation: sends, waits, and rejoins a restarted server.
 struct Link<'a> {
     session: &'a zenoh::Session,
     uplink: String,
-    downlink: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    downlink: SampleSubscriber,
+    server_alive: SampleSubscriber,
     timeout: Duration,
+    resync: Duration,
+    hello: Message,
+    job: Option<String>,
+    /// What the agent sent for the job that a restarted server may lack (replayed on resume).
+    journal: Vec<Message>,
+    server_present: bool,
+    last_heard: Instant,
+    status: Arc<Mutex<AgentStatus>>,
+    hook: Option<ProgressHook>,
 }
 
 impl Link<'_> {
@@ -155,21 +222,100 @@ impl Link<'_> {
             .map_err(zerr)
     }
 
+    /// Sends and remembers for replay.
+    fn send_journaled(&mut self, message: Message) -> Result<(), AgentError> {
+        self.send(&message)?;
+        self.journal.push(message);
+        Ok(())
+    }
+
+    fn update(&self, f: impl FnOnce(&mut AgentStatus)) {
+        if let Ok(mut s) = self.status.lock() {
+            f(&mut s);
+            if let Some(hook) = &self.hook {
+                (hook.0)(&s);
+            }
+        }
+    }
+
+    /// Re-announces the job (the server answers with its stage and what the agent waits for).
+    fn resume(&mut self) -> Result<(), AgentError> {
+        let Some(job) = self.job.clone() else {
+            return self.send(&self.hello);
+        };
+        let mut hello = self.hello.clone();
+        if let Message::Hello { resume_job, .. } = &mut hello {
+            *resume_job = Some(job);
+        }
+        self.last_heard = Instant::now();
+        self.update(|s| s.resumes += 1);
+        self.send(&hello)
+    }
+
+    /// Drains the server's liveliness changes; a server that comes back gets a resume.
+    fn poll_server(&mut self) -> Result<(), AgentError> {
+        while let Ok(Some(sample)) = self.server_alive.try_recv() {
+            let present = sample.kind() != zenoh::sample::SampleKind::Delete;
+            if present && !self.server_present {
+                self.server_present = true;
+                self.update(|s| s.server_present = true);
+                tracing::info!("server present; re-announcing");
+                self.resume()?;
+            } else if !present && self.server_present {
+                self.server_present = false;
+                self.update(|s| s.server_present = false);
+                tracing::warn!("server gone; waiting for it to come back");
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits until the server's liveliness token is present.
+    fn wait_for_server(&mut self) -> Result<(), AgentError> {
+        let deadline = Instant::now() + self.timeout;
+        while Instant::now() < deadline {
+            if let Some(sample) = self
+                .server_alive
+                .recv_timeout(Duration::from_millis(200))
+                .map_err(zerr)?
+            {
+                if sample.kind() != zenoh::sample::SampleKind::Delete {
+                    self.server_present = true;
+                    self.update(|s| s.server_present = true);
+                    return Ok(());
+                }
+            }
+        }
+        Err(AgentError::Timeout(
+            self.timeout,
+            "the server's liveliness token",
+        ))
+    }
+
     /// Waits for the next message accepted by `want`; server errors and cancels end the wait.
+    /// A restarted server is rejoined on the way (the wait starts over).
     fn wait_for<T>(
-        &self,
+        &mut self,
         what: &'static str,
         mut want: impl FnMut(Message) -> Option<T>,
     ) -> Result<T, AgentError> {
-        let deadline = Instant::now() + self.timeout;
+        let mut deadline = Instant::now() + self.timeout;
         loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
+            self.poll_server()?;
+            let now = Instant::now();
+            if now >= deadline {
                 return Err(AgentError::Timeout(self.timeout, what));
             }
-            let Some(sample) = self.downlink.recv_timeout(left).map_err(zerr)? else {
+            if self.job.is_some() && now.duration_since(self.last_heard) > self.resync {
+                self.resume()?;
+            }
+            let slice = deadline
+                .saturating_duration_since(now)
+                .min(Duration::from_millis(200));
+            let Some(sample) = self.downlink.recv_timeout(slice).map_err(zerr)? else {
                 continue;
             };
+            self.last_heard = Instant::now();
             let message = match messages::decode(&sample.payload().to_bytes()) {
                 Ok(m) => m,
                 Err(e) => {
@@ -177,13 +323,29 @@ impl Link<'_> {
                     continue;
                 }
             };
+            let ours = |j: &str| self.job.as_deref() == Some(j);
             match message {
-                Message::Error { kind, message, .. } => {
+                Message::Error { kind, message, job } if job.as_deref().is_none_or(|j| ours(j)) => {
                     return Err(AgentError::Server { kind, message })
                 }
-                Message::Cancel { reason, .. } => return Err(AgentError::Cancelled(reason)),
+                Message::Cancel { reason, job } if ours(&job) => {
+                    return Err(AgentError::Cancelled(reason))
+                }
                 Message::Busy { retry_after_ms } => {
-                    std::thread::sleep(Duration::from_millis(retry_after_ms.min(10_000)));
+                    let pause = Duration::from_millis(retry_after_ms.clamp(100, 10_000));
+                    tracing::info!("server busy; retrying in {pause:?}");
+                    std::thread::sleep(pause);
+                    deadline += pause;
+                    if self.job.is_none() {
+                        self.send(&self.hello)?;
+                    }
+                }
+                Message::HelloAck { job, .. } if ours(&job) => {
+                    // The (restarted) server knows the job: replay what it may lack.
+                    deadline = Instant::now() + self.timeout;
+                    for m in &self.journal {
+                        self.send(m)?;
+                    }
                 }
                 other => {
                     if let Some(t) = want(other) {
@@ -201,27 +363,62 @@ pub fn run_job(
     config: &AgentConfig,
     robot: &mut dyn Robot,
 ) -> Result<AgentReport, AgentError> {
+    let status = Arc::new(Mutex::new(AgentStatus {
+        robot: config.robot.clone(),
+        phase: "starting".into(),
+        ..AgentStatus::default()
+    }));
+    let status_key =
+        keys::robot_status(&config.robot).map_err(|e| AgentError::Config(e.to_string()))?;
+    let status_q = status.clone();
+    let reply_key = status_key.clone();
+    let _status_queryable = session
+        .declare_queryable(&status_key)
+        .callback(move |query| {
+            let body = status_q
+                .lock()
+                .ok()
+                .and_then(|s| serde_json::to_string(&*s).ok())
+                .unwrap_or_else(|| "{}".into());
+            let _ = query
+                .reply(&reply_key, body)
+                .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+                .wait();
+        })
+        .wait()
+        .map_err(zerr)?;
+    let result = run_job_inner(session, config, robot, status.clone());
+    if let Ok(mut s) = status.lock() {
+        match &result {
+            Ok(_) => s.phase = "done".into(),
+            Err(e) => {
+                s.phase = "failed".into();
+                s.error = Some(e.to_string());
+            }
+        }
+        if let Some(hook) = &config.on_progress {
+            (hook.0)(&s);
+        }
+    }
+    result
+}
+
+fn run_job_inner(
+    session: &zenoh::Session,
+    config: &AgentConfig,
+    robot: &mut dyn Robot,
+    status: Arc<Mutex<AgentStatus>>,
+) -> Result<AgentReport, AgentError> {
     let started = Instant::now();
-    let uplink =
-        keys::robot_uplink(&config.robot).map_err(|e| AgentError::Config(e.to_string()))?;
-    let downlink_key =
-        keys::robot_downlink(&config.robot).map_err(|e| AgentError::Config(e.to_string()))?;
-    let alive_key =
-        keys::agent_liveliness(&config.robot).map_err(|e| AgentError::Config(e.to_string()))?;
+    let cfg_err = |e: protocol::keys::InvalidId| AgentError::Config(e.to_string());
+    let uplink = keys::robot_uplink(&config.robot).map_err(cfg_err)?;
+    let downlink_key = keys::robot_downlink(&config.robot).map_err(cfg_err)?;
+    let alive_key = keys::agent_liveliness(&config.robot).map_err(cfg_err)?;
     let _token = session
         .liveliness()
         .declare_token(alive_key)
         .wait()
         .map_err(zerr)?;
-    let link = Link {
-        session,
-        uplink,
-        downlink: session
-            .declare_subscriber(downlink_key)
-            .wait()
-            .map_err(zerr)?,
-        timeout: config.reply_timeout,
-    };
     let arm = robot.arm().clone();
     let home = robot
         .joints()
@@ -231,23 +428,54 @@ pub fn run_job(
         .map_err(|e| AgentError::Robot(e.to_string()))?
         .camera
         .intrinsics;
-    link.send(&Message::Hello {
-        robot: config.robot.clone(),
-        protocol_version: messages::PROTOCOL_VERSION,
-        description: RobotDescription {
-            arm: arm.chain.name.clone(),
-            dof: arm.dof() as u32,
-            world_from_base: WirePose::from(&arm.world_from_base),
-            intrinsics,
+    let mut link = Link {
+        session,
+        uplink,
+        downlink: session
+            .declare_subscriber(downlink_key)
+            .wait()
+            .map_err(zerr)?,
+        server_alive: session
+            .liveliness()
+            .declare_subscriber(keys::server_liveliness())
+            .history(true)
+            .wait()
+            .map_err(zerr)?,
+        timeout: config.reply_timeout,
+        resync: config.resync_interval,
+        hello: Message::Hello {
+            robot: config.robot.clone(),
+            protocol_version: messages::PROTOCOL_VERSION,
+            description: RobotDescription {
+                arm: arm.chain.name.clone(),
+                dof: arm.dof() as u32,
+                world_from_base: WirePose::from(&arm.world_from_base),
+                intrinsics,
+            },
+            resume_job: None,
         },
-        resume_job: None,
-    })?;
+        job: None,
+        journal: Vec::new(),
+        server_present: false,
+        last_heard: Instant::now(),
+        status,
+        hook: config.on_progress.clone(),
+    };
+    link.update(|s| s.phase = "waiting for the server".into());
+    link.wait_for_server()?;
+    link.update(|s| s.phase = "hello".into());
+    link.send(&link.hello)?;
     let (job, carving_poses) = link.wait_for("hello ack", |m| match m {
         Message::HelloAck {
             job, carving_poses, ..
         } => Some((job, carving_poses)),
         _ => None,
     })?;
+    link.job = Some(job.clone());
+    link.update(|s| {
+        s.job = Some(job.clone());
+        s.phase = "carving".into();
+    });
     let fail = |link: &Link<'_>, e: AgentError| -> AgentError {
         let _ = link.send(&Message::Error {
             job: Some(job.clone()),
@@ -282,10 +510,11 @@ pub fn run_job(
             })?;
         carving.push(posed(&capture));
     }
-    link.send(&Message::CarvingCapture {
+    link.send_journaled(Message::CarvingCapture {
         job: job.clone(),
         captures: carving,
     })?;
+    link.update(|s| s.phase = "waiting for the view space".into());
 
     let (center, size, candidates, reference_count) = link.wait_for("view space", |m| match m {
         Message::ViewSpace {
@@ -297,6 +526,7 @@ pub fn run_job(
         } => Some((Point3::from(center), size, candidates, reference_count)),
         _ => None,
     })?;
+    link.update(|s| s.phase = "reachability and references".into());
     let candidates: Vec<Isometry3<f64>> =
         candidates.iter().filter_map(WirePose::isometry).collect();
     let safety = size * config.safety_margin;
@@ -330,12 +560,13 @@ pub fn run_job(
             ref_views.push(index as u32);
         }
     }
-    link.send(&Message::Reachability {
+    link.send_journaled(Message::Reachability {
         job: job.clone(),
         reachable: mask,
         reference_views: ref_views,
         captures: refs,
     })?;
+    link.update(|s| s.phase = "waiting for the plan".into());
 
     let (path, poses, movement_cost) = link.wait_for("plan", |m| match m {
         Message::Plan {
@@ -347,8 +578,13 @@ pub fn run_job(
         _ => None,
     })?;
     let planning_s = started.elapsed().as_secs_f64();
+    link.update(|s| {
+        s.phase = "executing".into();
+        s.total = path.len();
+    });
     let t_exec = Instant::now();
     let mut captures = Vec::new();
+    let mut uploads: std::collections::BTreeMap<u32, Message> = std::collections::BTreeMap::new();
     let mut unreachable = Vec::new();
     for (sequence, (view, pose)) in path.iter().zip(&poses).enumerate() {
         let Some(target) = pose.isometry() else {
@@ -357,12 +593,14 @@ pub fn run_job(
         };
         match move_and_capture(robot, &planner, &target).map_err(|e| fail(&link, e))? {
             Some(capture) => {
-                link.send(&Message::CaptureUpload {
+                let upload = Message::CaptureUpload {
                     job: job.clone(),
                     sequence: sequence as u32,
                     view: *view,
                     capture: posed(&capture),
-                })?;
+                };
+                link.send(&upload)?;
+                uploads.insert(sequence as u32, upload);
                 captures.push(capture);
             }
             None => unreachable.push(*view),
@@ -373,12 +611,50 @@ pub fn run_job(
             total: path.len() as u32,
             unreachable: unreachable.clone(),
         })?;
+        let (n, u) = (captures.len(), unreachable.len());
+        link.update(|s| {
+            s.captured = n;
+            s.unreachable = u;
+        });
+        // Execution is local; a server restart meanwhile is rejoined here.
+        link.poll_server()?;
     }
-    link.send(&Message::ExecutionDone {
-        job: job.clone(),
-        captured: captures.len() as u32,
-        unreachable: unreachable.clone(),
-    })?;
+    link.update(|s| s.phase = "confirming uploads".into());
+    // Until the server has stored every capture: it lists what it holds, the rest goes again.
+    let mut reuploads = 0;
+    for round in 0.. {
+        link.send(&Message::ExecutionDone {
+            job: job.clone(),
+            captured: captures.len() as u32,
+            unreachable: unreachable.clone(),
+        })?;
+        let (stage, received) = link.wait_for("acknowledgement of the captures", |m| match m {
+            Message::JobStatus {
+                job: j,
+                stage,
+                received,
+            } if j == job => Some((stage, received)),
+            _ => None,
+        })?;
+        match stage {
+            JobStage::Done => break,
+            JobStage::Executing if round < 5 => {
+                let received: std::collections::BTreeSet<u32> = received.into_iter().collect();
+                for (sequence, upload) in &uploads {
+                    if !received.contains(sequence) {
+                        link.send(upload)?;
+                        reuploads += 1;
+                    }
+                }
+            }
+            other => {
+                return Err(AgentError::Server {
+                    kind: ErrorKind::WrongState,
+                    message: format!("the server holds the job as {other:?} after execution"),
+                })
+            }
+        }
+    }
     // Park at home (best effort) so the next job starts from a known configuration.
     if let Ok(current) = robot.joints() {
         if let Ok(motion) = planner.plan(&current, &home) {
@@ -405,6 +681,7 @@ pub fn run_job(
         protocol::dataset::write_dataset(out, &first.camera.intrinsics, &frames, info, &|_| Ok(()))
             .map_err(|e| AgentError::Robot(e.to_string()))?;
     }
+    let resumes = link.status.lock().map_or(0, |s| s.resumes);
     Ok(AgentReport {
         robot: config.robot.clone(),
         job,
@@ -414,6 +691,8 @@ pub fn run_job(
         movement_cost,
         planning_s,
         execution_s: t_exec.elapsed().as_secs_f64(),
+        resumes,
+        reuploads,
         captures,
     })
 }

@@ -1,10 +1,22 @@
 //! The simulated fleet: N simulated arms, each in its own work cell with its own object at a
 //! random placement, each running one job against a planning server over Zenoh.
+//!
+//! Output per robot: `{out}/{robot}/transforms.json` (+ images, masks: the captured plan
+//! views), `object.obj` (the true object, world frame), `transforms_test.json` (+ `test/`:
+//! evenly spread held-out views for novel-view evaluation); `{out}/world/{robot}/object.obj` is
+//! the simulated world that the simulated generative worker reads.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
+use nalgebra::Point3;
+use planner_server::server::{JobRecord, StageTimes};
+use planner_server::view_space::ViewSpace;
+use protocol::dataset::{DatasetFrame, DatasetInfo};
+use protocol::Camera;
 use rand::SeedableRng;
-use robot_agent::agent::{client_config, run_job, AgentConfig, AgentReport};
+use rayon::prelude::*;
+use robot_agent::agent::{open_client, run_job, AgentConfig, AgentReport, ProgressHook};
 use serde::Serialize;
 use zenoh::Wait;
 
@@ -22,21 +34,69 @@ pub struct FleetConfig {
     pub objects: Vec<String>,
     /// Seed of the placements.
     pub seed: u64,
-    /// Output folder (`{out}/{robot}/transforms.json`, `{out}/summary.json`).
+    /// Output folder.
     pub out: PathBuf,
     /// Camera image size.
     pub image_size: (u32, u32),
+    /// Held-out test views per robot (0: none).
+    pub test_views: usize,
+    /// How long an agent waits for each server reply.
+    pub reply_timeout: Duration,
+    /// Progress of every agent.
+    pub on_progress: Option<ProgressHook>,
 }
 
-/// One robot's outcome.
+impl FleetConfig {
+    /// Defaults: 640×480, 100 test views, 300 s reply timeout.
+    pub fn new(connect: Vec<String>, robots: usize, objects: Vec<String>, out: PathBuf) -> Self {
+        Self {
+            connect,
+            robots,
+            objects,
+            seed: 1,
+            out,
+            image_size: (640, 480),
+            test_views: 100,
+            reply_timeout: Duration::from_secs(300),
+            on_progress: None,
+        }
+    }
+}
+
+/// One robot's outcome (an entry of `summary.json`).
 #[derive(Clone, Debug, Serialize)]
 pub struct RobotSummary {
     /// Robot id.
     pub robot: String,
     /// Object.
     pub object: String,
-    /// The agent's report, or the error.
-    pub report: Result<AgentReport, String>,
+    /// Job id.
+    pub job: Option<String>,
+    /// `done` or `failed`.
+    pub state: String,
+    /// Views in the plan.
+    pub views_planned: usize,
+    /// Views captured.
+    pub views_captured: usize,
+    /// Views found unreachable.
+    pub views_unreachable: usize,
+    /// Movement cost of the plan (m).
+    pub movement_cost: f64,
+    /// Agent: seconds from hello to the plan.
+    pub planning_s: f64,
+    /// Agent: seconds of execution.
+    pub execution_s: f64,
+    /// Server: time per stage (ms), from `osvp/server/jobs/{job}`.
+    pub stage_ms: Option<StageTimes>,
+    /// Server: what built the proxy.
+    pub proxy_backend: Option<String>,
+    /// Held-out test views written.
+    pub test_views: usize,
+    /// The error, for a failed robot.
+    pub error: Option<String>,
+    /// The agent's report (not in the JSON).
+    #[serde(skip)]
+    pub report: Option<AgentReport>,
 }
 
 /// Runs the fleet to completion (one thread and one Zenoh session per robot).
@@ -53,49 +113,171 @@ pub fn run_fleet(config: &FleetConfig) -> Vec<RobotSummary> {
         let handles: Vec<_> = cells
             .into_iter()
             .map(|(robot, object, placement)| {
-                scope.spawn(move || RobotSummary {
-                    report: run_robot(config, &robot, &object, placement),
-                    robot,
-                    object,
-                })
+                let name = robot.clone();
+                (
+                    name,
+                    scope.spawn(move || run_robot(config, &robot, &object, placement)),
+                )
             })
             .collect();
         handles
             .into_iter()
-            .map(|h| {
-                h.join().unwrap_or_else(|_| RobotSummary {
-                    robot: "?".into(),
-                    object: "?".into(),
-                    report: Err("the robot thread panicked".into()),
+            .map(|(robot, h)| {
+                h.join().unwrap_or_else(|_| {
+                    failed(&robot, "?", None, "the robot thread panicked".into())
                 })
             })
             .collect()
     })
 }
 
-fn run_robot(
+fn failed(robot: &str, object: &str, job: Option<String>, error: String) -> RobotSummary {
+    RobotSummary {
+        robot: robot.into(),
+        object: object.into(),
+        job,
+        state: "failed".into(),
+        views_planned: 0,
+        views_captured: 0,
+        views_unreachable: 0,
+        movement_cost: 0.0,
+        planning_s: 0.0,
+        execution_s: 0.0,
+        stage_ms: None,
+        proxy_backend: None,
+        test_views: 0,
+        error: Some(error),
+        report: None,
+    }
+}
+
+/// Runs one simulated robot's job (its own work cell and Zenoh session).
+pub fn run_robot(
     config: &FleetConfig,
     robot: &str,
     object: &str,
     placement: Placement,
-) -> Result<AgentReport, String> {
+) -> RobotSummary {
+    match run_robot_inner(config, robot, object, placement) {
+        Ok(s) => s,
+        Err(e) => failed(robot, object, None, e),
+    }
+}
+
+fn run_robot_inner(
+    config: &FleetConfig,
+    robot: &str,
+    object: &str,
+    placement: Placement,
+) -> Result<RobotSummary, String> {
     let mut cell_config = WorkcellConfig::ur5_default(object);
     cell_config.placement = placement;
     let cell = Workcell::new(cell_config).map_err(|e| e.to_string())?;
+    let world = config.out.join("world").join(robot);
+    std::fs::create_dir_all(&world).map_err(|e| format!("{}: {e}", world.display()))?;
+    write_object(&world, &cell.scene.object)?;
     let intrinsics =
         protocol::Intrinsics::default().scaled_to(config.image_size.0, config.image_size.1);
     let mut arm = cell.sim_arm(intrinsics);
-    let session = zenoh::open(client_config(&config.connect).map_err(|e| e.to_string())?)
-        .wait()
-        .map_err(|e| e.to_string())?;
+    let session = open_client(&config.connect, config.reply_timeout).map_err(|e| e.to_string())?;
     let dir = config.out.join(robot);
     let mut agent = AgentConfig::new(robot);
     agent.out = Some(dir.clone());
-    let result = run_job(&session, &agent, &mut arm).map_err(|e| e.to_string());
+    agent.reply_timeout = config.reply_timeout;
+    agent.on_progress = config.on_progress.clone();
+    let result = run_job(&session, &agent, &mut arm);
+    let report = match result {
+        Ok(r) => r,
+        Err(e) => {
+            let _ = session.close().wait();
+            return Ok(failed(robot, object, None, e.to_string()));
+        }
+    };
+    let server = job_record(&session, &report.job);
     let _ = session.close().wait();
-    let report = result?;
     write_object(&dir, &cell.scene.object)?;
-    Ok(report)
+    let test_views = write_test_views(&cell, &intrinsics, &dir, config.test_views)?;
+    Ok(RobotSummary {
+        robot: robot.into(),
+        object: object.into(),
+        job: Some(report.job.clone()),
+        state: "done".into(),
+        views_planned: report.planned,
+        views_captured: report.captured,
+        views_unreachable: report.unreachable.len(),
+        movement_cost: report.movement_cost,
+        planning_s: report.planning_s,
+        execution_s: report.execution_s,
+        stage_ms: server.as_ref().map(|r| r.times.clone()),
+        proxy_backend: server.and_then(|r| r.proxy_backend),
+        test_views,
+        error: None,
+        report: Some(report),
+    })
+}
+
+/// The server's record of a job (monitoring query), if it answers.
+fn job_record(session: &zenoh::Session, job: &str) -> Option<JobRecord> {
+    let key = protocol::keys::server_job(job).ok()?;
+    let replies = session
+        .get(key)
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .ok()?;
+    let reply = replies.recv().ok()?;
+    let sample = reply.result().ok()?;
+    serde_json::from_slice(&sample.payload().to_bytes()).ok()
+}
+
+/// Renders `count` evenly spread hemisphere views of the true object (3 × its radius away)
+/// into `{dir}/transforms_test.json` + `{dir}/test/`.
+fn write_test_views(
+    cell: &Workcell,
+    intrinsics: &protocol::Intrinsics,
+    dir: &Path,
+    count: usize,
+) -> Result<usize, String> {
+    if count == 0 {
+        return Ok(0);
+    }
+    let (center, radius): (Point3<f64>, f64) = cell.scene.object_center_and_radius();
+    let views = ViewSpace::hemisphere(center, 3.0 * radius, count).map_err(|e| e.to_string())?;
+    let renderer = cell.scene.renderer();
+    let frames: Vec<DatasetFrame> = views
+        .views
+        .par_iter()
+        .map(|v| {
+            let frame = renderer.render(&Camera {
+                intrinsics: *intrinsics,
+                world_from_camera: v.world_from_camera,
+            });
+            DatasetFrame {
+                image: frame.image,
+                mask: Some(frame.mask),
+                world_from_camera: v.world_from_camera,
+            }
+        })
+        .collect();
+    let info = DatasetInfo {
+        units: "m".into(),
+        camera_convention: "transform_matrix = camera-to-world, OpenGL camera axes; not re-centred"
+            .into(),
+        object_center: Some(center.coords.into()),
+        object_radius: Some(radius),
+        source: format!(
+            "osvp sim_agent fleet: {count} held-out hemisphere views at 3 × the true radius"
+        ),
+    };
+    protocol::dataset::write_split(
+        dir,
+        "transforms_test.json",
+        "test/",
+        intrinsics,
+        &frames,
+        info,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(frames.len())
 }
 
 fn write_object(dir: &Path, mesh: &protocol::Mesh) -> Result<(), String> {

@@ -7,6 +7,9 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use nalgebra::Point3;
 use protocol::{Camera, Intrinsics};
+use robot_agent::agent::ProgressHook;
+use sim_agent::diffusion_worker::{start_worker, WorkerConfig};
+use sim_agent::fleet::{FleetConfig, RobotSummary};
 use sim_agent::free_camera::{render_dataset, RenderOptions};
 use sim_agent::render::{Lighting, Renderer};
 use sim_agent::workcell::{Workcell, WorkcellConfig};
@@ -114,8 +117,28 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
+        /// Held-out test views rendered per robot.
+        #[arg(long, default_value_t = 100)]
+        test_views: usize,
     },
-    /// Server + simulated fleet in one process (each its own Zenoh session on loopback).
+    /// A simulated generative worker: answers proxy requests with the degraded true object of
+    /// each simulated robot (read from the fleet's `{world}/{robot}/object.obj`).
+    DiffusionWorker {
+        /// Server endpoint.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: Vec<String>,
+        /// Worker id.
+        #[arg(long, default_value = "sim-worker")]
+        id: String,
+        /// The simulated world: the fleet's `{out}/world` folder.
+        #[arg(long)]
+        world: PathBuf,
+        /// Simulated inference time per request (ms).
+        #[arg(long, default_value_t = 200)]
+        delay_ms: u64,
+    },
+    /// Server + simulated generative worker + simulated fleet in one process (each its own
+    /// Zenoh session on loopback), progress bars, a final summary table.
     Demo {
         /// Number of robots.
         #[arg(long, default_value_t = 3)]
@@ -126,6 +149,12 @@ enum Command {
         /// Output folder.
         #[arg(long, default_value = "out/demo")]
         out: PathBuf,
+        /// Held-out test views rendered per robot.
+        #[arg(long, default_value_t = 100)]
+        test_views: usize,
+        /// Concurrent proxy builds on the server.
+        #[arg(long, default_value_t = 1)]
+        gpu_slots: usize,
     },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
@@ -276,43 +305,41 @@ fn run() -> Result<()> {
             objects,
             seed,
             out,
-        } => fleet(connect, robots, default_objects(objects), seed, &out),
+            test_views,
+        } => {
+            let mut config = FleetConfig::new(connect, robots, default_objects(objects), out);
+            config.seed = seed;
+            config.test_views = test_views;
+            fleet(config, None).map(drop)
+        }
+        Command::DiffusionWorker {
+            connect,
+            id,
+            world,
+            delay_ms,
+        } => {
+            let mut config = WorkerConfig::new(connect, &id, world);
+            config.delay = std::time::Duration::from_millis(delay_ms);
+            let worker = start_worker(config)?;
+            eprintln!("generative worker {id} serving (oracle, degraded); stop with Ctrl-C");
+            loop {
+                std::thread::sleep(std::time::Duration::from_secs(3600));
+                let _ = &worker;
+            }
+        }
         Command::Demo {
             robots,
             objects,
             out,
-        } => {
-            let port = std::net::TcpListener::bind("127.0.0.1:0")?
-                .local_addr()?
-                .port();
-            let endpoint = format!("tcp/127.0.0.1:{port}");
-            let config = planner_server::server::ServerConfig {
-                listen: vec![endpoint.clone()],
-                state_dir: out.join("server"),
-                ..Default::default()
-            };
-            let server = planner_server::server::start(config)?;
-            let t = Instant::now();
-            fleet(vec![endpoint], robots, default_objects(objects), 1, &out)?;
-            println!(
-                "demo: {robots} robots in {:.1} s",
-                t.elapsed().as_secs_f64()
-            );
-            for j in server.jobs() {
-                println!(
-                    "  {} {}: {:?}, localize {:.0} ms, proxy {:.0} ms, plan {:.0} ms, execute {:.0} ms",
-                    j.job,
-                    j.robot,
-                    j.stage,
-                    j.times.localize_ms,
-                    j.times.proxy_ms,
-                    j.times.plan_ms,
-                    j.times.execute_ms
-                );
-            }
-            server.stop();
-            Ok(())
-        }
+            test_views,
+            gpu_slots,
+        } => demo(
+            robots,
+            default_objects(objects),
+            &out,
+            test_views,
+            gpu_slots,
+        ),
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -326,63 +353,156 @@ fn run() -> Result<()> {
     }
 }
 
+/// Runs the fleet with one progress bar per robot; writes `summary.json` and prints the table.
 fn fleet(
-    connect: Vec<String>,
-    robots: usize,
-    objects: Vec<String>,
-    seed: u64,
-    out: &std::path::Path,
-) -> Result<()> {
-    if robots == 0 {
+    mut config: FleetConfig,
+    server: Option<&planner_server::server::ServerHandle>,
+) -> Result<Vec<RobotSummary>> {
+    if config.robots == 0 {
         anyhow::bail!("--robots must be at least 1");
     }
-    let config = sim_agent::fleet::FleetConfig {
-        connect,
-        robots,
-        objects,
-        seed,
-        out: out.to_path_buf(),
-        image_size: (640, 480),
-    };
-    let bar = indicatif::ProgressBar::new_spinner();
-    bar.enable_steady_tick(std::time::Duration::from_millis(200));
-    bar.set_message(format!("{robots} simulated arms running their jobs"));
+    let bars = indicatif::MultiProgress::new();
+    let style =
+        indicatif::ProgressStyle::with_template("{prefix:>8} [{bar:30}] {pos:>3}/{len:3} {msg}")?
+            .progress_chars("=> ");
+    let robot_bars: std::collections::HashMap<String, indicatif::ProgressBar> = (0..config.robots)
+        .map(|i| {
+            let bar = bars.add(indicatif::ProgressBar::new(1));
+            bar.set_style(style.clone());
+            bar.set_prefix(format!("robot{i}"));
+            bar.set_message("starting");
+            (format!("robot{i}"), bar)
+        })
+        .collect();
+    let robot_bars = std::sync::Arc::new(robot_bars);
+    let hook_bars = robot_bars.clone();
+    config.on_progress = Some(ProgressHook(std::sync::Arc::new(
+        move |s: &robot_agent::agent::AgentStatus| {
+            if let Some(bar) = hook_bars.get(&s.robot) {
+                bar.set_length(s.total.max(1) as u64);
+                bar.set_position(s.captured as u64);
+                let job = s.job.as_deref().unwrap_or("-");
+                bar.set_message(format!("{job} {}", s.phase));
+            }
+        },
+    )));
+    let t = Instant::now();
     let results = sim_agent::fleet::run_fleet(&config);
-    bar.finish_and_clear();
+    let wall_s = t.elapsed().as_secs_f64();
+    for bar in robot_bars.values() {
+        bar.finish();
+    }
+    let _ = bars.clear();
+    let out = &config.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let summary = serde_json::to_vec_pretty(&results)?;
-    std::fs::write(out.join("summary.json"), summary)?;
-    println!("| robot | object | job | planned | captured | unreachable | movement (m) | planning (s) | execution (s) |");
-    println!("|---|---|---|---|---|---|---|---|---|");
+    let status = server.map(|s| s.status());
+    let summary = serde_json::json!({
+        "robots": results,
+        "wall_s": wall_s,
+        "server": status.as_ref().map(|s| serde_json::json!({
+            "completed": s.completed,
+            "failed": s.failed,
+            "cancelled": s.cancelled,
+            "latency": s.latency,
+        })),
+    });
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_vec_pretty(&summary)?,
+    )?;
+    println!(
+        "| robot | object | job | planned | captured | unreachable | movement (m) | localize (ms) | proxy (ms) | plan (ms) | execute (s) | proxy by |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let mut failed = 0;
     for r in &results {
-        match &r.report {
-            Ok(rep) => println!(
-                "| {} | {} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} |",
-                r.robot,
-                r.object,
-                rep.job,
-                rep.planned,
-                rep.captured,
-                rep.unreachable.len(),
-                rep.movement_cost,
-                rep.planning_s,
-                rep.execution_s
-            ),
-            Err(e) => {
-                failed += 1;
-                println!("| {} | {} | failed: {e} | | | | | | |", r.robot, r.object);
-            }
+        if let Some(e) = &r.error {
+            failed += 1;
+            println!(
+                "| {} | {} | failed: {e} | | | | | | | | | |",
+                r.robot, r.object
+            );
+            continue;
+        }
+        let st = r.stage_ms.clone().unwrap_or_default();
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {:.2} | {:.0} | {:.0} | {:.0} | {:.1} | {} |",
+            r.robot,
+            r.object,
+            r.job.as_deref().unwrap_or("-"),
+            r.views_planned,
+            r.views_captured,
+            r.views_unreachable,
+            r.movement_cost,
+            st.localize_ms,
+            st.proxy_ms,
+            st.plan_ms,
+            r.execution_s,
+            r.proxy_backend.as_deref().unwrap_or("-"),
+        );
+    }
+    let done = results.len() - failed;
+    println!(
+        "{done} of {} jobs done in {wall_s:.1} s ({:.1} jobs/min)",
+        results.len(),
+        done as f64 / wall_s * 60.0
+    );
+    if let Some(s) = &status {
+        if let Some(job) = s.latency.get("job") {
+            println!(
+                "server job latency (hello → done): p50 {:.1} s, p99 {:.1} s over {} jobs",
+                job.p50_ms / 1e3,
+                job.p99_ms / 1e3,
+                job.count
+            );
         }
     }
     println!(
-        "datasets in {}/<robot>/transforms.json, summary in summary.json",
+        "datasets in {}/<robot>/transforms.json (+ transforms_test.json), summary in summary.json",
         out.display()
     );
     if failed > 0 {
-        anyhow::bail!("{failed} of {robots} robots failed");
+        anyhow::bail!("{failed} of {} robots failed", results.len());
     }
-    Ok(())
+    Ok(results)
+}
+
+/// Server, simulated worker and fleet in one process, each with its own Zenoh session.
+fn demo(
+    robots: usize,
+    objects: Vec<String>,
+    out: &std::path::Path,
+    test_views: usize,
+    gpu_slots: usize,
+) -> Result<()> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let state_dir = out.join("server");
+    // The demo's own store: a new demo starts fresh instead of resuming the last one's jobs.
+    if state_dir.join("osvp.redb").exists() {
+        std::fs::remove_file(state_dir.join("osvp.redb"))
+            .with_context(|| format!("clearing {}", state_dir.display()))?;
+    }
+    let config = planner_server::server::ServerConfig {
+        listen: vec![endpoint.clone()],
+        state_dir,
+        gpu_slots,
+        ..Default::default()
+    };
+    let server = planner_server::server::start(config)?;
+    let worker = start_worker(WorkerConfig::new(
+        vec![endpoint.clone()],
+        "sim-worker",
+        out.join("world"),
+    ))?;
+    let mut config = FleetConfig::new(vec![endpoint], robots, objects, out.to_path_buf());
+    config.test_views = test_views;
+    let result = fleet(config, Some(&server));
+    worker.stop();
+    server.stop();
+    result.map(drop)
 }
 
 /// The given objects, or the installed asset objects, or the generated one.

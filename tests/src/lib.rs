@@ -1,4 +1,14 @@
-//! Cross-crate end-to-end tests of osvp live in `tests/`; this library holds what they share.
+//! Cross-crate end-to-end tests of osvp live in `tests/`; this library holds what they share:
+//! loopback endpoints, the bounded test configurations, child processes (the `osvp_node`
+//! binary, killed on drop), monitoring queries and the dataset pose check.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use nalgebra::{Matrix4, Vector4};
+use planner_server::server::{JobRecord, ServerConfig};
+use zenoh::Wait;
 
 /// A `tcp/127.0.0.1:PORT` endpoint on a port that was free a moment ago (bound to port 0 and
 /// released), so parallel tests never share a router.
@@ -8,4 +18,182 @@ pub fn free_loopback_endpoint() -> String {
         .map(|a| a.port())
         .expect("a free loopback port");
     format!("tcp/127.0.0.1:{port}")
+}
+
+/// A server configuration bounded for tests: 64 candidates, a 40³ surface grid, 10⁵ samples.
+pub fn test_server_config(endpoint: &str, state_dir: &Path) -> ServerConfig {
+    let mut config = ServerConfig {
+        listen: vec![endpoint.to_string()],
+        state_dir: state_dir.to_path_buf(),
+        ..ServerConfig::default()
+    };
+    config.plan.views = 64;
+    config.plan.samples = 100_000;
+    config.plan.grid = 40;
+    config.plan.min_views = 8;
+    config
+}
+
+/// A fleet configuration bounded for tests: 200×150 images, 8 test views, 120 s replies.
+pub fn test_fleet_config(
+    endpoint: &str,
+    robots: usize,
+    out: &Path,
+) -> sim_agent::fleet::FleetConfig {
+    let mut config = sim_agent::fleet::FleetConfig::new(
+        vec![endpoint.to_string()],
+        robots,
+        vec!["generated".into()],
+        out.to_path_buf(),
+    );
+    config.seed = 3;
+    config.image_size = (200, 150);
+    config.test_views = 8;
+    config.reply_timeout = Duration::from_secs(120);
+    config
+}
+
+/// A child process running `osvp_node`, SIGKILLed when dropped; its stderr goes to a log file.
+pub struct Node {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Node {
+    /// Starts `exe ARGS` (`env!("CARGO_BIN_EXE_osvp_node")` in a test), logging to `log`.
+    pub fn spawn(exe: &str, args: &[&str], log: &Path) -> Node {
+        let file = std::fs::File::create(log).expect("log file");
+        let child = Command::new(exe)
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(file)
+            .spawn()
+            .expect("osvp_node starts");
+        Node {
+            child,
+            log: log.to_path_buf(),
+        }
+    }
+
+    /// SIGKILL, and wait for the process to be gone.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// The end of the node's log (for assertion messages).
+    pub fn log_tail(&self) -> String {
+        let bytes = std::fs::read(&self.log).unwrap_or_default();
+        let start = bytes.len().saturating_sub(4000);
+        String::from_utf8_lossy(&bytes[start..]).into_owned()
+    }
+}
+
+impl Drop for Node {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// A client session on `endpoint` (multicast off), waiting up to 30 s for the router.
+pub fn client(endpoint: &str) -> zenoh::Session {
+    robot_agent::agent::open_client(&[endpoint.to_string()], Duration::from_secs(30))
+        .expect("client session")
+}
+
+/// Every job record the server answers on `osvp/server/jobs/*` (empty while it is down).
+pub fn query_jobs(session: &zenoh::Session) -> Vec<JobRecord> {
+    let Ok(replies) = session
+        .get(protocol::keys::all_server_jobs())
+        .timeout(Duration::from_secs(2))
+        .wait()
+    else {
+        return Vec::new();
+    };
+    let mut jobs = Vec::new();
+    while let Ok(reply) = replies.recv() {
+        if let Ok(sample) = reply.result() {
+            if let Ok(j) = serde_json::from_slice::<JobRecord>(&sample.payload().to_bytes()) {
+                jobs.push(j);
+            }
+        }
+    }
+    jobs.sort_by(|a, b| a.job.cmp(&b.job));
+    jobs
+}
+
+/// Polls `probe` every 100 ms until it returns `Some`, or panics after `limit` naming `what`.
+pub fn wait_until<T>(limit: Duration, what: &str, mut probe: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(t) = probe() {
+            return t;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "timed out after {limit:?} waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// The pose check of a dataset split: it has `frames` frames and every (7th) vertex of the
+/// folder's `object.obj` that projects into a frame lands in that frame's mask (within one
+/// pixel). Also checks that no two frames share a pose (nothing duplicated).
+pub fn check_dataset(dir: &Path, json_name: &str, frames: usize) {
+    let t = protocol::dataset::read_split(dir, json_name).expect("transforms");
+    assert_eq!(t.frames.len(), frames, "{}: frames", dir.display());
+    for (a, fa) in t.frames.iter().enumerate() {
+        for fb in &t.frames[a + 1..] {
+            assert_ne!(fa.transform_matrix, fb.transform_matrix, "duplicated frame");
+        }
+    }
+    let mesh = protocol::mesh_io::load_mesh(&dir.join("object.obj")).expect("object.obj");
+    let (mut inside, mut total) = (0usize, 0usize);
+    for frame in &t.frames {
+        let m = frame.transform_matrix;
+        let w2c = Matrix4::from_fn(|r, c| m[r][c])
+            .try_inverse()
+            .expect("invertible");
+        let mask = image_mask(dir, frame.mask_path.as_deref().expect("mask"));
+        for p in mesh.positions.iter().step_by(7) {
+            let q = w2c * Vector4::new(p.x, p.y, p.z, 1.0);
+            let (x, y, z) = (q.x, -q.y, -q.z);
+            if z <= 0.0 {
+                continue;
+            }
+            let (u, v) = (t.fl_x * x / z + t.cx, t.fl_y * y / z + t.cy);
+            if u < 0.0 || v < 0.0 || u >= f64::from(t.w) || v >= f64::from(t.h) {
+                continue;
+            }
+            total += 1;
+            let (i, j) = (u as i64, v as i64);
+            let hit = (-1..=1).any(|dy| {
+                (-1..=1).any(|dx| {
+                    let (a, b) = (i + dx, j + dy);
+                    a >= 0
+                        && b >= 0
+                        && (a as u32) < t.w
+                        && (b as u32) < t.h
+                        && mask[(b as usize) * t.w as usize + a as usize]
+                })
+            });
+            inside += usize::from(hit);
+        }
+    }
+    assert!(
+        total > 0 || frames == 0,
+        "no vertex projects into any frame"
+    );
+    assert_eq!(
+        inside, total,
+        "every object vertex projects into its frame's mask"
+    );
+}
+
+fn image_mask(dir: &Path, rel: &str) -> Vec<bool> {
+    let img =
+        protocol::mesh_io::load_texture(&dir.join(rel), &protocol::mesh_io::LoadLimits::default())
+            .expect("mask png");
+    img.rgb.chunks_exact(3).map(|c| c[0] > 0).collect()
 }

@@ -1,0 +1,86 @@
+//! Latency statistics for monitoring: the last samples of each stage, and their percentiles.
+
+use std::collections::{BTreeMap, VecDeque};
+
+use serde::Serialize;
+
+/// Samples kept per stage (older ones are dropped).
+const KEEP: usize = 10_000;
+
+/// Percentiles of one stage's latency.
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct Percentiles {
+    /// Samples.
+    pub count: usize,
+    /// Median (ms).
+    pub p50_ms: f64,
+    /// 99th percentile (ms).
+    pub p99_ms: f64,
+    /// Maximum (ms).
+    pub max_ms: f64,
+}
+
+/// Per-stage latency samples.
+#[derive(Clone, Debug, Default)]
+pub struct Latencies {
+    samples: BTreeMap<&'static str, VecDeque<f64>>,
+}
+
+/// Nearest-rank percentile of sorted values (`q` in `[0, 1]`).
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (q * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
+impl Latencies {
+    /// Records one sample of `stage` (ms).
+    pub fn record(&mut self, stage: &'static str, ms: f64) {
+        let q = self.samples.entry(stage).or_default();
+        if q.len() == KEEP {
+            q.pop_front();
+        }
+        q.push_back(ms);
+    }
+
+    /// Percentiles per stage.
+    pub fn summary(&self) -> BTreeMap<String, Percentiles> {
+        self.samples
+            .iter()
+            .map(|(stage, q)| {
+                let mut v: Vec<f64> = q.iter().copied().collect();
+                v.sort_by(f64::total_cmp);
+                let p = Percentiles {
+                    count: v.len(),
+                    p50_ms: percentile(&v, 0.5),
+                    p99_ms: percentile(&v, 0.99),
+                    max_ms: v.last().copied().unwrap_or(0.0),
+                };
+                (stage.to_string(), p)
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(percentile(&v, 0.5), 50.0);
+        assert_eq!(percentile(&v, 0.99), 99.0);
+        assert_eq!(percentile(&[7.0], 0.99), 7.0);
+        let mut l = Latencies::default();
+        for x in [3.0, 1.0, 2.0] {
+            l.record("proxy", x);
+        }
+        let s = l.summary();
+        assert_eq!(s["proxy"].p50_ms, 2.0);
+        assert_eq!(s["proxy"].max_ms, 3.0);
+        assert_eq!(s["proxy"].count, 3);
+    }
+}

@@ -1,0 +1,295 @@
+//! The server's embedded store (redb): every job's record, the inputs it was built from and the
+//! captures uploaded for it, so that a killed server restarts where it stopped. A message is
+//! acknowledged (acted on, counted, listed in `JobStatus`) only after its transaction commits.
+//!
+//! Tables: `records` job → [`StoredRecord`]; `inputs` `{job}/{name}` → encoded message
+//! (`carving`, `reachability`, `plan`); `captures` `{job}/{sequence:08}` → [`StoredCapture`];
+//! `meta` `next_job` → counter. Values are postcard; ids are valid key chunks, so `/` never
+//! occurs inside one and prefix scans are exact.
+
+use std::path::Path;
+
+use protocol::messages::{PosedCapture, WirePose};
+use redb::{ReadableDatabase, ReadableTable, TableDefinition};
+use serde::{Deserialize, Serialize};
+
+use super::JobRecord;
+
+const RECORDS: TableDefinition<&str, &[u8]> = TableDefinition::new("records");
+const INPUTS: TableDefinition<&str, &[u8]> = TableDefinition::new("inputs");
+const CAPTURES: TableDefinition<&str, &[u8]> = TableDefinition::new("captures");
+const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
+
+/// Why the store failed.
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    /// The database failed.
+    #[error("store: {0}")]
+    Db(#[from] redb::Error),
+    /// A stored value does not decode (written by another version, or damaged).
+    #[error("store: value of {key} does not decode: {reason}")]
+    Corrupt {
+        /// Key.
+        key: String,
+        /// Decoder message.
+        reason: String,
+    },
+}
+
+fn db<E: Into<redb::Error>>(e: E) -> StoreError {
+    StoreError::Db(e.into())
+}
+
+/// A job's small, often rewritten part.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StoredRecord {
+    /// What monitoring shows.
+    pub record: JobRecord,
+    /// The robot's base pose (the carving region follows from it).
+    pub world_from_base: WirePose,
+    /// Milliseconds since the Unix epoch when the job was created.
+    pub created_unix_ms: u64,
+}
+
+/// One uploaded capture.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct StoredCapture {
+    /// Candidate index.
+    pub view: u32,
+    /// The capture.
+    pub capture: PosedCapture,
+}
+
+/// A job as loaded at start-up.
+#[derive(Debug)]
+pub struct LoadedJob {
+    /// Record.
+    pub record: StoredRecord,
+    /// Inputs by name.
+    pub inputs: Vec<(String, Vec<u8>)>,
+    /// Captures by sequence, ascending.
+    pub captures: Vec<(u32, StoredCapture)>,
+}
+
+/// The open store.
+pub struct Store {
+    db: redb::Database,
+}
+
+fn encode<T: Serialize>(value: &T) -> Vec<u8> {
+    // Serialising plain structs of owned data into a Vec cannot fail.
+    postcard::to_stdvec(value).unwrap_or_default()
+}
+
+fn decode<T: for<'de> Deserialize<'de>>(key: &str, bytes: &[u8]) -> Result<T, StoreError> {
+    postcard::from_bytes(bytes).map_err(|e| StoreError::Corrupt {
+        key: key.to_string(),
+        reason: e.to_string(),
+    })
+}
+
+impl Store {
+    /// Opens (or creates) `dir/osvp.redb`.
+    pub fn open(dir: &Path) -> Result<Self, StoreError> {
+        std::fs::create_dir_all(dir).map_err(|e| db(redb::StorageError::Io(e)))?;
+        let database = redb::Database::create(dir.join("osvp.redb")).map_err(db)?;
+        let tx = database.begin_write().map_err(db)?;
+        tx.open_table(RECORDS).map_err(db)?;
+        tx.open_table(INPUTS).map_err(db)?;
+        tx.open_table(CAPTURES).map_err(db)?;
+        tx.open_table(META).map_err(db)?;
+        tx.commit().map_err(db)?;
+        Ok(Self { db: database })
+    }
+
+    /// Creates a job: takes the next job number and stores the record, in one transaction.
+    pub fn create_job(
+        &self,
+        make: impl FnOnce(u64) -> StoredRecord,
+    ) -> Result<StoredRecord, StoreError> {
+        let tx = self.db.begin_write().map_err(db)?;
+        let record = {
+            let mut meta = tx.open_table(META).map_err(db)?;
+            let next = meta.get("next_job").map_err(db)?.map_or(1, |v| v.value());
+            meta.insert("next_job", next + 1).map_err(db)?;
+            let record = make(next);
+            let mut records = tx.open_table(RECORDS).map_err(db)?;
+            records
+                .insert(record.record.job.as_str(), encode(&record).as_slice())
+                .map_err(db)?;
+            record
+        };
+        tx.commit().map_err(db)?;
+        Ok(record)
+    }
+
+    /// Rewrites a job's record.
+    pub fn put_record(&self, record: &StoredRecord) -> Result<(), StoreError> {
+        let tx = self.db.begin_write().map_err(db)?;
+        tx.open_table(RECORDS)
+            .map_err(db)?
+            .insert(record.record.job.as_str(), encode(record).as_slice())
+            .map_err(db)?;
+        tx.commit().map_err(db)
+    }
+
+    /// Stores an input of a job (and, in the same transaction, its record).
+    pub fn put_input(
+        &self,
+        record: &StoredRecord,
+        name: &str,
+        bytes: &[u8],
+    ) -> Result<(), StoreError> {
+        let tx = self.db.begin_write().map_err(db)?;
+        tx.open_table(INPUTS)
+            .map_err(db)?
+            .insert(format!("{}/{name}", record.record.job).as_str(), bytes)
+            .map_err(db)?;
+        tx.open_table(RECORDS)
+            .map_err(db)?
+            .insert(record.record.job.as_str(), encode(record).as_slice())
+            .map_err(db)?;
+        tx.commit().map_err(db)
+    }
+
+    /// Stores a capture; returns `false` (and writes nothing) when that sequence is already
+    /// stored, so a re-sent capture is never counted twice.
+    pub fn put_capture(
+        &self,
+        job: &str,
+        sequence: u32,
+        capture: &StoredCapture,
+    ) -> Result<bool, StoreError> {
+        let key = format!("{job}/{sequence:08}");
+        let tx = self.db.begin_write().map_err(db)?;
+        let fresh = {
+            let mut table = tx.open_table(CAPTURES).map_err(db)?;
+            if table.get(key.as_str()).map_err(db)?.is_some() {
+                false
+            } else {
+                table
+                    .insert(key.as_str(), encode(capture).as_slice())
+                    .map_err(db)?;
+                true
+            }
+        };
+        if fresh {
+            tx.commit().map_err(db)?;
+        } else {
+            tx.abort().map_err(db)?;
+        }
+        Ok(fresh)
+    }
+
+    /// Every stored job with its inputs and captures.
+    pub fn load(&self) -> Result<Vec<LoadedJob>, StoreError> {
+        let tx = self.db.begin_read().map_err(db)?;
+        let records = tx.open_table(RECORDS).map_err(db)?;
+        let inputs = tx.open_table(INPUTS).map_err(db)?;
+        let captures = tx.open_table(CAPTURES).map_err(db)?;
+        let mut jobs = Vec::new();
+        for entry in records.iter().map_err(db)? {
+            let (key, value) = entry.map_err(db)?;
+            let record: StoredRecord = decode(key.value(), value.value())?;
+            let (from, to) = (format!("{}/", key.value()), format!("{}0", key.value()));
+            let mut job_inputs = Vec::new();
+            for entry in inputs.range(from.as_str()..to.as_str()).map_err(db)? {
+                let (k, v) = entry.map_err(db)?;
+                let name = k.value()[from.len()..].to_string();
+                job_inputs.push((name, v.value().to_vec()));
+            }
+            let mut job_captures = Vec::new();
+            for entry in captures.range(from.as_str()..to.as_str()).map_err(db)? {
+                let (k, v) = entry.map_err(db)?;
+                let sequence =
+                    k.value()[from.len()..]
+                        .parse::<u32>()
+                        .map_err(|e| StoreError::Corrupt {
+                            key: k.value().to_string(),
+                            reason: e.to_string(),
+                        })?;
+                job_captures.push((sequence, decode(k.value(), v.value())?));
+            }
+            jobs.push(LoadedJob {
+                record,
+                inputs: job_inputs,
+                captures: job_captures,
+            });
+        }
+        Ok(jobs)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::server::StageTimes;
+    use protocol::messages::{JobStage, WireImage};
+
+    fn record(job: &str) -> StoredRecord {
+        StoredRecord {
+            record: JobRecord {
+                job: job.into(),
+                robot: "r1".into(),
+                stage: JobStage::Localize,
+                planned_views: 0,
+                captured: 0,
+                unreachable: Vec::new(),
+                movement_cost: 0.0,
+                times: StageTimes::default(),
+                error: None,
+                dataset: None,
+                proxy_backend: None,
+            },
+            world_from_base: WirePose::from(&nalgebra::Isometry3::identity()),
+            created_unix_ms: 0,
+        }
+    }
+
+    fn capture() -> StoredCapture {
+        StoredCapture {
+            view: 3,
+            capture: PosedCapture {
+                intrinsics: protocol::Intrinsics::default().scaled_to(2, 2),
+                world_from_camera: WirePose::from(&nalgebra::Isometry3::identity()),
+                image: WireImage::rgb(&protocol::RgbImage::new(2, 2)),
+                mask: None,
+            },
+        }
+    }
+
+    #[test]
+    fn jobs_inputs_and_captures_survive_reopening_and_ids_never_repeat() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        {
+            let store = Store::open(dir.path()).expect("opens");
+            let a = store
+                .create_job(|n| record(&format!("job-{n:06}")))
+                .expect("creates");
+            assert_eq!(a.record.job, "job-000001");
+            store.put_input(&a, "carving", b"abc").expect("input");
+            assert!(store.put_capture("job-000001", 1, &capture()).expect("put"));
+            assert!(store.put_capture("job-000001", 0, &capture()).expect("put"));
+            assert!(!store.put_capture("job-000001", 1, &capture()).expect("dup"));
+        }
+        let store = Store::open(dir.path()).expect("reopens");
+        let b = store
+            .create_job(|n| record(&format!("job-{n:06}")))
+            .expect("creates");
+        assert_eq!(b.record.job, "job-000002");
+        let jobs = store.load().expect("loads");
+        assert_eq!(jobs.len(), 2);
+        let a = jobs
+            .iter()
+            .find(|j| j.record.record.job == "job-000001")
+            .expect("job 1");
+        assert_eq!(a.inputs, vec![("carving".to_string(), b"abc".to_vec())]);
+        let seqs: Vec<u32> = a.captures.iter().map(|(s, _)| *s).collect();
+        assert_eq!(seqs, vec![0, 1]);
+        let b = jobs
+            .iter()
+            .find(|j| j.record.record.job == "job-000002")
+            .expect("job 2");
+        assert!(b.inputs.is_empty() && b.captures.is_empty());
+    }
+}

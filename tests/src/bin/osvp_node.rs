@@ -1,0 +1,84 @@
+//! One party of the fleet as its own process, for the multi-process end-to-end tests (which
+//! SIGKILL it): `server`, `worker` or `robot`, with the tests' bounded configurations. Each
+//! role runs the same library code as the product binaries.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+fn arg(args: &[String], name: &str) -> Option<String> {
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .cloned()
+}
+
+fn required(args: &[String], name: &str) -> Result<String, String> {
+    arg(args, name).ok_or_else(|| format!("missing {name}"))
+}
+
+fn run(args: &[String]) -> Result<(), String> {
+    let role = args
+        .first()
+        .ok_or("usage: osvp_node server|worker|robot ...")?;
+    match role.as_str() {
+        "server" => {
+            let endpoint = required(args, "--listen")?;
+            let state = PathBuf::from(required(args, "--state-dir")?);
+            let mut config = osvp_tests::test_server_config(&endpoint, &state);
+            if let Some(ms) = arg(args, "--resume-grace-ms") {
+                config.resume_grace_ms = ms.parse().map_err(|e| format!("{e}"))?;
+            }
+            let _server = planner_server::server::start(config).map_err(|e| e.to_string())?;
+            eprintln!("server up on {endpoint}");
+            loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            }
+        }
+        "worker" => {
+            let endpoint = required(args, "--connect")?;
+            let mut config = sim_agent::diffusion_worker::WorkerConfig::new(
+                vec![endpoint],
+                &required(args, "--id")?,
+                PathBuf::from(required(args, "--world")?),
+            );
+            if let Some(ms) = arg(args, "--delay-ms") {
+                config.delay = Duration::from_millis(ms.parse().map_err(|e| format!("{e}"))?);
+            }
+            let _worker =
+                sim_agent::diffusion_worker::start_worker(config).map_err(|e| e.to_string())?;
+            eprintln!("worker up");
+            loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            }
+        }
+        "robot" => {
+            let endpoint = required(args, "--connect")?;
+            let out = PathBuf::from(required(args, "--out")?);
+            let robot = required(args, "--robot")?;
+            let config = osvp_tests::test_fleet_config(&endpoint, 1, &out);
+            let placement = sim_agent::scene::Placement {
+                xy: [0.5, 0.0],
+                rpy: [0.0, 0.0, 0.3],
+                radius: 0.08,
+            };
+            let summary = sim_agent::fleet::run_robot(&config, &robot, "generated", placement);
+            eprintln!("{robot}: {} {:?}", summary.state, summary.error);
+            if summary.error.is_some() {
+                return Err(format!("{robot} failed"));
+            }
+            Ok(())
+        }
+        other => Err(format!("unknown role {other}")),
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    match run(&args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
