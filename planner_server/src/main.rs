@@ -49,7 +49,7 @@ struct ServeArgs {
     /// Concurrent proxy builds [default: 1].
     #[arg(long)]
     gpu_slots: Option<usize>,
-    /// Threads of the CPU pool for localization, covering and path [default: all cores].
+    /// Threads of the planning pool (covering and path) [default: one per core].
     #[arg(long)]
     workers: Option<usize>,
     /// Unfinished jobs accepted at once; beyond it hellos get "busy" [default: 64].
@@ -369,10 +369,7 @@ fn run_serve(args: ServeArgs) -> Result<()> {
         config.plan.views = v;
     }
     if let Some(n) = args.workers {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .context("setting up the CPU pool")?;
+        config.planning_threads = n;
     }
     let listen = config.listen.clone();
     let server = planner_server::server::start(config)?;

@@ -5,7 +5,10 @@
 //! joints and a collision-free motion, capture, upload → done. Captures are also written to a
 //! local dataset. A view that no motion reaches is skipped and reported as unreachable.
 //! The agent holds a liveliness token for its whole session, so the server cancels its job if
-//! the agent dies.
+//! the agent dies. It watches the server's token in turn: when the server comes back after a
+//! restart (or nothing arrived for `resync_interval`) it sends a hello naming its job and
+//! replays what the server may lack; after execution it uploads again whatever capture the
+//! server's `JobStatus` does not list. `osvp/robot/{robot}/status` answers its state in JSON.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -325,7 +328,7 @@ impl Link<'_> {
             };
             let ours = |j: &str| self.job.as_deref() == Some(j);
             match message {
-                Message::Error { kind, message, job } if job.as_deref().is_none_or(|j| ours(j)) => {
+                Message::Error { kind, message, job } if job.as_deref().is_none_or(&ours) => {
                     return Err(AgentError::Server { kind, message })
                 }
                 Message::Cancel { reason, job } if ours(&job) => {

@@ -1,6 +1,7 @@
 //! The simulated osvp world: the scene (table, object, lighting), a deterministic CPU renderer,
 //! the simulated arm implementing [`robot_agent::Robot`], and free-camera dataset rendering.
 
+pub mod coverage_metrics;
 pub mod diffusion_worker;
 pub mod fleet;
 pub mod free_camera;

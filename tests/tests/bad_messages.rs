@@ -84,3 +84,60 @@ fn bad_messages_get_error_replies_and_the_server_keeps_serving() {
     let _ = session.close().wait();
     server.stop();
 }
+
+/// At `max_active_jobs`, a hello from another robot is answered "busy, retry after"; the
+/// accepted job is untouched.
+#[test]
+fn a_full_server_answers_busy_and_keeps_the_accepted_job() {
+    let state = tempfile::tempdir().expect("tempdir");
+    let endpoint = osvp_tests::free_loopback_endpoint();
+    let mut config = osvp_tests::test_server_config(&endpoint, state.path());
+    config.max_active_jobs = 1;
+    let server = start(config).expect("server starts");
+    let session = osvp_tests::client(&endpoint);
+    let hello = |robot: &str| Message::Hello {
+        robot: robot.into(),
+        protocol_version: messages::PROTOCOL_VERSION,
+        description: RobotDescription {
+            arm: "ur5".into(),
+            dof: 6,
+            world_from_base: WirePose::from(&Isometry3::identity()),
+            intrinsics: protocol::Intrinsics::default(),
+        },
+        resume_job: None,
+    };
+    let mut replies = Vec::new();
+    for robot in ["first", "second"] {
+        let down = session
+            .declare_subscriber(keys::robot_downlink(robot).expect("key"))
+            .wait()
+            .expect("subscriber");
+        std::thread::sleep(Duration::from_millis(200));
+        let bytes = messages::encode(&hello(robot)).expect("encodes");
+        session
+            .put(keys::robot_uplink(robot).expect("key"), bytes)
+            .wait()
+            .expect("put");
+        let sample = down
+            .recv_timeout(Duration::from_secs(10))
+            .expect("channel")
+            .expect("a reply");
+        replies.push(messages::decode(&sample.payload().to_bytes()).expect("decodes"));
+    }
+    assert!(
+        matches!(replies[0], Message::HelloAck { .. }),
+        "{:?}",
+        replies[0]
+    );
+    assert!(
+        matches!(replies[1], Message::Busy { retry_after_ms } if retry_after_ms > 0),
+        "{:?}",
+        replies[1]
+    );
+    let jobs = server.jobs();
+    assert_eq!(jobs.len(), 1);
+    assert_eq!(jobs[0].robot, "first");
+    assert_eq!(server.status().busy_replies, 1);
+    let _ = session.close().wait();
+    server.stop();
+}

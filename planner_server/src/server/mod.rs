@@ -60,6 +60,9 @@ pub struct ServerConfig {
     pub state_dir: PathBuf,
     /// Concurrent proxy builds.
     pub gpu_slots: usize,
+    /// Threads of the planning pool (covering and path); 0: one per core. Localization runs
+    /// on rayon's global pool, so a long covering never delays another robot's localization.
+    pub planning_threads: usize,
     /// Unfinished jobs the server accepts at once; a hello beyond it is answered "busy".
     pub max_active_jobs: usize,
     /// How long a generative worker may take for one proxy (ms).
@@ -91,6 +94,7 @@ impl Default for ServerConfig {
             connect: Vec::new(),
             state_dir: PathBuf::from("osvp-state"),
             gpu_slots: 1,
+            planning_threads: 0,
             max_active_jobs: 64,
             worker_timeout_ms: 60_000,
             worker_attempts: 2,
@@ -350,6 +354,11 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
             "gpu_slots, carving_views and max_active_jobs must be ≥ 1".into(),
         ));
     }
+    let planning_pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.planning_threads)
+        .thread_name(|i| format!("osvp-plan-{i}"))
+        .build()
+        .map_err(|e| ServerError::Config(format!("planning pool: {e}")))?;
     let store = Store::open(&config.state_dir)?;
     let loaded = store.load()?;
     let session = zenoh::open(router_config(&config.listen, &config.connect)?)
@@ -414,6 +423,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
     let mut state = State {
         config,
         session: session.clone(),
+        planning_pool: Arc::new(planning_pool),
         store,
         jobs: HashMap::new(),
         robot_job: HashMap::new(),
@@ -502,6 +512,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
 struct State {
     config: ServerConfig,
     session: zenoh::Session,
+    planning_pool: Arc<rayon::ThreadPool>,
     store: Store,
     jobs: HashMap<String, Job>,
     robot_job: HashMap<String, String>,
@@ -1445,7 +1456,7 @@ impl State {
                 self.persist(&job);
                 self.planning += 1;
                 let tx2 = tx.clone();
-                rayon::spawn(move || {
+                self.planning_pool.spawn(move || {
                     let t = Instant::now();
                     let result = plan_in_world(
                         &proxy,
@@ -1603,7 +1614,7 @@ impl State {
             StageLoad {
                 queued: 0,
                 running: self.planning,
-                slots: rayon::current_num_threads(),
+                slots: self.planning_pool.current_num_threads(),
             },
         );
         stages.insert(
