@@ -12,6 +12,7 @@ pub mod path;
 pub mod plan;
 pub mod planners;
 pub mod proxy;
+pub mod scene_export;
 pub mod server;
 pub mod surface_set;
 pub mod view_space;

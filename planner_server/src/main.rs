@@ -151,6 +151,9 @@ struct PlanArgs {
     /// Output plan.json.
     #[arg(long)]
     out: PathBuf,
+    /// Also write the plan's scene as GLB: mesh, candidate markers, selected frusta, path.
+    #[arg(long)]
+    glb: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -194,6 +197,23 @@ fn run_plan(args: PlanArgs) -> Result<()> {
     let plan = plan_mesh(&mesh, up.z_up_from_model(), !args.no_normalize, &cfg)?;
     let json = serde_json::to_string_pretty(&plan)?;
     write_atomically(&args.out, json.as_bytes())?;
+    if let Some(glb) = &args.glb {
+        // The same transform plan_mesh applied (it is also in plan.json).
+        let world_from_mesh = if args.no_normalize {
+            nalgebra::Similarity3::from_parts(
+                nalgebra::Translation3::identity(),
+                up.z_up_from_model(),
+                1.0,
+            )
+        } else {
+            planner_server::plan::normalization(&mesh, up.z_up_from_model())?
+        };
+        let scene = planner_server::scene_export::PlanScene::new(
+            &plan,
+            &mesh.transformed(&world_from_mesh),
+        )?;
+        write_atomically(glb, &scene.to_glb()?)?;
+    }
     print_summary(&plan);
     Ok(())
 }

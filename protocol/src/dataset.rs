@@ -69,6 +69,16 @@ pub struct Transforms {
     pub h: u32,
     /// Frames.
     pub frames: Vec<FrameEntry>,
+    /// Instant-NGP: positions map to `p * scale + offset` (written when the object is known:
+    /// the object's centre to (0.5, 0.5, 0.5), its radius to 0.25; nerfstudio ignores it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scale: Option<f64>,
+    /// Instant-NGP offset (see `scale`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub offset: Option<[f64; 3]>,
+    /// Instant-NGP scene bound as a multiple of the unit cube (the cameras at 3 radii fit in 4).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub aabb_scale: Option<u32>,
     /// osvp's facts.
     pub osvp: DatasetInfo,
 }
@@ -119,6 +129,16 @@ pub fn transforms(
     info: DatasetInfo,
     folder: &str,
 ) -> Transforms {
+    let ngp = match (info.object_center, info.object_radius) {
+        (Some(c), Some(r)) if r > 0.0 && r.is_finite() => {
+            let scale = 0.25 / r;
+            Some((
+                scale,
+                [0.5 - c[0] * scale, 0.5 - c[1] * scale, 0.5 - c[2] * scale],
+            ))
+        }
+        _ => None,
+    };
     Transforms {
         camera_model: "OPENCV".into(),
         fl_x: intrinsics.fx,
@@ -139,6 +159,9 @@ pub fn transforms(
                 transform_matrix: to_row_major(&opengl_c2w(&f.world_from_camera)),
             })
             .collect(),
+        scale: ngp.map(|(s, _)| s),
+        offset: ngp.map(|(_, o)| o),
+        aabb_scale: ngp.map(|_| 4),
         osvp: info,
     }
 }

@@ -12,14 +12,13 @@ use std::time::Duration;
 use nalgebra::Point3;
 use planner_server::server::{JobRecord, StageTimes};
 use planner_server::view_space::ViewSpace;
-use protocol::dataset::{DatasetFrame, DatasetInfo};
-use protocol::Camera;
+use protocol::dataset::DatasetInfo;
 use rand::SeedableRng;
-use rayon::prelude::*;
 use robot_agent::agent::{open_client, run_job, AgentConfig, AgentReport, ProgressHook};
 use serde::Serialize;
 use zenoh::Wait;
 
+use crate::free_camera::render_frames;
 use crate::scene::Placement;
 use crate::workcell::{Workcell, WorkcellConfig};
 
@@ -242,22 +241,8 @@ fn write_test_views(
     }
     let (center, radius): (Point3<f64>, f64) = cell.scene.object_center_and_radius();
     let views = ViewSpace::hemisphere(center, 3.0 * radius, count).map_err(|e| e.to_string())?;
-    let renderer = cell.scene.renderer();
-    let frames: Vec<DatasetFrame> = views
-        .views
-        .par_iter()
-        .map(|v| {
-            let frame = renderer.render(&Camera {
-                intrinsics: *intrinsics,
-                world_from_camera: v.world_from_camera,
-            });
-            DatasetFrame {
-                image: frame.image,
-                mask: Some(frame.mask),
-                world_from_camera: v.world_from_camera,
-            }
-        })
-        .collect();
+    let poses: Vec<_> = views.views.iter().map(|v| v.world_from_camera).collect();
+    let frames = render_frames(&cell.scene.renderer(), &poses, intrinsics, &|| {});
     let info = DatasetInfo {
         units: "m".into(),
         camera_convention: "transform_matrix = camera-to-world, OpenGL camera axes; not re-centred"

@@ -64,6 +64,30 @@ pub struct RenderSummary {
     pub view_radius: f64,
 }
 
+/// Renders dataset frames (RGB + mask) at `poses`, in parallel; `on_frame` after each.
+pub fn render_frames(
+    renderer: &crate::render::Renderer,
+    poses: &[nalgebra::Isometry3<f64>],
+    intrinsics: &protocol::Intrinsics,
+    on_frame: &(dyn Fn() + Sync),
+) -> Vec<DatasetFrame> {
+    poses
+        .par_iter()
+        .map(|&world_from_camera| {
+            let frame = renderer.render(&Camera {
+                intrinsics: *intrinsics,
+                world_from_camera,
+            });
+            on_frame();
+            DatasetFrame {
+                image: frame.image,
+                mask: Some(frame.mask),
+                world_from_camera,
+            }
+        })
+        .collect()
+}
+
 /// Renders `object` (catalogue name, file, or `generated`) from a hemisphere view space into
 /// the dataset folder `out`; `on_frame` is called once per rendered frame (progress).
 pub fn render_dataset(
@@ -91,23 +115,12 @@ pub fn render_dataset(
         options.views,
     )?;
     let renderer = scene.renderer();
-    let frames: Vec<DatasetFrame> = view_space
+    let poses: Vec<_> = view_space
         .views
-        .par_iter()
-        .map(|v| {
-            let camera = Camera {
-                intrinsics: options.intrinsics,
-                world_from_camera: v.world_from_camera,
-            };
-            let frame = renderer.render(&camera);
-            on_frame();
-            DatasetFrame {
-                image: frame.image,
-                mask: Some(frame.mask),
-                world_from_camera: v.world_from_camera,
-            }
-        })
+        .iter()
+        .map(|v| v.world_from_camera)
         .collect();
+    let frames = render_frames(&renderer, &poses, &options.intrinsics, on_frame);
     let info = DatasetInfo {
         units: "world units (the object's radius is object_radius)".into(),
         camera_convention: "transform_matrix = camera-to-world, OpenGL camera axes (x right, y up, looking down -z); not re-centred or rescaled".into(),

@@ -3,6 +3,8 @@
 
 pub mod coverage_metrics;
 pub mod diffusion_worker;
+pub mod eval_plots;
+pub mod evaluation;
 pub mod fleet;
 pub mod free_camera;
 pub mod localization_eval;

@@ -65,6 +65,88 @@ pub fn true_center_and_size(mesh: &Mesh) -> (Point3<f64>, f64) {
     (center, size)
 }
 
+/// Renders posed images (RGB + mask) of a scene at `poses`.
+pub fn posed_images(
+    renderer: &Renderer,
+    poses: &[nalgebra::Isometry3<f64>],
+    intrinsics: Intrinsics,
+) -> Vec<PosedImage> {
+    poses
+        .iter()
+        .map(|&world_from_camera| {
+            let camera = Camera {
+                intrinsics,
+                world_from_camera,
+            };
+            let frame = renderer.render(&camera);
+            PosedImage {
+                camera,
+                image: frame.image,
+                mask: frame.mask,
+            }
+        })
+        .collect()
+}
+
+/// What the server knows of a table scene before the proxy: two carving silhouettes, the
+/// localization and the view space around it.
+pub struct TableSetup {
+    /// Carving silhouettes.
+    pub carving: Vec<Silhouette>,
+    /// Localization.
+    pub loc: Localization,
+    /// Candidate views.
+    pub view_space: ViewSpace,
+}
+
+/// Carves a table scene (object near (0.5, 0)) from two overview views, localizes it and lays
+/// out the view space of `base`.
+pub fn carve_table_scene(renderer: &Renderer, base: &PlanConfig) -> Result<TableSetup, String> {
+    let region = table_region([0.5, 0.0], 0.25, 0.35);
+    let carving = capture_silhouettes(
+        renderer,
+        &overview_cameras(&region, 0.55, 2, Intrinsics::default()),
+    );
+    let loc = localize(&carving, &region, &CarvingConfig::default()).map_err(|e| e.to_string())?;
+    let view_space = ViewSpace::hemisphere(loc.center, base.radius_factor * loc.size, base.views)
+        .map_err(|e| e.to_string())?;
+    Ok(TableSetup {
+        carving,
+        loc,
+        view_space,
+    })
+}
+
+/// The hull proxy from `k` reference renders (256², the generative model's input size) at the
+/// reference views chosen as an agent would (every candidate reachable).
+pub fn hull_from_references(
+    setup: &TableSetup,
+    renderer: &Renderer,
+    k: usize,
+) -> Result<Mesh, String> {
+    let directions: Vec<Vector3<f64>> = setup
+        .view_space
+        .views
+        .iter()
+        .map(|v| v.position - setup.loc.center)
+        .collect();
+    let axes = robot_agent::reference_views::object_axes(&setup.loc.carved_mesh.positions);
+    let all = vec![true; directions.len()];
+    let chosen = robot_agent::reference_views::reference_views(&directions, &all, &axes, k);
+    let poses: Vec<_> = chosen
+        .iter()
+        .map(|&i| setup.view_space.views[i].world_from_camera)
+        .collect();
+    let reference = posed_images(renderer, &poses, Intrinsics::default().scaled_to(256, 256));
+    HullProxy::default()
+        .build(&ProxyInput {
+            carving: &setup.carving,
+            reference: &reference,
+            localization: &setup.loc,
+        })
+        .map_err(|e| e.to_string())
+}
+
 /// One localization trial.
 #[derive(Clone, Debug)]
 pub struct LocalizationTrial {
@@ -204,30 +286,14 @@ pub fn evaluate_proxy(
     };
     let scene = Scene::on_table(&model, up, &placement).map_err(|e| e.to_string())?;
     let renderer = scene.renderer();
-    let region = table_region([0.5, 0.0], 0.25, 0.35);
-    let carving = capture_silhouettes(
-        &renderer,
-        &overview_cameras(&region, 0.55, 2, Intrinsics::default()),
-    );
-    let loc: Localization =
-        localize(&carving, &region, &CarvingConfig::default()).map_err(|e| e.to_string())?;
-    let view_space = ViewSpace::hemisphere(loc.center, base.radius_factor * loc.size, base.views)
-        .map_err(|e| e.to_string())?;
-    let directions: Vec<Vector3<f64>> = view_space
-        .views
-        .iter()
-        .map(|v| v.position - loc.center)
-        .collect();
-    let axes = robot_agent::reference_views::object_axes(&loc.carved_mesh.positions);
-    let all = vec![true; directions.len()];
-    let reference_intrinsics = Intrinsics::default().scaled_to(256, 256);
+    let setup = carve_table_scene(&renderer, base)?;
     let identity = nalgebra::Similarity3::identity();
     let plan_views = |mesh: &Mesh, alpha: f64| -> Result<usize, String> {
         let cfg = PlanConfig {
             alpha,
             ..base.clone()
         };
-        plan_in_world(mesh, loc.center, loc.size, &identity, &cfg)
+        plan_in_world(mesh, setup.loc.center, setup.loc.size, &identity, &cfg)
             .map(|p| p.selected.len())
             .map_err(|e| e.to_string())
     };
@@ -237,30 +303,7 @@ pub fn evaluate_proxy(
         .collect::<Result<Vec<_>, _>>()?;
     let mut proxy_views = Vec::new();
     for &k in reference_counts {
-        let chosen = robot_agent::reference_views::reference_views(&directions, &all, &axes, k);
-        let reference: Vec<PosedImage> = chosen
-            .iter()
-            .map(|&i| {
-                // The reference camera keeps the candidate's pose at the lower resolution.
-                let camera = Camera {
-                    intrinsics: reference_intrinsics,
-                    world_from_camera: view_space.views[i].world_from_camera,
-                };
-                let frame = renderer.render(&camera);
-                PosedImage {
-                    camera,
-                    image: frame.image,
-                    mask: frame.mask,
-                }
-            })
-            .collect();
-        let proxy = HullProxy::default()
-            .build(&ProxyInput {
-                carving: &carving,
-                reference: &reference,
-                localization: &loc,
-            })
-            .map_err(|e| e.to_string())?;
+        let proxy = hull_from_references(&setup, &renderer, k)?;
         let views = alphas
             .iter()
             .map(|&a| plan_views(&proxy, a))

@@ -156,6 +156,41 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         gpu_slots: usize,
     },
+    /// The planner evaluation (SPEC section 4): α table, planner ablation, uniform vs ours, the
+    /// paper side by side; writes `report.md` and `results.csv`.
+    Eval {
+        /// Objects (default: installed assets, else `generated`).
+        #[arg(long, value_delimiter = ',')]
+        objects: Vec<String>,
+        /// α values.
+        #[arg(long, value_delimiter = ',', default_value = "1,6,10,15")]
+        alphas: Vec<f64>,
+        /// Planners (uniform/random get setraw-uni-com's number of views).
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "setraw,setraw-uni,setraw-uni-com,uni-com,uniform,random"
+        )]
+        planners: Vec<String>,
+        /// Prior mesh the planner sees: oracle (true mesh) or hull (proxy from images).
+        #[arg(long, default_value = "oracle")]
+        prior: String,
+        /// Candidate views.
+        #[arg(long, default_value_t = 144)]
+        views: usize,
+        /// Output folder.
+        #[arg(long, default_value = "out/eval")]
+        out: PathBuf,
+        /// Also write every run's dataset (plan views + held-out test views) for NeRF tools.
+        #[arg(long)]
+        datasets: bool,
+        /// Held-out test views per dataset.
+        #[arg(long, default_value_t = 100)]
+        test_views: usize,
+        /// No GLB/PNG scene exports.
+        #[arg(long)]
+        no_scenes: bool,
+    },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
         /// Output OBJ path.
@@ -340,6 +375,41 @@ fn run() -> Result<()> {
             test_views,
             gpu_slots,
         ),
+        Command::Eval {
+            objects,
+            alphas,
+            planners,
+            prior,
+            views,
+            out,
+            datasets,
+            test_views,
+            no_scenes,
+        } => {
+            let planners = planners
+                .iter()
+                .map(|p| p.parse::<planner_server::planners::PlannerKind>())
+                .collect::<Result<Vec<_>, _>>()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let config = sim_agent::evaluation::EvalConfig {
+                objects: default_objects(objects),
+                alphas,
+                planners,
+                prior: prior.parse().map_err(|e: String| anyhow::anyhow!(e))?,
+                base: planner_server::plan::PlanConfig {
+                    views,
+                    ..Default::default()
+                },
+                metrics: sim_agent::coverage_metrics::CoverageOptions::default(),
+                out: out.clone(),
+                scenes: !no_scenes,
+                datasets: datasets.then_some(sim_agent::evaluation::DatasetOptions {
+                    test_views,
+                    image_size: (640, 480),
+                }),
+            };
+            evaluate(&config, &out)
+        }
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -503,6 +573,68 @@ fn demo(
     worker.stop();
     server.stop();
     result.map(drop)
+}
+
+/// Runs the evaluation with a progress bar and writes the report.
+fn evaluate(config: &sim_agent::evaluation::EvalConfig, out: &std::path::Path) -> Result<()> {
+    use sim_agent::evaluation as ev;
+    let plans = config.objects.len() * config.alphas.len() * config.planners.len();
+    let bar = indicatif::ProgressBar::new(plans as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("eval [{bar:40}] {pos}/{len} plans {msg}")?
+            .progress_chars("=> "),
+    );
+    let t = Instant::now();
+    let mut rows = Vec::new();
+    for object in &config.objects {
+        bar.set_message(object.clone());
+        rows.extend(
+            ev::evaluate_object(object, config, &|| bar.inc(1)).map_err(|e| anyhow::anyhow!(e))?,
+        );
+    }
+    bar.finish_and_clear();
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    std::fs::write(out.join("results.csv"), ev::csv(&rows))?;
+    let plots = match sim_agent::eval_plots::write_plots(&rows, &out.join("plots")) {
+        Ok(files) => files
+            .iter()
+            .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().to_string()))
+            .map(|n| format!("![{n}](plots/{n})"))
+            .collect::<Vec<_>>()
+            .join("\n"),
+        Err(e) => {
+            eprintln!("warning: {e}; the report has no plots");
+            format!("(no plots: {e})")
+        }
+    };
+    let findings = ev::findings(&rows);
+    let report = format!(
+        "# osvp planner evaluation\n\nObjects: {}. Prior: {:?}. {} candidate views at 3 × the object radius; \
+         metrics on the true mesh ({} surface samples, facing < 80°, occlusion by ray casting). \
+         Regenerate with `sim_agent eval --out {}` ({:.0} s here).\n\n\
+         ## α table (setraw-uni-com)\n\n{}\n\n## Planner ablation (mean over objects)\n\n{}\n\n\
+         `uniform` and `random` use the number of views setraw-uni-com chose at the same α (the \
+         PRV-style comparison: movement cost and metrics at matched N).\n\n\
+         ### Metrics against the number of views\n\n{}\n\n## Beside the paper\n\n{}\n\nThe paper's numbers are the mean over 10 HomebrewedDB objects; ours \
+         are over the objects above (pybullet's everyday objects), which differ in shape and texture, \
+         so only the trends are comparable. Movement is in object radii (the paper normalises \
+         objects to radius 1).\n\n## Findings (computed)\n\n{}\n",
+        config.objects.join(", "),
+        config.prior,
+        config.base.views,
+        config.metrics.samples,
+        out.display(),
+        t.elapsed().as_secs_f64(),
+        ev::alpha_table(&rows),
+        ev::ablation_table(&rows),
+        plots,
+        ev::paper_table(&rows),
+        findings
+    );
+    std::fs::write(out.join("report.md"), &report)?;
+    println!("{report}");
+    println!("wrote {}/report.md and results.csv", out.display());
+    Ok(())
 }
 
 /// The given objects, or the installed asset objects, or the generated one.

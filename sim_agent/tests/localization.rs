@@ -4,7 +4,7 @@
 
 use nalgebra::Point3;
 use planner_server::localization::{localize, CarvingConfig, LocalizationError};
-use planner_server::proxy::{HullProxy, PosedImage, ProxyBackend, ProxyInput};
+use planner_server::proxy::{HullProxy, ProxyBackend, ProxyInput};
 use protocol::{Camera, Intrinsics};
 use sim_agent::localization_eval::{
     capture_silhouettes, evaluate_localization, overview_cameras, table_region,
@@ -149,21 +149,15 @@ fn hull_proxy_encloses_the_object_and_is_coloured_from_the_references() {
         loc.center + nalgebra::Vector3::new(0.0, -0.28, 0.1),
         loc.center + nalgebra::Vector3::new(-0.28, 0.0, 0.1),
     ];
-    let reference: Vec<PosedImage> = eyes
+    let poses: Vec<_> = eyes
         .iter()
-        .map(|eye| {
-            let camera = Camera {
-                intrinsics: Intrinsics::default().scaled_to(256, 256),
-                world_from_camera: protocol::geometry::look_at(eye, &loc.center, None),
-            };
-            let frame = renderer.render(&camera);
-            PosedImage {
-                camera,
-                image: frame.image,
-                mask: frame.mask,
-            }
-        })
+        .map(|eye| protocol::geometry::look_at(eye, &loc.center, None))
         .collect();
+    let reference = sim_agent::localization_eval::posed_images(
+        &renderer,
+        &poses,
+        Intrinsics::default().scaled_to(256, 256),
+    );
     let input = ProxyInput {
         carving: &carving,
         reference: &reference,

@@ -9,6 +9,21 @@ use protocol::keys;
 use protocol::messages::{self, ErrorKind, Message, RobotDescription, WirePose};
 use zenoh::Wait;
 
+/// A new robot's hello (a UR5 at the origin).
+fn hello(robot: &str) -> Message {
+    Message::Hello {
+        robot: robot.into(),
+        protocol_version: messages::PROTOCOL_VERSION,
+        description: RobotDescription {
+            arm: "ur5".into(),
+            dof: 6,
+            world_from_base: WirePose::from(&Isometry3::identity()),
+            intrinsics: protocol::Intrinsics::default(),
+        },
+        resume_job: None,
+    }
+}
+
 #[test]
 fn bad_messages_get_error_replies_and_the_server_keeps_serving() {
     let state = tempfile::tempdir().expect("tempdir");
@@ -30,17 +45,7 @@ fn bad_messages_get_error_replies_and_the_server_keeps_serving() {
         .expect("subscriber");
     std::thread::sleep(Duration::from_millis(300));
     let up = keys::robot_uplink(robot).expect("key");
-    let hello = Message::Hello {
-        robot: robot.into(),
-        protocol_version: messages::PROTOCOL_VERSION,
-        description: RobotDescription {
-            arm: "ur5".into(),
-            dof: 6,
-            world_from_base: WirePose::from(&Isometry3::identity()),
-            intrinsics: protocol::Intrinsics::default(),
-        },
-        resume_job: None,
-    };
+    let hello = hello(robot);
     let valid = messages::encode(&hello).expect("encodes");
     let mut trailing = valid.clone();
     trailing.extend_from_slice(&[1, 2, 3]);
@@ -95,17 +100,6 @@ fn a_full_server_answers_busy_and_keeps_the_accepted_job() {
     config.max_active_jobs = 1;
     let server = start(config).expect("server starts");
     let session = osvp_tests::client(&endpoint);
-    let hello = |robot: &str| Message::Hello {
-        robot: robot.into(),
-        protocol_version: messages::PROTOCOL_VERSION,
-        description: RobotDescription {
-            arm: "ur5".into(),
-            dof: 6,
-            world_from_base: WirePose::from(&Isometry3::identity()),
-            intrinsics: protocol::Intrinsics::default(),
-        },
-        resume_job: None,
-    };
     let mut replies = Vec::new();
     for robot in ["first", "second"] {
         let down = session

@@ -185,6 +185,25 @@ pub struct JobRecord {
     pub proxy_backend: Option<String>,
 }
 
+impl JobRecord {
+    /// A new job of `robot`, waiting for its carving captures.
+    pub fn new(job: &str, robot: &str) -> Self {
+        Self {
+            job: job.into(),
+            robot: robot.into(),
+            stage: JobStage::Localize,
+            planned_views: 0,
+            captured: 0,
+            unreachable: Vec::new(),
+            movement_cost: 0.0,
+            times: StageTimes::default(),
+            error: None,
+            dataset: None,
+            proxy_backend: None,
+        }
+    }
+}
+
 fn terminal(stage: JobStage) -> bool {
     matches!(
         stage,
@@ -1007,19 +1026,7 @@ impl State {
         }
         let region = self.region(&world_from_base);
         let record = self.store.create_job(|n| StoredRecord {
-            record: JobRecord {
-                job: format!("job-{n:06}"),
-                robot: robot.to_string(),
-                stage: JobStage::Localize,
-                planned_views: 0,
-                captured: 0,
-                unreachable: Vec::new(),
-                movement_cost: 0.0,
-                times: StageTimes::default(),
-                error: None,
-                dataset: None,
-                proxy_backend: None,
-            },
+            record: JobRecord::new(&format!("job-{n:06}"), robot),
             world_from_base: description.world_from_base,
             created_unix_ms: unix_ms(),
         });

@@ -223,24 +223,11 @@ impl Store {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::server::StageTimes;
-    use protocol::messages::{JobStage, WireImage};
+    use protocol::messages::WireImage;
 
     fn record(job: &str) -> StoredRecord {
         StoredRecord {
-            record: JobRecord {
-                job: job.into(),
-                robot: "r1".into(),
-                stage: JobStage::Localize,
-                planned_views: 0,
-                captured: 0,
-                unreachable: Vec::new(),
-                movement_cost: 0.0,
-                times: StageTimes::default(),
-                error: None,
-                dataset: None,
-                proxy_backend: None,
-            },
+            record: JobRecord::new(job, "r1"),
             world_from_base: WirePose::from(&nalgebra::Isometry3::identity()),
             created_unix_ms: 0,
         }
