@@ -402,7 +402,16 @@ fn load_ply(path: &Path, _limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
 }
 
 fn load_gltf(path: &Path, limits: &LoadLimits) -> Result<Mesh, MeshIoError> {
-    let (document, buffers, images) = gltf::import(path).map_err(|e| parse_err(path, "glTF", e))?;
+    // gltf 1.4's validation indexes accessors without a bounds check (a POSITION attribute
+    // naming a missing accessor panics; found by the fuzz test): contain it here as an error.
+    let imported = std::panic::catch_unwind(|| gltf::import(path)).map_err(|_| {
+        parse_err(
+            path,
+            "glTF",
+            "malformed document (the glTF validator failed)",
+        )
+    })?;
+    let (document, buffers, images) = imported.map_err(|e| parse_err(path, "glTF", e))?;
     let mut textures: HashMap<usize, Arc<Texture>> = HashMap::new();
     let mut texture_for = |index: usize| -> Result<Arc<Texture>, MeshIoError> {
         if let Some(t) = textures.get(&index) {

@@ -143,9 +143,18 @@ impl WireImage {
                 data: self.data.iter().flat_map(|&v| [v, v, v]).collect(),
             }),
             ImageEncoding::Png => {
-                let img = image::load_from_memory_with_format(&self.data, image::ImageFormat::Png)
-                    .map_err(|e| format!("PNG: {e}"))?
-                    .to_rgb8();
+                // The PNG header's own size is bounded by the declared one before decoding, so
+                // a small message cannot make the decoder allocate a huge image.
+                let mut reader = image::ImageReader::with_format(
+                    std::io::Cursor::new(&self.data),
+                    image::ImageFormat::Png,
+                );
+                let mut limits = image::Limits::default();
+                limits.max_image_width = Some(self.width);
+                limits.max_image_height = Some(self.height);
+                limits.max_alloc = Some(8 * u64::from(self.width) * u64::from(self.height) + 4096);
+                reader.limits(limits);
+                let img = reader.decode().map_err(|e| format!("PNG: {e}"))?.to_rgb8();
                 if img.width() != self.width || img.height() != self.height {
                     return Err("PNG size differs from the declared size".into());
                 }
@@ -734,6 +743,19 @@ mod tests {
         assert_eq!(back.positions, mesh.positions);
         assert_eq!(back.triangles, mesh.triangles);
         assert_eq!(back.vertex_colors, mesh.vertex_colors);
+    }
+
+    #[test]
+    fn a_png_larger_than_declared_is_refused_before_decoding() {
+        let big = crate::dataset::encode_png(&RgbImage::new(64, 64)).expect("png");
+        let image = WireImage {
+            width: 4,
+            height: 4,
+            encoding: ImageEncoding::Png,
+            data: big,
+        };
+        let err = image.to_rgb().expect_err("refused");
+        assert!(err.contains("PNG"), "{err}");
     }
 
     #[test]

@@ -223,6 +223,8 @@ struct Job {
     /// The plan as sent (path, poses, cost).
     plan: Option<(Vec<u32>, Vec<WirePose>, f64)>,
     captures: BTreeMap<u32, StoredCapture>,
+    /// Sequences of the stored captures (kept after `captures` is released).
+    sequences: std::collections::BTreeSet<u32>,
     /// When this process started the job (or recovered it).
     started: Instant,
     plan_sent: Option<Instant>,
@@ -238,6 +240,18 @@ impl Job {
     }
     fn record_mut(&mut self) -> &mut JobRecord {
         &mut self.stored.record
+    }
+
+    /// Drops what only an unfinished job needs (images, localization): a finished job lives on
+    /// in the store and its dataset archive, so a long-running server's memory stays flat.
+    fn release(&mut self) {
+        self.captures = BTreeMap::new();
+        self.carving = Vec::new();
+        self.references = Vec::new();
+        self.localization = None;
+        self.candidates = Vec::new();
+        self.allowed = Vec::new();
+        self.plan = None;
     }
 }
 
@@ -667,6 +681,7 @@ impl State {
         };
         job.record_mut().stage = JobStage::Failed;
         job.record_mut().error = Some(message.clone());
+        job.release();
         let robot = job.record().robot.clone();
         let _ = self.store.put_record(&job.stored);
         self.log_error(format!("{job_id}: {message}"));
@@ -689,6 +704,7 @@ impl State {
         }
         j.record_mut().stage = JobStage::Cancelled;
         j.record_mut().error = Some(reason.clone());
+        j.release();
         self.persist(job_id);
         self.log_error(format!("{job_id}: cancelled: {reason}"));
     }
@@ -950,7 +966,8 @@ impl State {
                     Ok(_) => {
                         if let Some(j) = self.jobs.get_mut(&job) {
                             j.captures.insert(sequence, stored);
-                            j.stored.record.captured = j.captures.len();
+                            j.sequences.insert(sequence);
+                            j.stored.record.captured = j.sequences.len();
                         }
                     }
                     // Not stored, not acknowledged: the agent re-sends it (JobStatus).
@@ -976,6 +993,7 @@ impl State {
                         if !terminal(j.record().stage) {
                             j.record_mut().stage = JobStage::Failed;
                             j.record_mut().error = Some(message.clone());
+                            j.release();
                             self.persist(&job);
                         }
                     }
@@ -1128,7 +1146,7 @@ impl State {
             JobStage::Done => Some(Message::JobStatus {
                 job: job_id.to_string(),
                 stage,
-                received: j.captures.keys().copied().collect(),
+                received: j.sequences.iter().copied().collect(),
             }),
             JobStage::Failed => Some(Message::Error {
                 job: Some(job_id.to_string()),
@@ -1161,7 +1179,7 @@ impl State {
             return;
         };
         let stage = j.record().stage;
-        if stage == JobStage::Executing && j.captures.len() >= captured as usize {
+        if stage == JobStage::Executing && j.sequences.len() >= captured as usize {
             j.record_mut().unreachable = unreachable;
             self.finish(job_id);
         }
@@ -1171,7 +1189,7 @@ impl State {
         let reply = Message::JobStatus {
             job: job_id.to_string(),
             stage: j.record().stage,
-            received: j.captures.keys().copied().collect(),
+            received: j.sequences.iter().copied().collect(),
         };
         self.send(robot, &reply);
     }
@@ -1189,6 +1207,7 @@ fn new_job(stored: StoredRecord, region: CarvingRegion) -> Job {
         candidates: Vec::new(),
         plan: None,
         captures: BTreeMap::new(),
+        sequences: std::collections::BTreeSet::new(),
         started: Instant::now(),
         plan_sent: None,
         proxy_failed_workers: Vec::new(),
@@ -1210,7 +1229,8 @@ fn recover_job(
     });
     let mut job = new_job(loaded.record, region);
     job.captures = loaded.captures.into_iter().collect();
-    job.stored.record.captured = job.captures.len();
+    job.sequences = loaded.sequences.into_iter().collect();
+    job.stored.record.captured = job.sequences.len();
     if terminal(job.record().stage) {
         return (job, None);
     }
@@ -1580,6 +1600,7 @@ impl State {
             Some(Err(e)) => Some(format!("{job_id}: archiving failed: {e}")),
             None => None,
         };
+        j.release();
         self.latencies.record("execute", execute_ms);
         self.latencies.record("job", total_ms);
         self.persist(job_id);

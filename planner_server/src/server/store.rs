@@ -67,8 +67,11 @@ pub struct LoadedJob {
     pub record: StoredRecord,
     /// Inputs by name.
     pub inputs: Vec<(String, Vec<u8>)>,
-    /// Captures by sequence, ascending.
+    /// Captures by sequence, ascending (only for unfinished jobs: a finished job's captures
+    /// stay on disk and in its dataset archive).
     pub captures: Vec<(u32, StoredCapture)>,
+    /// Sequences of all stored captures, ascending.
+    pub sequences: Vec<u32>,
 }
 
 /// The open store.
@@ -198,7 +201,14 @@ impl Store {
                 let name = k.value()[from.len()..].to_string();
                 job_inputs.push((name, v.value().to_vec()));
             }
+            let finished = matches!(
+                record.record.stage,
+                protocol::messages::JobStage::Done
+                    | protocol::messages::JobStage::Failed
+                    | protocol::messages::JobStage::Cancelled
+            );
             let mut job_captures = Vec::new();
+            let mut sequences = Vec::new();
             for entry in captures.range(from.as_str()..to.as_str()).map_err(db)? {
                 let (k, v) = entry.map_err(db)?;
                 let sequence =
@@ -208,12 +218,19 @@ impl Store {
                             key: k.value().to_string(),
                             reason: e.to_string(),
                         })?;
-                job_captures.push((sequence, decode(k.value(), v.value())?));
+                sequences.push(sequence);
+                if !finished {
+                    job_captures.push((sequence, decode(k.value(), v.value())?));
+                }
+            }
+            if finished {
+                job_inputs.clear();
             }
             jobs.push(LoadedJob {
                 record,
                 inputs: job_inputs,
                 captures: job_captures,
+                sequences,
             });
         }
         Ok(jobs)
