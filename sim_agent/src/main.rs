@@ -191,6 +191,28 @@ enum Command {
         #[arg(long)]
         no_scenes: bool,
     },
+    /// The planning server alone under load: instant protocol-level robots, a simulated
+    /// generative worker at a fixed cost; throughput, latency p50/p99, memory per job.
+    BenchServer {
+        /// Fleet sizes.
+        #[arg(long, value_delimiter = ',', default_value = "1,4,16,64")]
+        robots: Vec<usize>,
+        /// Jobs per robot.
+        #[arg(long, default_value_t = 2)]
+        jobs: usize,
+        /// Simulated generative-model time per proxy (ms).
+        #[arg(long, default_value_t = 200)]
+        proxy_ms: u64,
+        /// Concurrent proxy builds.
+        #[arg(long, default_value_t = 1)]
+        gpu_slots: usize,
+        /// Candidate views.
+        #[arg(long, default_value_t = 144)]
+        views: usize,
+        /// Object.
+        #[arg(long, default_value = "duck")]
+        object: String,
+    },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
         /// Output OBJ path.
@@ -409,6 +431,36 @@ fn run() -> Result<()> {
                 }),
             };
             evaluate(&config, &out)
+        }
+        Command::BenchServer {
+            robots,
+            jobs,
+            proxy_ms,
+            gpu_slots,
+            views,
+            object,
+        } => {
+            let scratch = tempfile_dir()?;
+            let object = if protocol::assets::resolve(&object).is_ok() {
+                object
+            } else {
+                sim_agent::scene::GENERATED_OBJECT.to_string()
+            };
+            let config = sim_agent::server_bench::ServerBenchConfig {
+                fleets: robots,
+                jobs_per_robot: jobs.max(1),
+                proxy_cost: std::time::Duration::from_millis(proxy_ms),
+                gpu_slots,
+                object,
+                image_size: (640, 480),
+                views,
+                dir: scratch.clone(),
+            };
+            let result = sim_agent::server_bench::run_server_bench(&config);
+            let _ = std::fs::remove_dir_all(&scratch);
+            let rows = result.map_err(|e| anyhow::anyhow!(e))?;
+            println!("{}", sim_agent::server_bench::table(&rows));
+            Ok(())
         }
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -635,6 +687,13 @@ fn evaluate(config: &sim_agent::evaluation::EvalConfig, out: &std::path::Path) -
     println!("{report}");
     println!("wrote {}/report.md and results.csv", out.display());
     Ok(())
+}
+
+/// A fresh scratch folder under the system temp dir.
+fn tempfile_dir() -> Result<PathBuf> {
+    let dir = std::env::temp_dir().join(format!("osvp-bench-server-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    Ok(dir)
 }
 
 /// The given objects, or the installed asset objects, or the generated one.

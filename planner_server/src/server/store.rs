@@ -20,6 +20,9 @@ const INPUTS: TableDefinition<&str, &[u8]> = TableDefinition::new("inputs");
 const CAPTURES: TableDefinition<&str, &[u8]> = TableDefinition::new("captures");
 const META: TableDefinition<&str, u64> = TableDefinition::new("meta");
 
+/// The store's page cache.
+const CACHE_BYTES: usize = 32 << 20;
+
 /// Why the store failed.
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -95,7 +98,12 @@ impl Store {
     /// Opens (or creates) `dir/osvp.redb`.
     pub fn open(dir: &Path) -> Result<Self, StoreError> {
         std::fs::create_dir_all(dir).map_err(|e| db(redb::StorageError::Io(e)))?;
-        let database = redb::Database::create(dir.join("osvp.redb")).map_err(db)?;
+        // redb caches up to 1 GiB of pages by default; captures are written once and read
+        // back only on recovery, so a small cache keeps the server's memory flat.
+        let database = redb::Builder::new()
+            .set_cache_size(CACHE_BYTES)
+            .create(dir.join("osvp.redb"))
+            .map_err(db)?;
         let tx = database.begin_write().map_err(db)?;
         tx.open_table(RECORDS).map_err(db)?;
         tx.open_table(INPUTS).map_err(db)?;
