@@ -71,6 +71,12 @@ struct StatusArgs {
     /// Key expression to query.
     #[arg(long, default_value = "osvp/server/status")]
     key: String,
+    /// Username, for a server with access control (a monitor's).
+    #[arg(long, requires = "password")]
+    user: Option<String>,
+    /// Password of `--user`.
+    #[arg(long, requires = "user")]
+    password: Option<String>,
 }
 
 #[derive(Args)]
@@ -403,7 +409,17 @@ fn run_serve(args: ServeArgs) -> Result<()> {
 
 fn run_status(args: StatusArgs) -> Result<()> {
     use zenoh::Wait;
-    let config = robot_agent_free_client_config(&args.connect)?;
+    let mut config = robot_agent_free_client_config(&args.connect)?;
+    if let (Some(user), Some(password)) = (&args.user, &args.password) {
+        for (k, v) in [
+            ("transport/auth/usrpwd/user", user),
+            ("transport/auth/usrpwd/password", password),
+        ] {
+            config
+                .insert_json5(k, &serde_json::to_string(v)?)
+                .map_err(anyhow::Error::from_boxed)?;
+        }
+    }
     let session = zenoh::open(config)
         .wait()
         .map_err(anyhow::Error::from_boxed)?;

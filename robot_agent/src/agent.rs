@@ -167,23 +167,48 @@ fn posed(capture: &Capture) -> PosedCapture {
 
 /// Client-mode Zenoh configuration connecting to `connect`, multicast scouting off.
 pub fn client_config(connect: &[String]) -> Result<zenoh::Config, AgentError> {
+    client_config_as(connect, None)
+}
+
+/// [`client_config`] authenticating as `user` with `password` (a server with access control
+/// checks them against its dictionary and grants the username's keys only).
+pub fn client_config_as(
+    connect: &[String],
+    credentials: Option<(&str, &str)>,
+) -> Result<zenoh::Config, AgentError> {
     let mut config = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(zerr);
     set(&mut config, "mode", "\"client\"")?;
-    set(
-        &mut config,
-        "connect/endpoints",
-        &serde_json::to_string(connect).map_err(|e| AgentError::Config(e.to_string()))?,
-    )?;
+    set(&mut config, "connect/endpoints", &json_text(connect)?)?;
     set(&mut config, "scouting/multicast/enabled", "false")?;
+    if let Some((user, password)) = credentials {
+        set(&mut config, "transport/auth/usrpwd/user", &json_text(user)?)?;
+        set(
+            &mut config,
+            "transport/auth/usrpwd/password",
+            &json_text(password)?,
+        )?;
+    }
     Ok(config)
+}
+
+/// JSON text of a configuration value.
+fn json_text<T: Serialize + ?Sized>(value: &T) -> Result<String, AgentError> {
+    serde_json::to_string(value).map_err(|e| AgentError::Config(e.to_string()))
 }
 
 /// Opens a client session on `connect`, retrying every 250 ms for up to `patience` while no
 /// router answers (agents and workers may start before the server). Once open, Zenoh itself
 /// reconnects to a restarted router and re-declares the session's subscribers and tokens.
 pub fn open_client(connect: &[String], patience: Duration) -> Result<zenoh::Session, AgentError> {
-    let config = client_config(connect)?;
+    open_client_with(client_config(connect)?, patience)
+}
+
+/// [`open_client`] with a prepared configuration (e.g. from [`client_config_as`]).
+pub fn open_client_with(
+    config: zenoh::Config,
+    patience: Duration,
+) -> Result<zenoh::Session, AgentError> {
     let deadline = Instant::now() + patience;
     loop {
         match zenoh::open(config.clone()).wait() {

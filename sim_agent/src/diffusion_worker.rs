@@ -27,6 +27,8 @@ pub struct WorkerConfig {
     pub delay: Duration,
     /// How far the proxy is from the truth (the seed is mixed with the job id).
     pub degradation: Degradation,
+    /// Password for a server with access control (the worker authenticates as its id).
+    pub password: Option<String>,
 }
 
 impl WorkerConfig {
@@ -44,6 +46,7 @@ impl WorkerConfig {
                 blur: 0.005,
                 seed: 0,
             },
+            password: None,
         }
     }
 }
@@ -95,7 +98,9 @@ pub fn start_worker(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
         protocol::keys::worker_proxy(&config.id).map_err(|e| WorkerError::Config(e.to_string()))?;
     let token_key = protocol::keys::worker_liveliness(&config.id)
         .map_err(|e| WorkerError::Config(e.to_string()))?;
-    let session = robot_agent::agent::open_client(&config.connect, Duration::from_secs(60))
+    let credentials = config.password.as_deref().map(|p| (config.id.as_str(), p));
+    let session = robot_agent::agent::client_config_as(&config.connect, credentials)
+        .and_then(|c| robot_agent::agent::open_client_with(c, Duration::from_secs(60)))
         .map_err(|e| WorkerError::Zenoh(e.to_string()))?;
     let queries = session.declare_queryable(&key).wait().map_err(zerr)?;
     let token = session

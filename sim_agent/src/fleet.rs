@@ -14,7 +14,9 @@ use planner_server::server::{JobRecord, StageTimes};
 use planner_server::view_space::ViewSpace;
 use protocol::dataset::DatasetInfo;
 use rand::SeedableRng;
-use robot_agent::agent::{open_client, run_job, AgentConfig, AgentReport, ProgressHook};
+use robot_agent::agent::{
+    client_config_as, open_client_with, run_job, AgentConfig, AgentReport, ProgressHook,
+};
 use serde::Serialize;
 use zenoh::Wait;
 
@@ -43,6 +45,9 @@ pub struct FleetConfig {
     pub reply_timeout: Duration,
     /// Progress of every agent.
     pub on_progress: Option<ProgressHook>,
+    /// Passwords by robot id, for a server with access control (each robot authenticates as
+    /// its own id).
+    pub passwords: std::collections::HashMap<String, String>,
 }
 
 impl FleetConfig {
@@ -58,6 +63,7 @@ impl FleetConfig {
             test_views: 100,
             reply_timeout: Duration::from_secs(300),
             on_progress: None,
+            passwords: std::collections::HashMap::new(),
         }
     }
 }
@@ -178,7 +184,13 @@ fn run_robot_inner(
     let intrinsics =
         protocol::Intrinsics::default().scaled_to(config.image_size.0, config.image_size.1);
     let mut arm = cell.sim_arm(intrinsics);
-    let session = open_client(&config.connect, config.reply_timeout).map_err(|e| e.to_string())?;
+    let credentials = config
+        .passwords
+        .get(robot)
+        .map(|password| (robot, password.as_str()));
+    let session = client_config_as(&config.connect, credentials)
+        .and_then(|c| open_client_with(c, config.reply_timeout))
+        .map_err(|e| e.to_string())?;
     let dir = config.out.join(robot);
     let mut agent = AgentConfig::new(robot);
     agent.out = Some(dir.clone());

@@ -120,6 +120,9 @@ enum Command {
         /// Held-out test views rendered per robot.
         #[arg(long, default_value_t = 100)]
         test_views: usize,
+        /// `robot:password` lines, for a server with access control.
+        #[arg(long)]
+        passwords: Option<PathBuf>,
     },
     /// A simulated generative worker: answers proxy requests with the degraded true object of
     /// each simulated robot (read from the fleet's `{world}/{robot}/object.obj`).
@@ -136,6 +139,9 @@ enum Command {
         /// Simulated inference time per request (ms).
         #[arg(long, default_value_t = 200)]
         delay_ms: u64,
+        /// Password of the worker's id, for a server with access control.
+        #[arg(long)]
+        password: Option<String>,
     },
     /// Server + simulated generative worker + simulated fleet in one process (each its own
     /// Zenoh session on loopback), progress bars, a final summary table.
@@ -363,10 +369,14 @@ fn run() -> Result<()> {
             seed,
             out,
             test_views,
+            passwords,
         } => {
             let mut config = FleetConfig::new(connect, robots, default_objects(objects), out);
             config.seed = seed;
             config.test_views = test_views;
+            if let Some(file) = passwords {
+                config.passwords = read_passwords(&file)?;
+            }
             fleet(config, None).map(drop)
         }
         Command::DiffusionWorker {
@@ -374,9 +384,11 @@ fn run() -> Result<()> {
             id,
             world,
             delay_ms,
+            password,
         } => {
             let mut config = WorkerConfig::new(connect, &id, world);
             config.delay = std::time::Duration::from_millis(delay_ms);
+            config.password = password;
             let worker = start_worker(config)?;
             eprintln!("generative worker {id} serving (oracle, degraded); stop with Ctrl-C");
             loop {
@@ -687,6 +699,24 @@ fn evaluate(config: &sim_agent::evaluation::EvalConfig, out: &std::path::Path) -
     println!("{report}");
     println!("wrote {}/report.md and results.csv", out.display());
     Ok(())
+}
+
+/// `user:password` lines (Zenoh's dictionary format) as a map.
+fn read_passwords(file: &std::path::Path) -> Result<std::collections::HashMap<String, String>> {
+    let text =
+        std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+    let mut map = std::collections::HashMap::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let (user, password) = line
+            .split_once(':')
+            .with_context(|| format!("{}:{}: expected user:password", file.display(), n + 1))?;
+        map.insert(user.to_string(), password.to_string());
+    }
+    Ok(map)
 }
 
 /// A fresh scratch folder under the system temp dir.

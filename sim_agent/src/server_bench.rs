@@ -125,7 +125,10 @@ pub fn run_server_bench(config: &ServerBenchConfig) -> Result<Vec<ServerBenchRow
     for (run, &robots) in config.fleets.iter().enumerate() {
         let dir = config.dir.join(format!("run{run}-{robots}"));
         let world = dir.join("world");
-        for name in (0..robots).map(|r| format!("bench{r}")).chain(["warmup".to_string()]) {
+        for name in (0..robots)
+            .map(|r| format!("bench{r}"))
+            .chain(["warmup".to_string()])
+        {
             let d = world.join(name);
             std::fs::create_dir_all(&d).map_err(|e| e.to_string())?;
             protocol::mesh_io::write_obj(&scene.object, &d.join("object.obj"))
@@ -173,13 +176,21 @@ fn run_fleet_size(
                 let endpoint = endpoint.clone();
                 let studio = studio.clone();
                 scope.spawn(move || {
-                    instant_robot(&endpoint, &format!("bench{r}"), config.jobs_per_robot, &studio)
+                    instant_robot(
+                        &endpoint,
+                        &format!("bench{r}"),
+                        config.jobs_per_robot,
+                        &studio,
+                    )
                 })
             })
             .collect();
         handles
             .into_iter()
-            .map(|h| h.join().unwrap_or_else(|_| Err("robot thread panicked".into())))
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| Err("robot thread panicked".into()))
+            })
             .collect()
     });
     let wall_s = t.elapsed().as_secs_f64();

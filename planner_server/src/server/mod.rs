@@ -19,6 +19,7 @@
 //! Agents notice the restart by the server's liveliness token and resume with a hello naming
 //! their job; recovered jobs whose robot does not come back within `resume_grace` are cancelled.
 
+pub mod access;
 pub mod stats;
 pub mod store;
 pub mod workers;
@@ -85,6 +86,8 @@ pub struct ServerConfig {
     pub carving_distance: f64,
     /// Carving views per job.
     pub carving_views: usize,
+    /// Authentication and access control (none: an open network, e.g. for tests and demos).
+    pub access: Option<access::AccessConfig>,
 }
 
 impl Default for ServerConfig {
@@ -106,6 +109,7 @@ impl Default for ServerConfig {
             region_height: 0.35,
             carving_distance: 0.45,
             carving_views: 2,
+            access: None,
         }
     }
 }
@@ -128,19 +132,50 @@ fn zerr(e: impl std::fmt::Display) -> ServerError {
     ServerError::Zenoh(e.to_string())
 }
 
-/// Zenoh configuration of a router listening on `listen` and joining `connect`, multicast
-/// scouting and gossip off.
-pub fn router_config(listen: &[String], connect: &[String]) -> Result<zenoh::Config, ServerError> {
-    let mut config = zenoh::Config::default();
-    let json =
-        |v: &[String]| serde_json::to_string(v).map_err(|e| ServerError::Config(e.to_string()));
+/// Zenoh configuration of the server's router: listening on `listen`, joining `connect`,
+/// multicast scouting and gossip off, and with `access` set, user/password authentication
+/// against its dictionary and the access-control rules of [`access::access_control`].
+pub fn router_config(config: &ServerConfig) -> Result<zenoh::Config, ServerError> {
+    let mut zc = zenoh::Config::default();
     let set = |c: &mut zenoh::Config, k: &str, v: &str| c.insert_json5(k, v).map_err(zerr);
-    set(&mut config, "mode", "\"router\"")?;
-    set(&mut config, "listen/endpoints", &json(listen)?)?;
-    set(&mut config, "connect/endpoints", &json(connect)?)?;
-    set(&mut config, "scouting/multicast/enabled", "false")?;
-    set(&mut config, "scouting/gossip/enabled", "false")?;
-    Ok(config)
+    set(&mut zc, "mode", "\"router\"")?;
+    set(&mut zc, "listen/endpoints", &json_text(&config.listen)?)?;
+    set(&mut zc, "connect/endpoints", &json_text(&config.connect)?)?;
+    set(&mut zc, "scouting/multicast/enabled", "false")?;
+    set(&mut zc, "scouting/gossip/enabled", "false")?;
+    if let Some(access) = &config.access {
+        let file = access
+            .users_file
+            .to_str()
+            .ok_or_else(|| ServerError::Config("the users file path is not UTF-8".into()))?;
+        if !access.users_file.is_file() {
+            return Err(ServerError::Config(format!(
+                "users file {} does not exist",
+                access.users_file.display()
+            )));
+        }
+        set(
+            &mut zc,
+            "transport/auth/usrpwd/dictionary_file",
+            &json_text(file)?,
+        )?;
+        if let Some((user, password)) = &access.credentials {
+            set(&mut zc, "transport/auth/usrpwd/user", &json_text(user)?)?;
+            set(
+                &mut zc,
+                "transport/auth/usrpwd/password",
+                &json_text(password)?,
+            )?;
+        }
+        let acl = access::access_control(access).map_err(ServerError::Config)?;
+        set(&mut zc, "access_control", &acl.to_string())?;
+    }
+    Ok(zc)
+}
+
+/// JSON text of a configuration value.
+fn json_text<T: Serialize + ?Sized>(value: &T) -> Result<String, ServerError> {
+    serde_json::to_string(value).map_err(|e| ServerError::Config(e.to_string()))
 }
 
 /// Per-stage time of a job (ms).
@@ -394,9 +429,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
         .map_err(|e| ServerError::Config(format!("planning pool: {e}")))?;
     let store = Store::open(&config.state_dir)?;
     let loaded = store.load()?;
-    let session = zenoh::open(router_config(&config.listen, &config.connect)?)
-        .wait()
-        .map_err(zerr)?;
+    let session = zenoh::open(router_config(&config)?).wait().map_err(zerr)?;
     let uplinks = session
         .declare_subscriber(keys::all_robot_uplinks())
         .wait()
