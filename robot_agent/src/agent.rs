@@ -56,6 +56,9 @@ pub struct AgentConfig {
     pub out: Option<PathBuf>,
     /// Progress callback.
     pub on_progress: Option<ProgressHook>,
+    /// Fault injection for soak tests: this fraction of capture uploads is not sent the first
+    /// time (as if lost on the way); the acknowledgement at the end recovers them. 0 in use.
+    pub upload_drop_rate: f64,
 }
 
 impl AgentConfig {
@@ -69,6 +72,7 @@ impl AgentConfig {
             safety_margin: 1.2,
             out: None,
             on_progress: None,
+            upload_drop_rate: 0.0,
         }
     }
 }
@@ -328,10 +332,12 @@ impl Link<'_> {
         mut want: impl FnMut(Message) -> Option<T>,
     ) -> Result<T, AgentError> {
         let mut deadline = Instant::now() + self.timeout;
+        // A server that keeps answering resumes but never sends what is awaited is a fault too.
+        let hard_deadline = Instant::now() + 4 * self.timeout;
         loop {
             self.poll_server()?;
             let now = Instant::now();
-            if now >= deadline {
+            if now >= deadline.min(hard_deadline) {
                 return Err(AgentError::Timeout(self.timeout, what));
             }
             if self.job.is_some() && now.duration_since(self.last_heard) > self.resync {
@@ -627,7 +633,9 @@ fn run_job_inner(
                     view: *view,
                     capture: posed(&capture),
                 };
-                link.send(&upload)?;
+                if !dropped(&job, sequence, config.upload_drop_rate) {
+                    link.send(&upload)?;
+                }
                 uploads.insert(sequence as u32, upload);
                 captures.push(capture);
             }
@@ -651,7 +659,8 @@ fn run_job_inner(
     // Until the server has stored every capture: it lists what it holds, the rest goes again.
     let mut reuploads = 0;
     for round in 0.. {
-        link.send(&Message::ExecutionDone {
+        // Journaled: a restarted server that missed it gets it again on resume.
+        link.send_journaled(Message::ExecutionDone {
             job: job.clone(),
             captured: captures.len() as u32,
             unreachable: unreachable.clone(),
@@ -723,6 +732,21 @@ fn run_job_inner(
         reuploads,
         captures,
     })
+}
+
+/// Whether the fault injector drops this upload: a fixed hash of (job, sequence) against the
+/// rate, so a run is reproducible.
+fn dropped(job: &str, sequence: usize, rate: f64) -> bool {
+    if rate <= 0.0 {
+        return false;
+    }
+    let h = job
+        .bytes()
+        .chain(sequence.to_le_bytes())
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01b3)
+        });
+    (h % 10_000) as f64 / 10_000.0 < rate
 }
 
 /// A keep-out sphere around the carving poses' common target (the region centre), while the

@@ -48,6 +48,8 @@ pub struct FleetConfig {
     /// Passwords by robot id, for a server with access control (each robot authenticates as
     /// its own id).
     pub passwords: std::collections::HashMap<String, String>,
+    /// Fault injection: fraction of capture uploads not sent the first time (soak tests).
+    pub upload_drop_rate: f64,
 }
 
 impl FleetConfig {
@@ -64,6 +66,7 @@ impl FleetConfig {
             reply_timeout: Duration::from_secs(300),
             on_progress: None,
             passwords: std::collections::HashMap::new(),
+            upload_drop_rate: 0.0,
         }
     }
 }
@@ -196,6 +199,7 @@ fn run_robot_inner(
     agent.out = Some(dir.clone());
     agent.reply_timeout = config.reply_timeout;
     agent.on_progress = config.on_progress.clone();
+    agent.upload_drop_rate = config.upload_drop_rate;
     let result = run_job(&session, &agent, &mut arm);
     let report = match result {
         Ok(r) => r,

@@ -1199,6 +1199,17 @@ impl State {
         if let Some(m) = follow_up {
             self.send(robot, &m);
         }
+        // An executing agent may be past its last upload: tell it which captures are stored.
+        if stage == JobStage::Executing {
+            if let Some(j) = self.jobs.get(job_id) {
+                let status = Message::JobStatus {
+                    job: job_id.to_string(),
+                    stage,
+                    received: j.sequences.iter().copied().collect(),
+                };
+                self.send(robot, &status);
+            }
+        }
     }
 
     fn on_execution_done(

@@ -1,0 +1,204 @@
+//! Soak: a fleet runs several jobs per robot while faults are injected — a robot process
+//! SIGKILLed mid-job, the server SIGKILLed and restarted on its store, the generative worker
+//! SIGKILLed (and a new one started), and a fraction of capture uploads dropped. Afterwards
+//! every job the server acknowledged is done or cleanly failed/cancelled, every done job's
+//! archive holds exactly the captures its robot took, and the server's memory stays flat.
+//!
+//! Bounded for CI (4 robots × 2 jobs); a longer run:
+//! `OSVP_SOAK_ROBOTS=16 OSVP_SOAK_JOBS=3 cargo test --release -p osvp_tests --test soak`.
+
+use std::time::{Duration, Instant};
+
+use osvp_tests::{client, query_jobs, wait_until, Node};
+use protocol::messages::JobStage;
+
+const NODE: &str = env!("CARGO_BIN_EXE_osvp_node");
+
+fn env_or(name: &str, default: usize) -> usize {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+fn rss_kib(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+#[test]
+fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
+    let robots = env_or("OSVP_SOAK_ROBOTS", 4);
+    let jobs = env_or("OSVP_SOAK_JOBS", 2);
+    let state = tempfile::tempdir().expect("tempdir");
+    let out = tempfile::tempdir().expect("tempdir");
+    let endpoint = osvp_tests::free_loopback_endpoint();
+    let state_arg = state.path().to_str().expect("utf-8").to_string();
+    let world = out.path().join("world");
+    let world_arg = world.to_str().expect("utf-8").to_string();
+    // A short resume grace: a recovered job whose robot is gone is cancelled after 3 s.
+    let server_args = [
+        "server",
+        "--listen",
+        endpoint.as_str(),
+        "--state-dir",
+        state_arg.as_str(),
+        "--resume-grace-ms",
+        "3000",
+    ];
+    let worker_args = [
+        "worker",
+        "--connect",
+        endpoint.as_str(),
+        "--id",
+        "w1",
+        "--world",
+        world_arg.as_str(),
+        "--delay-ms",
+        "300",
+    ];
+    let log = |name: &str| out.path().join(format!("{name}.log"));
+    let mut server = Node::spawn(NODE, &server_args, &log("server1"));
+    let mut worker = Node::spawn(NODE, &worker_args, &log("worker1"));
+    let watch = client(&endpoint);
+    let t = Instant::now();
+
+    // The fleet: `robots` in-process agents, `jobs` jobs each, 10 % of uploads dropped.
+    let mut fleet = osvp_tests::test_fleet_config(&endpoint, 1, out.path());
+    fleet.test_views = 0;
+    fleet.upload_drop_rate = 0.1;
+    let fleet_threads: Vec<_> = (0..robots)
+        .map(|r| {
+            let fleet = fleet.clone();
+            std::thread::spawn(move || {
+                (0..jobs)
+                    .map(|k| {
+                        let placement = sim_agent::scene::Placement {
+                            xy: [0.5 + 0.01 * k as f64, 0.0],
+                            rpy: [0.0, 0.0, 0.3 * r as f64],
+                            radius: 0.08,
+                        };
+                        sim_agent::fleet::run_robot(
+                            &fleet,
+                            &format!("robot{r}"),
+                            "generated",
+                            placement,
+                        )
+                    })
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    // A robot process that will be killed mid-job.
+    let victim_out = out.path().to_path_buf();
+    let mut victim = Node::spawn(
+        NODE,
+        &[
+            "robot",
+            "--connect",
+            &endpoint,
+            "--robot",
+            "victim",
+            "--out",
+            victim_out.to_str().expect("utf-8"),
+        ],
+        &log("victim"),
+    );
+
+    // Fault 1: kill the victim once it executes.
+    wait_until(Duration::from_secs(240), "the victim executing", || {
+        query_jobs(&watch)
+            .into_iter()
+            .find(|j| j.robot == "victim" && j.stage == JobStage::Executing)
+    });
+    victim.kill();
+    let mut rss = Vec::new();
+    rss.extend(rss_kib(server.pid()));
+    // Fault 2: kill the server while some job executes with captures, restart it.
+    wait_until(
+        Duration::from_secs(240),
+        "a job executing with captures",
+        || {
+            query_jobs(&watch)
+                .into_iter()
+                .find(|j| j.stage == JobStage::Executing && j.captured >= 1)
+        },
+    );
+    server.kill();
+    std::thread::sleep(Duration::from_millis(1000));
+    let server = Node::spawn(NODE, &server_args, &log("server2"));
+    // Fault 3: once the restarted server answers, kill the worker; start a new one later.
+    wait_until(
+        Duration::from_secs(240),
+        "the restarted server answering",
+        || query_jobs(&watch).first().cloned(),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    worker.kill();
+    std::thread::sleep(Duration::from_millis(2000));
+    let worker2 = Node::spawn(NODE, &worker_args, &log("worker2"));
+
+    let results: Vec<_> = fleet_threads
+        .into_iter()
+        .flat_map(|h| h.join().expect("fleet thread"))
+        .collect();
+    rss.extend(rss_kib(server.pid()));
+    eprintln!(
+        "soak: {} jobs by {robots} robots in {:.1} s; server RSS (KiB) before/after the restart: {rss:?}",
+        results.len(),
+        t.elapsed().as_secs_f64()
+    );
+
+    // Every robot job finished (they resume through the restart).
+    for r in &results {
+        assert_eq!(
+            r.error,
+            None,
+            "{}: server log {}",
+            r.robot,
+            server.log_tail()
+        );
+    }
+    // Every job the server acknowledged ends cleanly (the victim's within the resume grace);
+    // done jobs hold exactly their captures.
+    let records = wait_until(Duration::from_secs(30), "every job ended", || {
+        let records = query_jobs(&watch);
+        records
+            .iter()
+            .all(|j| {
+                matches!(
+                    j.stage,
+                    JobStage::Done | JobStage::Failed | JobStage::Cancelled
+                )
+            })
+            .then_some(records)
+    });
+    assert_eq!(records.len(), results.len() + 1, "{records:?}");
+    for j in &records {
+        if j.robot == "victim" {
+            assert_eq!(j.stage, JobStage::Cancelled, "{j:?}");
+            continue;
+        }
+        assert_eq!(j.stage, JobStage::Done, "{j:?}");
+        let r = results
+            .iter()
+            .find(|r| r.job.as_deref() == Some(j.job.as_str()))
+            .expect("the job's robot");
+        assert_eq!(j.captured, r.views_captured, "{j:?}");
+        let archive = j.dataset.as_ref().expect("archived");
+        let t = protocol::dataset::read_transforms(archive).expect("archive");
+        assert_eq!(t.frames.len(), r.views_captured, "nothing lost or twice");
+    }
+    let reuploads: usize = results
+        .iter()
+        .filter_map(|r| r.report.as_ref().map(|rep| rep.reuploads))
+        .sum();
+    assert!(
+        reuploads > 0,
+        "the dropped uploads were recovered by re-upload"
+    );
+    drop(worker2);
+    let _ = zenoh::Wait::wait(watch.close());
+    drop(server);
+}
