@@ -100,6 +100,45 @@ impl Drop for Node {
     }
 }
 
+/// A new robot's encoded hello (a UR5 at the origin, default camera).
+pub fn hello_bytes(robot: &str) -> Vec<u8> {
+    protocol::messages::encode(&hello(robot)).expect("a hello encodes")
+}
+
+/// A new robot's hello (a UR5 at the origin, default camera).
+pub fn hello(robot: &str) -> protocol::messages::Message {
+    protocol::messages::Message::Hello {
+        robot: robot.into(),
+        protocol_version: protocol::messages::PROTOCOL_VERSION,
+        description: protocol::messages::RobotDescription {
+            arm: "ur5".into(),
+            dof: 6,
+            world_from_base: protocol::messages::WirePose::from(&nalgebra::Isometry3::identity()),
+            intrinsics: protocol::Intrinsics::default(),
+        },
+        resume_job: None,
+    }
+}
+
+impl Node {
+    /// A simulated robot process (`osvp_node robot`) running one job.
+    pub fn robot(exe: &str, endpoint: &str, robot: &str, out: &Path, log: &Path) -> Node {
+        Node::spawn(
+            exe,
+            &[
+                "robot",
+                "--connect",
+                endpoint,
+                "--robot",
+                robot,
+                "--out",
+                out.to_str().expect("utf-8 path"),
+            ],
+            log,
+        )
+    }
+}
+
 /// A client session on `endpoint` (multicast off), waiting up to 30 s for the router.
 pub fn client(endpoint: &str) -> zenoh::Session {
     robot_agent::agent::open_client(&[endpoint.to_string()], Duration::from_secs(30))

@@ -5,28 +5,13 @@
 
 use std::time::Duration;
 
-use nalgebra::Isometry3;
+use osvp_tests::hello_bytes;
 use planner_server::server::access::AccessConfig;
 use planner_server::server::start;
 use protocol::keys;
-use protocol::messages::{self, JobStage, Message, RobotDescription, WirePose};
+use protocol::messages::{self, JobStage, Message};
 use robot_agent::agent::{client_config_as, open_client_with};
 use zenoh::Wait;
-
-fn hello(robot: &str) -> Vec<u8> {
-    messages::encode(&Message::Hello {
-        robot: robot.into(),
-        protocol_version: messages::PROTOCOL_VERSION,
-        description: RobotDescription {
-            arm: "ur5".into(),
-            dof: 6,
-            world_from_base: WirePose::from(&Isometry3::identity()),
-            intrinsics: protocol::Intrinsics::default(),
-        },
-        resume_job: None,
-    })
-    .expect("encodes")
-}
 
 fn open_as(endpoint: &str, user: &str, password: &str) -> zenoh::Session {
     let config = client_config_as(&[endpoint.to_string()], Some((user, password))).expect("config");
@@ -79,7 +64,7 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
         .wait()
         .expect("queryable");
     std::thread::sleep(Duration::from_millis(500));
-    r1.put(keys::robot_uplink("r1").expect("key"), hello("r1"))
+    r1.put(keys::robot_uplink("r1").expect("key"), hello_bytes("r1"))
         .wait()
         .expect("put");
     let ack = r1_down
@@ -93,7 +78,9 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
 
     // r2 acts as r1: a new hello (would supersede r1's job), a cancel, garbage.
     let r1_up = keys::robot_uplink("r1").expect("key");
-    r2.put(&r1_up, hello("r1")).wait().expect("put is local");
+    r2.put(&r1_up, hello_bytes("r1"))
+        .wait()
+        .expect("put is local");
     let cancel = messages::encode(&Message::Cancel {
         job: job.clone(),
         reason: "impersonation".into(),
@@ -150,7 +137,7 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
         .wait()
         .expect("subscriber");
     std::thread::sleep(Duration::from_millis(300));
-    r2.put(keys::robot_uplink("r2").expect("key"), hello("r2"))
+    r2.put(keys::robot_uplink("r2").expect("key"), hello_bytes("r2"))
         .wait()
         .expect("put");
     let ack = r2_down

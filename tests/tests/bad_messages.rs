@@ -3,26 +3,11 @@
 
 use std::time::Duration;
 
-use nalgebra::Isometry3;
+use osvp_tests::hello;
 use planner_server::server::{start, ServerConfig};
 use protocol::keys;
-use protocol::messages::{self, ErrorKind, Message, RobotDescription, WirePose};
+use protocol::messages::{self, ErrorKind, Message};
 use zenoh::Wait;
-
-/// A new robot's hello (a UR5 at the origin).
-fn hello(robot: &str) -> Message {
-    Message::Hello {
-        robot: robot.into(),
-        protocol_version: messages::PROTOCOL_VERSION,
-        description: RobotDescription {
-            arm: "ur5".into(),
-            dof: 6,
-            world_from_base: WirePose::from(&Isometry3::identity()),
-            intrinsics: protocol::Intrinsics::default(),
-        },
-        resume_job: None,
-    }
-}
 
 #[test]
 fn bad_messages_get_error_replies_and_the_server_keeps_serving() {

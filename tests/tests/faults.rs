@@ -19,17 +19,11 @@ fn a_killed_robot_has_its_job_cancelled_and_the_others_finish() {
     let server =
         start(osvp_tests::test_server_config(&endpoint, state.path())).expect("server starts");
     let victim_out = out.path().join("victim");
-    let mut victim = Node::spawn(
+    let mut victim = Node::robot(
         NODE,
-        &[
-            "robot",
-            "--connect",
-            &endpoint,
-            "--robot",
-            "victim",
-            "--out",
-            victim_out.to_str().expect("utf-8 path"),
-        ],
+        &endpoint,
+        "victim",
+        &victim_out,
         &out.path().join("victim.log"),
     );
     let fleet = osvp_tests::test_fleet_config(&endpoint, 1, &out.path().join("fleet"));

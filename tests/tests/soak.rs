@@ -92,19 +92,7 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
         .collect();
     // A robot process that will be killed mid-job.
     let victim_out = out.path().to_path_buf();
-    let mut victim = Node::spawn(
-        NODE,
-        &[
-            "robot",
-            "--connect",
-            &endpoint,
-            "--robot",
-            "victim",
-            "--out",
-            victim_out.to_str().expect("utf-8"),
-        ],
-        &log("victim"),
-    );
+    let mut victim = Node::robot(NODE, &endpoint, "victim", &victim_out, &log("victim"));
 
     // Fault 1: kill the victim once it executes.
     wait_until(Duration::from_secs(240), "the victim executing", || {

@@ -507,6 +507,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
         recovered: 0,
         busy_replies: 0,
         grace_checked: false,
+        pending_losses: HashMap::new(),
     };
     state.recover(loaded);
     let token = session
@@ -537,7 +538,11 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
                     };
                     if sample.kind() == zenoh::sample::SampleKind::Delete {
                         state.alive_robots.remove(robot);
-                        state.on_robot_lost(robot);
+                        // Confirmed shortly: the robot's next session may already hold a new
+                        // token (a Delete of the old one can arrive after the new job's hello).
+                        state
+                            .pending_losses
+                            .insert(robot.to_string(), Instant::now() + LOSS_CONFIRM_DELAY);
                     } else {
                         state.alive_robots.insert(robot.to_string());
                     }
@@ -558,6 +563,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
                 while let Ok(outcome) = rx.try_recv() {
                     state.on_outcome(outcome, &tx);
                 }
+                state.confirm_losses();
                 state.check_resume_grace();
                 state.publish_status();
             }
@@ -597,7 +603,12 @@ struct State {
     recovered: usize,
     busy_replies: usize,
     grace_checked: bool,
+    /// Robots whose token disappeared, to confirm (by a liveliness query) at the instant given.
+    pending_losses: HashMap<String, Instant>,
 }
+
+/// How long after a robot's token disappears the server checks that no token is left.
+const LOSS_CONFIRM_DELAY: Duration = Duration::from_millis(300);
 
 fn capture_to_posed(c: &PosedCapture) -> Result<PosedImage, String> {
     let world_from_camera = c
@@ -1582,6 +1593,38 @@ impl State {
                 if self.persist_input(&job, "plan", &bytes) {
                     self.send(&robot, &message);
                 }
+            }
+        }
+    }
+
+    /// Cancels the jobs of robots whose loss is due and that hold no liveliness token now.
+    fn confirm_losses(&mut self) {
+        let now = Instant::now();
+        let due: Vec<String> = self
+            .pending_losses
+            .iter()
+            .filter(|(_, at)| **at <= now)
+            .map(|(r, _)| r.clone())
+            .collect();
+        for robot in due {
+            self.pending_losses.remove(&robot);
+            let Ok(key) = keys::agent_liveliness(&robot) else {
+                continue;
+            };
+            let alive = self
+                .session
+                .liveliness()
+                .get(key)
+                .timeout(Duration::from_millis(500))
+                .wait()
+                .ok()
+                .is_some_and(|replies| {
+                    std::iter::from_fn(|| replies.recv().ok()).any(|r| r.result().is_ok())
+                });
+            if alive {
+                self.alive_robots.insert(robot);
+            } else {
+                self.on_robot_lost(&robot);
             }
         }
     }
