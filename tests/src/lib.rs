@@ -166,6 +166,24 @@ pub fn query_jobs(session: &zenoh::Session) -> Vec<JobRecord> {
     jobs
 }
 
+/// Checks that a done job holds exactly its robot's captures: the server's count and its
+/// archive's frames equal what the robot took (none lost, none twice); returns the archive.
+pub fn check_done_job(
+    job: &JobRecord,
+    results: &[sim_agent::fleet::RobotSummary],
+) -> protocol::dataset::Transforms {
+    assert_eq!(job.stage, protocol::messages::JobStage::Done, "{job:?}");
+    let r = results
+        .iter()
+        .find(|r| r.job.as_deref() == Some(job.job.as_str()))
+        .expect("the job's robot");
+    assert_eq!(job.captured, r.views_captured, "{job:?}");
+    let archive = job.dataset.as_ref().expect("archived");
+    let t = protocol::dataset::read_transforms(archive).expect("archive");
+    assert_eq!(t.frames.len(), r.views_captured, "nothing lost or twice");
+    t
+}
+
 /// Polls `probe` every 100 ms until it returns `Some`, or panics after `limit` naming `what`.
 pub fn wait_until<T>(limit: Duration, what: &str, mut probe: impl FnMut() -> Option<T>) -> T {
     let deadline = Instant::now() + limit;

@@ -135,16 +135,12 @@ fn a_killed_server_restarts_and_every_job_finishes_with_no_capture_lost_or_dupli
     let jobs = query_jobs(&watch);
     assert_eq!(jobs.len(), 2, "{jobs:?}");
     for j in &jobs {
-        assert_eq!(j.stage, JobStage::Done, "{j:?}");
+        // The server holds exactly the captures the robot took: none lost, none twice.
+        let t = osvp_tests::check_done_job(j, &results);
         let r = results
             .iter()
             .find(|r| r.job.as_deref() == Some(j.job.as_str()))
             .expect("the job's robot");
-        // The server holds exactly the captures the robot took: none lost, none twice.
-        assert_eq!(j.captured, r.views_captured, "{j:?}");
-        let archive = j.dataset.as_ref().expect("archived");
-        let t = protocol::dataset::read_transforms(archive).expect("archive");
-        assert_eq!(t.frames.len(), r.views_captured);
         let local = protocol::dataset::read_transforms(&fleet_out.join(&r.robot)).expect("local");
         assert_eq!(t.frames.len(), local.frames.len());
         for (a, b) in t.frames.iter().zip(&local.frames) {

@@ -168,15 +168,7 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
             assert_eq!(j.stage, JobStage::Cancelled, "{j:?}");
             continue;
         }
-        assert_eq!(j.stage, JobStage::Done, "{j:?}");
-        let r = results
-            .iter()
-            .find(|r| r.job.as_deref() == Some(j.job.as_str()))
-            .expect("the job's robot");
-        assert_eq!(j.captured, r.views_captured, "{j:?}");
-        let archive = j.dataset.as_ref().expect("archived");
-        let t = protocol::dataset::read_transforms(archive).expect("archive");
-        assert_eq!(t.frames.len(), r.views_captured, "nothing lost or twice");
+        osvp_tests::check_done_job(j, &results);
     }
     let reuploads: usize = results
         .iter()
