@@ -6,11 +6,10 @@
 //! One request at a time, like one GPU; `delay` models the model's run time.
 
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 use planner_server::proxy::{degrade, Degradation};
+use planner_server::server::background::{BackgroundThread, StopFlag};
 use protocol::messages::{self, ErrorKind, Message};
 use zenoh::Wait;
 
@@ -64,27 +63,13 @@ pub enum WorkerError {
 
 /// A running worker; dropping it stops it.
 pub struct WorkerHandle {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    thread: BackgroundThread,
 }
 
 impl WorkerHandle {
     /// Stops the worker (its liveliness token goes with its session).
     pub fn stop(mut self) {
-        self.shutdown();
-    }
-
-    fn shutdown(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for WorkerHandle {
-    fn drop(&mut self) {
-        self.shutdown();
+        self.thread.stop();
     }
 }
 
@@ -108,45 +93,39 @@ pub fn start_worker(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
         .declare_token(token_key)
         .wait()
         .map_err(zerr)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop_loop = stop.clone();
-    let thread = std::thread::Builder::new()
-        .name(format!("worker-{}", config.id))
-        .spawn(move || {
-            while !stop_loop.load(Ordering::SeqCst) {
-                let query = match queries.recv_timeout(Duration::from_millis(50)) {
-                    Ok(Some(q)) => q,
-                    Ok(None) => continue,
-                    Err(_) => break,
-                };
-                let request = query
-                    .payload()
-                    .map(|p| p.to_bytes().to_vec())
-                    .unwrap_or_default();
-                let reply = answer(&config, &request, &stop_loop);
-                let bytes = match messages::encode(&reply) {
-                    Ok(b) => b,
-                    Err(e) => {
-                        tracing::warn!("worker {}: reply does not encode: {e}", config.id);
-                        continue;
-                    }
-                };
-                if let Err(e) = query.reply(&key, bytes).wait() {
-                    tracing::warn!("worker {}: reply failed: {e}", config.id);
+    let name = format!("worker-{}", config.id);
+    let thread = BackgroundThread::spawn(name, move |stop| {
+        while !stop.is_set() {
+            let query = match queries.recv_timeout(Duration::from_millis(50)) {
+                Ok(Some(q)) => q,
+                Ok(None) => continue,
+                Err(_) => break,
+            };
+            let request = query
+                .payload()
+                .map(|p| p.to_bytes().to_vec())
+                .unwrap_or_default();
+            let reply = answer(&config, &request, &stop);
+            let bytes = match messages::encode(&reply) {
+                Ok(b) => b,
+                Err(e) => {
+                    tracing::warn!("worker {}: reply does not encode: {e}", config.id);
+                    continue;
                 }
+            };
+            if let Err(e) = query.reply(&key, bytes).wait() {
+                tracing::warn!("worker {}: reply failed: {e}", config.id);
             }
-            drop(token);
-            let _ = session.close().wait();
-        })
-        .map_err(|e| WorkerError::Config(e.to_string()))?;
-    Ok(WorkerHandle {
-        stop,
-        thread: Some(thread),
+        }
+        drop(token);
+        let _ = session.close().wait();
     })
+    .map_err(|e| WorkerError::Config(e.to_string()))?;
+    Ok(WorkerHandle { thread })
 }
 
 /// The reply to one request: the degraded true mesh, or an error message.
-fn answer(config: &WorkerConfig, request: &[u8], stop: &AtomicBool) -> Message {
+fn answer(config: &WorkerConfig, request: &[u8], stop: &StopFlag) -> Message {
     let error = |job: Option<String>, message: String| Message::Error {
         job,
         kind: ErrorKind::Proxy,
@@ -159,7 +138,7 @@ fn answer(config: &WorkerConfig, request: &[u8], stop: &AtomicBool) -> Message {
     };
     // Simulated inference time (stops early when the worker is stopped).
     let until = std::time::Instant::now() + config.delay;
-    while std::time::Instant::now() < until && !stop.load(Ordering::SeqCst) {
+    while std::time::Instant::now() < until && !stop.is_set() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let path = config.world.join(&robot).join("object.obj");

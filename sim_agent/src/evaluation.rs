@@ -18,8 +18,10 @@ use serde::Serialize;
 
 use crate::coverage_metrics::{coverage, CoverageMetrics, CoverageOptions};
 use crate::free_camera::render_frames;
-use crate::localization_eval::{carve_table_scene, hull_from_references, true_center_and_size};
-use crate::scene::{load_object, Placement, Scene};
+use crate::localization_eval::{
+    carve_table_scene, hull_from_references, table_scene, true_center_and_size,
+};
+use crate::scene::Scene;
 
 /// Which mesh the planner sees.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -98,13 +100,7 @@ pub fn evaluate_object(
     config: &EvalConfig,
     on_plan: &dyn Fn(),
 ) -> Result<Vec<EvalRow>, String> {
-    let (model, up) = load_object(object).map_err(|e| e.to_string())?;
-    let placement = Placement {
-        xy: [0.5, 0.0],
-        rpy: [0.0, 0.0, 0.4],
-        radius: 0.1,
-    };
-    let scene = Scene::on_table(&model, up, &placement).map_err(|e| e.to_string())?;
+    let scene = table_scene(object)?;
     let (prior, center, size) = match config.prior {
         Prior::Oracle => {
             let (c, s) = true_center_and_size(&scene.object);

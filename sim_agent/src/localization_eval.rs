@@ -88,6 +88,18 @@ pub fn posed_images(
         .collect()
 }
 
+/// The evaluation scene: `object` upright on the table at (0.5, 0), yaw 0.4 rad, radius
+/// 0.1 m (inside the region [`carve_table_scene`] carves).
+pub fn table_scene(object: &str) -> Result<Scene, String> {
+    let (model, up) = load_object(object).map_err(|e| e.to_string())?;
+    let placement = Placement {
+        xy: [0.5, 0.0],
+        rpy: [0.0, 0.0, 0.4],
+        radius: 0.1,
+    };
+    Scene::on_table(&model, up, &placement).map_err(|e| e.to_string())
+}
+
 /// What the server knows of a table scene before the proxy: two carving silhouettes, the
 /// localization and the view space around it.
 pub struct TableSetup {
@@ -278,13 +290,7 @@ pub fn evaluate_proxy(
     reference_counts: &[usize],
     base: &PlanConfig,
 ) -> Result<ProxyTrial, String> {
-    let (model, up) = load_object(object).map_err(|e| e.to_string())?;
-    let placement = Placement {
-        xy: [0.5, 0.0],
-        rpy: [0.0, 0.0, 0.4],
-        radius: 0.1,
-    };
-    let scene = Scene::on_table(&model, up, &placement).map_err(|e| e.to_string())?;
+    let scene = table_scene(object)?;
     let renderer = scene.renderer();
     let setup = carve_table_scene(&renderer, base)?;
     let identity = nalgebra::Similarity3::identity();

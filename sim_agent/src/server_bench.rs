@@ -24,8 +24,8 @@ use serde::Serialize;
 use zenoh::Wait;
 
 use crate::diffusion_worker::{start_worker, WorkerConfig};
+use crate::localization_eval::table_scene;
 use crate::render::Renderer;
-use crate::scene::{load_object, Placement, Scene};
 
 /// Benchmark options.
 #[derive(Clone, Debug)]
@@ -109,13 +109,7 @@ impl Studio {
 
 /// Runs every fleet size; one fresh server per size.
 pub fn run_server_bench(config: &ServerBenchConfig) -> Result<Vec<ServerBenchRow>, String> {
-    let (model, up) = load_object(&config.object).map_err(|e| e.to_string())?;
-    let placement = Placement {
-        xy: [0.5, 0.0],
-        rpy: [0.0, 0.0, 0.4],
-        radius: 0.1,
-    };
-    let scene = Scene::on_table(&model, up, &placement).map_err(|e| e.to_string())?;
+    let scene = table_scene(&config.object)?;
     let studio = Arc::new(Studio {
         renderer: scene.renderer(),
         intrinsics: Intrinsics::default().scaled_to(config.image_size.0, config.image_size.1),

@@ -20,13 +20,13 @@
 //! their job; recovered jobs whose robot does not come back within `resume_grace` are cancelled.
 
 pub mod access;
+pub mod background;
 pub mod stats;
 pub mod store;
 pub mod workers;
 
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -371,8 +371,7 @@ pub struct ServerStatus {
 
 /// A running server.
 pub struct ServerHandle {
-    stop: Arc<AtomicBool>,
-    thread: Option<std::thread::JoinHandle<()>>,
+    thread: background::BackgroundThread,
     jobs: Arc<Mutex<Vec<JobRecord>>>,
     status: Arc<Mutex<ServerStatus>>,
 }
@@ -388,22 +387,9 @@ impl ServerHandle {
         self.status.lock().map(|s| s.clone()).unwrap_or_default()
     }
 
-    /// Stops the server and closes its session.
+    /// Stops the server and closes its session (dropping the handle does the same).
     pub fn stop(mut self) {
-        self.shutdown();
-    }
-
-    fn shutdown(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-    }
-}
-
-impl Drop for ServerHandle {
-    fn drop(&mut self) {
-        self.shutdown();
+        self.thread.stop();
     }
 }
 
@@ -515,67 +501,71 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
         .declare_token(keys::server_liveliness())
         .wait()
         .map_err(zerr)?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop_loop = stop.clone();
-    let thread = std::thread::Builder::new()
-        .name("osvp-server".into())
-        .spawn(move || {
-            let (tx, rx) = mpsc::channel::<Outcome>();
-            state.dispatch_proxies(&tx);
-            while !stop_loop.load(Ordering::SeqCst) {
-                match uplinks.recv_timeout(Duration::from_millis(20)) {
-                    Ok(Some(sample)) => {
-                        let key = sample.key_expr().as_str().to_string();
-                        let bytes = sample.payload().to_bytes().to_vec();
-                        state.on_uplink(&key, &bytes, &tx);
-                    }
-                    Ok(None) => {}
-                    Err(_) => break,
+    let thread = background::BackgroundThread::spawn("osvp-server".into(), move |stop| {
+        let (tx, rx) = mpsc::channel::<Outcome>();
+        state.dispatch_proxies(&tx);
+        let mut last_publish = Instant::now();
+        while !stop.is_set() {
+            let mut changed = false;
+            match uplinks.recv_timeout(Duration::from_millis(20)) {
+                Ok(Some(sample)) => {
+                    let key = sample.key_expr().as_str().to_string();
+                    let bytes = sample.payload().to_bytes().to_vec();
+                    state.on_uplink(&key, &bytes, &tx);
+                    changed = true;
                 }
-                while let Ok(Some(sample)) = alive.try_recv() {
-                    let Some(robot) = keys::id_after(sample.key_expr().as_str(), "agent") else {
-                        continue;
-                    };
-                    if sample.kind() == zenoh::sample::SampleKind::Delete {
-                        state.alive_robots.remove(robot);
-                        // Confirmed shortly: the robot's next session may already hold a new
-                        // token (a Delete of the old one can arrive after the new job's hello).
-                        state
-                            .pending_losses
-                            .insert(robot.to_string(), Instant::now() + LOSS_CONFIRM_DELAY);
-                    } else {
-                        state.alive_robots.insert(robot.to_string());
-                    }
-                }
-                while let Ok(Some(sample)) = worker_alive.try_recv() {
-                    let Some(worker) = keys::id_after(sample.key_expr().as_str(), "worker") else {
-                        continue;
-                    };
-                    if sample.kind() == zenoh::sample::SampleKind::Delete {
-                        tracing::info!("generative worker {worker} left");
-                        state.workers.left(worker);
-                    } else {
-                        tracing::info!("generative worker {worker} joined");
-                        state.workers.joined(worker);
-                        state.dispatch_proxies(&tx);
-                    }
-                }
-                while let Ok(outcome) = rx.try_recv() {
-                    state.on_outcome(outcome, &tx);
-                }
-                state.confirm_losses();
-                state.check_resume_grace();
-                state.publish_status();
+                Ok(None) => {}
+                Err(_) => break,
             }
-            drop(status_queryable);
-            drop(jobs_queryable);
-            drop(token);
-            let _ = session.close().wait();
-        })
-        .map_err(|e| ServerError::Config(e.to_string()))?;
+            while let Ok(Some(sample)) = alive.try_recv() {
+                let Some(robot) = keys::id_after(sample.key_expr().as_str(), "agent") else {
+                    continue;
+                };
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    state.alive_robots.remove(robot);
+                    // Confirmed shortly: the robot's next session may already hold a new
+                    // token (a Delete of the old one can arrive after the new job's hello).
+                    state
+                        .pending_losses
+                        .insert(robot.to_string(), Instant::now() + LOSS_CONFIRM_DELAY);
+                } else {
+                    state.alive_robots.insert(robot.to_string());
+                }
+            }
+            while let Ok(Some(sample)) = worker_alive.try_recv() {
+                let Some(worker) = keys::id_after(sample.key_expr().as_str(), "worker") else {
+                    continue;
+                };
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    tracing::info!("generative worker {worker} left");
+                    state.workers.left(worker);
+                } else {
+                    tracing::info!("generative worker {worker} joined");
+                    state.workers.joined(worker);
+                    state.dispatch_proxies(&tx);
+                }
+            }
+            while let Ok(outcome) = rx.try_recv() {
+                state.on_outcome(outcome, &tx);
+                changed = true;
+            }
+            state.confirm_losses();
+            state.check_resume_grace();
+            // The snapshot clones every job record: refresh it after messages and results,
+            // and otherwise a few times a second, not on every idle 20 ms turn of the loop.
+            if changed || last_publish.elapsed() >= STATUS_REFRESH {
+                state.publish_status();
+                last_publish = Instant::now();
+            }
+        }
+        drop(status_queryable);
+        drop(jobs_queryable);
+        drop(token);
+        let _ = session.close().wait();
+    })
+    .map_err(|e| ServerError::Config(e.to_string()))?;
     Ok(ServerHandle {
-        stop,
-        thread: Some(thread),
+        thread,
         jobs: jobs_view,
         status,
     })
@@ -606,6 +596,9 @@ struct State {
     /// Robots whose token disappeared, to confirm (by a liveliness query) at the instant given.
     pending_losses: HashMap<String, Instant>,
 }
+
+/// How often the monitoring snapshot (status and job records) is refreshed when idle.
+const STATUS_REFRESH: Duration = Duration::from_millis(250);
 
 /// How long after a robot's token disappears the server checks that no token is left.
 const LOSS_CONFIRM_DELAY: Duration = Duration::from_millis(300);
@@ -685,6 +678,11 @@ impl State {
         }
     }
 
+    /// An `Error` reply on the robot's downlink.
+    fn reply_error(&mut self, robot: &str, job: Option<String>, kind: ErrorKind, message: String) {
+        self.send(robot, &Message::Error { job, kind, message });
+    }
+
     fn log_error(&mut self, message: String) {
         tracing::warn!("{message}");
         self.errors.push(message);
@@ -727,16 +725,9 @@ impl State {
         job.record_mut().error = Some(message.clone());
         job.release();
         let robot = job.record().robot.clone();
-        let _ = self.store.put_record(&job.stored);
+        self.persist(job_id);
         self.log_error(format!("{job_id}: {message}"));
-        self.send(
-            &robot,
-            &Message::Error {
-                job: Some(job_id.to_string()),
-                kind,
-                message,
-            },
-        );
+        self.reply_error(&robot, Some(job_id.to_string()), kind, message);
     }
 
     fn cancel(&mut self, job_id: &str, reason: String) {
@@ -838,14 +829,7 @@ impl State {
                     ErrorKind::BadMessage
                 };
                 self.log_error(format!("from {robot}: {e}"));
-                self.send(
-                    &robot,
-                    &Message::Error {
-                        job: None,
-                        kind,
-                        message: e.to_string(),
-                    },
-                );
+                self.reply_error(&robot, None, kind, e.to_string());
                 return;
             }
         };
@@ -865,14 +849,8 @@ impl State {
         };
         if let Some(job) = job_of(&message) {
             if current.as_deref() != Some(job.as_str()) {
-                self.send(
-                    &robot,
-                    &Message::Error {
-                        job: Some(job),
-                        kind: ErrorKind::WrongState,
-                        message: "not this robot's current job".into(),
-                    },
-                );
+                let message = "not this robot's current job".to_string();
+                self.reply_error(&robot, Some(job), ErrorKind::WrongState, message);
                 return;
             }
         }
@@ -884,13 +862,11 @@ impl State {
                 ..
             } => {
                 if named != robot {
-                    self.send(
+                    self.reply_error(
                         &robot,
-                        &Message::Error {
-                            job: None,
-                            kind: ErrorKind::BadMessage,
-                            message: format!("hello names {named} on {robot}'s key"),
-                        },
+                        None,
+                        ErrorKind::BadMessage,
+                        format!("hello names {named} on {robot}'s key"),
                     );
                     return;
                 }
@@ -994,14 +970,7 @@ impl State {
                 if let Some((path, _, _)) = &j.plan {
                     if sequence as usize >= path.len() || path[sequence as usize] != view {
                         let message = format!("capture {sequence} is not view {view} of the plan");
-                        self.send(
-                            &robot,
-                            &Message::Error {
-                                job: Some(job),
-                                kind: ErrorKind::BadMessage,
-                                message,
-                            },
-                        );
+                        self.reply_error(&robot, Some(job), ErrorKind::BadMessage, message);
                         return;
                     }
                 }
@@ -1045,16 +1014,14 @@ impl State {
                 self.log_error(format!("{robot} reports: {message}"));
             }
             other => {
-                self.send(
+                self.reply_error(
                     &robot,
-                    &Message::Error {
-                        job: None,
-                        kind: ErrorKind::WrongState,
-                        message: format!(
-                            "unexpected message from an agent: {:?}",
-                            std::mem::discriminant(&other)
-                        ),
-                    },
+                    None,
+                    ErrorKind::WrongState,
+                    format!(
+                        "unexpected message from an agent: {:?}",
+                        std::mem::discriminant(&other)
+                    ),
                 );
             }
         }
@@ -1096,13 +1063,11 @@ impl State {
             Ok(r) => r,
             Err(e) => {
                 self.log_error(format!("creating a job for {robot}: {e}"));
-                self.send(
+                self.reply_error(
                     robot,
-                    &Message::Error {
-                        job: None,
-                        kind: ErrorKind::Internal,
-                        message: format!("the server cannot store a job: {e}"),
-                    },
+                    None,
+                    ErrorKind::Internal,
+                    format!("the server cannot store a job: {e}"),
                 );
                 return;
             }
@@ -1136,24 +1101,20 @@ impl State {
     /// waits for in that stage.
     fn on_resume(&mut self, robot: &str, job_id: &str) {
         let Some(j) = self.jobs.get_mut(job_id) else {
-            self.send(
+            self.reply_error(
                 robot,
-                &Message::Error {
-                    job: Some(job_id.to_string()),
-                    kind: ErrorKind::WrongState,
-                    message: format!("unknown job {job_id}"),
-                },
+                Some(job_id.to_string()),
+                ErrorKind::WrongState,
+                format!("unknown job {job_id}"),
             );
             return;
         };
         if j.record().robot != robot {
-            self.send(
+            self.reply_error(
                 robot,
-                &Message::Error {
-                    job: Some(job_id.to_string()),
-                    kind: ErrorKind::WrongState,
-                    message: format!("{job_id} is not {robot}'s job"),
-                },
+                Some(job_id.to_string()),
+                ErrorKind::WrongState,
+                format!("{job_id} is not {robot}'s job"),
             );
             return;
         }
