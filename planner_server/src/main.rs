@@ -40,9 +40,22 @@ struct ServeArgs {
     /// Zenoh endpoint to listen on [default: tcp/127.0.0.1:7447].
     #[arg(long)]
     listen: Vec<String>,
-    /// Zenoh endpoint of another server's router to join.
+    /// Zenoh endpoint of another server's router to join (servers of one network share the
+    /// robots; give each its own --server-id or state dir).
     #[arg(long)]
     connect: Vec<String>,
+    /// This server's id [default: drawn once per state dir].
+    #[arg(long)]
+    server_id: Option<String>,
+    /// PEM certificate for `tls/` endpoints (with --tls-private-key).
+    #[arg(long, requires = "tls_private_key")]
+    tls_certificate: Option<std::path::PathBuf>,
+    /// PEM private key of --tls-certificate.
+    #[arg(long, requires = "tls_certificate")]
+    tls_private_key: Option<std::path::PathBuf>,
+    /// PEM root CA that other servers' certificates are checked against (`tls/` in --connect).
+    #[arg(long, requires = "tls_certificate")]
+    tls_root_ca: Option<std::path::PathBuf>,
     /// The store and the dataset archive [default: osvp-state].
     #[arg(long)]
     state_dir: Option<std::path::PathBuf>,
@@ -69,7 +82,7 @@ struct StatusArgs {
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     connect: Vec<String>,
     /// Key expression to query.
-    #[arg(long, default_value = "osvp/server/status")]
+    #[arg(long, default_value = "osvp/server/*/status")]
     key: String,
     /// Username, for a server with access control (a monitor's).
     #[arg(long, requires = "password")]
@@ -77,6 +90,9 @@ struct StatusArgs {
     /// Password of `--user`.
     #[arg(long, requires = "user")]
     password: Option<String>,
+    /// PEM root CA of the server's certificate, for a `tls/` endpoint.
+    #[arg(long)]
+    tls_root_ca: Option<std::path::PathBuf>,
 }
 
 #[derive(Args)]
@@ -382,6 +398,16 @@ fn run_serve(args: ServeArgs) -> Result<()> {
     if let Some(v) = args.state_dir {
         config.state_dir = v;
     }
+    if let Some(v) = args.server_id {
+        config.server_id = Some(v);
+    }
+    if let (Some(certificate), Some(private_key)) = (args.tls_certificate, args.tls_private_key) {
+        config.tls = Some(planner_server::server::access::TlsConfig {
+            certificate,
+            private_key,
+            root_ca: args.tls_root_ca,
+        });
+    }
     if let Some(v) = args.gpu_slots {
         config.gpu_slots = v;
     }
@@ -419,6 +445,15 @@ fn run_status(args: StatusArgs) -> Result<()> {
                 .insert_json5(k, &serde_json::to_string(v)?)
                 .map_err(anyhow::Error::from_boxed)?;
         }
+    }
+    if let Some(ca) = &args.tls_root_ca {
+        let path = ca.to_str().context("the root CA path is not UTF-8")?;
+        config
+            .insert_json5(
+                "transport/link/tls/root_ca_certificate",
+                &serde_json::to_string(path)?,
+            )
+            .map_err(anyhow::Error::from_boxed)?;
     }
     let session = zenoh::open(config)
         .wait()

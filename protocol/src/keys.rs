@@ -27,21 +27,42 @@ fn checked(id: &str) -> Result<&str, InvalidId> {
     }
 }
 
-/// `osvp/server/status` — queryable on the server; reply: JSON server status
-/// (version, uptime, robots, queues, workers, throughput and latency per stage, recent errors).
-pub fn server_status() -> String {
-    format!("{PREFIX}/server/status")
+/// `osvp/server/{server}/status` — queryable on each planning server; reply: JSON server
+/// status (version, uptime, robots, queues, workers, throughput and latency per stage, recent
+/// errors). Each server answers under its own key so a query of [`all_server_status`] keeps
+/// every server's reply (Zenoh consolidates replies by key).
+pub fn server_status(server: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/server/{}/status", checked(server)?))
 }
 
-/// `osvp/server/jobs/{job}` — queryable on the server; reply: JSON job record. Query
-/// `osvp/server/jobs/*` for all jobs.
-pub fn server_job(job: &str) -> Result<String, InvalidId> {
-    Ok(format!("{PREFIX}/server/jobs/{}", checked(job)?))
+/// `osvp/server/*/status` — every server's status (one reply each).
+pub fn all_server_status() -> String {
+    format!("{PREFIX}/server/*/status")
 }
 
-/// `osvp/server/jobs/*` — what the server's job queryable is declared on.
+/// `osvp/server/{server}/jobs/{job}` — queryable on the server; reply: JSON job record.
+pub fn server_job(server: &str, job: &str) -> Result<String, InvalidId> {
+    Ok(format!(
+        "{PREFIX}/server/{}/jobs/{}",
+        checked(server)?,
+        checked(job)?
+    ))
+}
+
+/// `osvp/server/{server}/jobs/*` — what a server's job queryable is declared on.
+pub fn server_jobs(server: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/server/{}/jobs/*", checked(server)?))
+}
+
+/// `osvp/server/*/jobs/{job}` — a job on whichever server holds it (after a handover, the
+/// server it left answers too, with stage `HandedOver`).
+pub fn job_on_any_server(job: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/server/*/jobs/{}", checked(job)?))
+}
+
+/// `osvp/server/*/jobs/*` — every job of every server.
 pub fn all_server_jobs() -> String {
-    format!("{PREFIX}/server/jobs/*")
+    format!("{PREFIX}/server/*/jobs/*")
 }
 
 /// `osvp/robot/{robot}/status` — queryable on the agent; reply: JSON agent state, progress and
@@ -50,21 +71,43 @@ pub fn robot_status(robot: &str) -> Result<String, InvalidId> {
     Ok(format!("{PREFIX}/robot/{}/status", checked(robot)?))
 }
 
-/// `osvp/robot/{robot}/up` — put by the agent, subscribed by the server; payload: an encoded
-/// [`crate::messages::Message`] (hello, captures, reachability, progress, uploads, errors).
-pub fn robot_uplink(robot: &str) -> Result<String, InvalidId> {
-    Ok(format!("{PREFIX}/robot/{}/up", checked(robot)?))
+/// `osvp/robot/{robot}/up/{server}` — put by the agent, subscribed by that server; payload: an
+/// encoded [`crate::messages::Message`] (hello, captures, reachability, progress, uploads,
+/// errors). The agent addresses one server (see [`crate::placement`]), so with several servers
+/// exactly one acts on a message.
+pub fn robot_uplink(robot: &str, server: &str) -> Result<String, InvalidId> {
+    Ok(format!(
+        "{PREFIX}/robot/{}/up/{}",
+        checked(robot)?,
+        checked(server)?
+    ))
 }
 
-/// `osvp/robot/*/up` — what the server subscribes to.
-pub fn all_robot_uplinks() -> String {
-    format!("{PREFIX}/robot/*/up")
+/// `osvp/robot/{robot}/up/*` — a robot's uplinks to every server (what access control grants).
+pub fn robot_uplinks(robot: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/robot/{}/up/*", checked(robot)?))
 }
 
-/// `osvp/robot/{robot}/down` — put by the server, subscribed by that robot's agent; payload: an
-/// encoded [`crate::messages::Message`] (hello ack, view space, plan, cancel, errors, busy).
-pub fn robot_downlink(robot: &str) -> Result<String, InvalidId> {
-    Ok(format!("{PREFIX}/robot/{}/down", checked(robot)?))
+/// `osvp/robot/*/up/{server}` — what a server subscribes to.
+pub fn uplinks_to(server: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/robot/*/up/{}", checked(server)?))
+}
+
+/// `osvp/robot/{robot}/down/{server}` — put by that server, subscribed by the robot's agent;
+/// payload: an encoded [`crate::messages::Message`] (hello ack, view space, plan, cancel,
+/// errors, busy). The last chunk says which server speaks, so an agent hears only the server
+/// that holds its job.
+pub fn robot_downlink(robot: &str, server: &str) -> Result<String, InvalidId> {
+    Ok(format!(
+        "{PREFIX}/robot/{}/down/{}",
+        checked(robot)?,
+        checked(server)?
+    ))
+}
+
+/// `osvp/robot/{robot}/down/*` — what the agent subscribes to (every server's downlink).
+pub fn robot_downlinks(robot: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/robot/{}/down/*", checked(robot)?))
 }
 
 /// `osvp/alive/agent/{robot}` — liveliness token of an agent (watched by the server).
@@ -77,10 +120,15 @@ pub fn all_agents_liveliness() -> String {
     format!("{PREFIX}/alive/agent/*")
 }
 
-/// `osvp/alive/server` — liveliness token of the planning server (watched by agents and
-/// workers).
-pub fn server_liveliness() -> String {
-    format!("{PREFIX}/alive/server")
+/// `osvp/alive/server/{server}` — liveliness token of a planning server (watched by agents,
+/// which choose among the live servers).
+pub fn server_liveliness(server: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/alive/server/{}", checked(server)?))
+}
+
+/// `osvp/alive/server/*` — what agents watch.
+pub fn all_servers_liveliness() -> String {
+    format!("{PREFIX}/alive/server/*")
 }
 
 /// `osvp/alive/worker/{worker}` — liveliness token of a generative worker.
@@ -99,8 +147,8 @@ pub fn worker_proxy(worker: &str) -> Result<String, InvalidId> {
     Ok(format!("{PREFIX}/worker/{}/proxy", checked(worker)?))
 }
 
-/// The id in the chunk after `family` in `key` (e.g. the robot of `osvp/robot/r1/up` for
-/// `robot`), if the key has that shape and the id is valid.
+/// The id in the chunk after `family` in `key` (e.g. the robot of `osvp/robot/r1/up/s1` for
+/// `robot`, the server for `up`), if the key has that shape and the id is valid.
 pub fn id_after<'k>(key: &'k str, family: &str) -> Option<&'k str> {
     let mut parts = key.split('/');
     if parts.next()? != PREFIX {
@@ -122,14 +170,20 @@ mod tests {
 
     #[test]
     fn keys_are_single_chunk_and_parse_back() {
-        assert_eq!(robot_uplink("ur5-a").as_deref(), Ok("osvp/robot/ur5-a/up"));
-        assert_eq!(id_after("osvp/robot/ur5-a/up", "robot"), Some("ur5-a"));
+        assert_eq!(
+            robot_uplink("ur5-a", "s1").as_deref(),
+            Ok("osvp/robot/ur5-a/up/s1")
+        );
+        assert_eq!(id_after("osvp/robot/ur5-a/up/s1", "robot"), Some("ur5-a"));
+        assert_eq!(id_after("osvp/robot/ur5-a/down/s1", "down"), Some("s1"));
+        assert_eq!(id_after("osvp/alive/server/s2", "server"), Some("s2"));
         assert_eq!(id_after("osvp/alive/agent/r2", "agent"), Some("r2"));
         assert_eq!(id_after("other/robot/r/up", "robot"), None);
         for bad in ["", "a/b", "a*", "x$", "has space", &"x".repeat(65)] {
-            assert!(robot_uplink(bad).is_err(), "{bad}");
+            assert!(robot_uplink(bad, "s1").is_err(), "{bad}");
+            assert!(robot_uplink("r1", bad).is_err(), "{bad}");
             assert!(!valid_id(bad));
         }
-        assert!(server_job("job-000012").is_ok());
+        assert!(server_job("s1", "job-000012.s1").is_ok());
     }
 }

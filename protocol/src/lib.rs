@@ -16,6 +16,7 @@ pub mod local_path;
 pub mod mesh;
 pub mod mesh_io;
 pub mod messages;
+pub mod placement;
 pub mod shapes;
 
 pub use camera::{Camera, Intrinsics};

@@ -13,7 +13,7 @@ use crate::image::{Mask, RgbImage};
 use crate::keys::valid_id;
 
 /// The protocol version spoken by this build.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 
 /// Largest accepted encoded message (64 MiB: a few dozen PNG captures).
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;
@@ -262,6 +262,30 @@ pub enum JobStage {
     Failed,
     /// Cancelled.
     Cancelled,
+    /// Carried on by another server (this server was down when the robot moved it).
+    HandedOver,
+}
+
+/// The reachability report of a handed-over job (as in [`Message::Reachability`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HandedReachability {
+    /// One flag per candidate.
+    pub reachable: Vec<bool>,
+    /// Candidate indices of the reference captures.
+    pub reference_views: Vec<u32>,
+    /// The reference captures.
+    pub captures: Vec<PosedCapture>,
+}
+
+/// The plan of a handed-over job (as in [`Message::Plan`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HandedPlan {
+    /// Visiting order (candidate indices).
+    pub path: Vec<u32>,
+    /// Poses of the path's views.
+    pub poses: Vec<WirePose>,
+    /// Movement cost of the path (m).
+    pub movement_cost: f64,
 }
 
 /// Every message of the fleet.
@@ -391,6 +415,24 @@ pub enum Message {
         stage: JobStage,
         /// Sequences of the captures the server has stored (acknowledged), ascending.
         received: Vec<u32>,
+    },
+    /// Agent → server: the agent's server is gone and its job moves here. Carries what the
+    /// agent sent and received for the job so far, so the server carries on where the job was
+    /// (captures already taken are re-uploaded on the server's `JobStatus`). Answered like a
+    /// resuming hello.
+    Handover {
+        /// Robot id.
+        robot: String,
+        /// The arm.
+        description: RobotDescription,
+        /// The job.
+        job: String,
+        /// The carving captures sent (empty if not yet sent).
+        carving: Vec<PosedCapture>,
+        /// The reachability report sent, if any.
+        reachability: Option<HandedReachability>,
+        /// The plan received, if any.
+        plan: Option<HandedPlan>,
     },
     /// Server → worker: build a proxy.
     ProxyRequest {
@@ -612,6 +654,45 @@ impl Message {
             }
             Message::Error { job, .. } => job.as_deref().map_or(Ok(()), check_id),
             Message::Busy { .. } => Ok(()),
+            Message::Handover {
+                robot,
+                description,
+                job,
+                carving,
+                reachability,
+                plan,
+            } => {
+                check_id(robot)?;
+                check_id(job)?;
+                description.intrinsics.validate()?;
+                check_poses(&[description.world_from_base])?;
+                carving.iter().try_for_each(check_capture)?;
+                if let Some(r) = reachability {
+                    if r.reference_views.len() != r.captures.len() {
+                        return Err("one capture per reference view".into());
+                    }
+                    if r.reference_views
+                        .iter()
+                        .any(|&v| v as usize >= r.reachable.len())
+                    {
+                        return Err("reference view index out of range".into());
+                    }
+                    r.captures.iter().try_for_each(check_capture)?;
+                }
+                if let Some(p) = plan {
+                    if p.path.len() != p.poses.len() || !p.movement_cost.is_finite() {
+                        return Err("plan path and poses differ in length".into());
+                    }
+                    check_poses(&p.poses)?;
+                }
+                // Each stage needs the ones before it.
+                if (reachability.is_some() && carving.is_empty())
+                    || (plan.is_some() && reachability.is_none())
+                {
+                    return Err("a handover's stages must be complete up to the last".into());
+                }
+                Ok(())
+            }
             Message::JobStatus { job, .. } => check_id(job),
             Message::ProxyRequest {
                 job,

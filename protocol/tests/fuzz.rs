@@ -111,6 +111,27 @@ fn seeds() -> Vec<Vec<u8>> {
             stage: JobStage::Done,
             received: vec![0, 1],
         },
+        Message::Handover {
+            robot: "r1".into(),
+            description: RobotDescription {
+                arm: "ur5".into(),
+                dof: 6,
+                world_from_base: pose,
+                intrinsics: Intrinsics::default(),
+            },
+            job: "job-000001.s1".into(),
+            carving: vec![capture()],
+            reachability: Some(messages::HandedReachability {
+                reachable: vec![true, false],
+                reference_views: vec![0],
+                captures: vec![capture()],
+            }),
+            plan: Some(messages::HandedPlan {
+                path: vec![1, 0],
+                poses: vec![pose, pose],
+                movement_cost: 0.5,
+            }),
+        },
         Message::ProxyRequest {
             job: "j1".into(),
             robot: "r1".into(),
@@ -268,7 +289,7 @@ proptest! {
     }
 
     #[test]
-    fn decode_mutated_messages(seed in 0usize..15, e in edits()) {
+    fn decode_mutated_messages(seed in 0usize..16, e in edits()) {
         let seeds = seeds();
         check_message(&mutate(&seeds[seed % seeds.len()], &e));
     }

@@ -5,11 +5,16 @@
 //! joints and a collision-free motion, capture, upload → done. Captures are also written to a
 //! local dataset. A view that no motion reaches is skipped and reported as unreachable.
 //! The agent holds a liveliness token for its whole session, so the server cancels its job if
-//! the agent dies. It watches the server's token in turn: when the server comes back after a
-//! restart (or nothing arrived for `resync_interval`) it sends a hello naming its job and
-//! replays what the server may lack; after execution it uploads again whatever capture the
-//! server's `JobStatus` does not list. `osvp/robot/{robot}/status` answers its state in JSON.
+//! the agent dies. It watches the servers' tokens in turn and talks to one server, chosen by
+//! rendezvous hashing over the live ones ([`protocol::placement`]) when a job starts and kept
+//! for the job: when that server comes back after a restart (or nothing arrived for
+//! `resync_interval`) it sends a hello naming its job and replays what the server may lack; when
+//! it stays gone for `failover_after` while another server is live, the agent hands the job
+//! over to the survivor of its choice (carving, reachability and plan so far). After execution
+//! it uploads again whatever capture the server's `JobStatus` does not list.
+//! `osvp/robot/{robot}/status` answers its state in JSON.
 
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -17,8 +22,10 @@ use std::time::{Duration, Instant};
 use nalgebra::{Isometry3, Point3, Vector3};
 use protocol::keys;
 use protocol::messages::{
-    self, ErrorKind, JobStage, Message, PosedCapture, RobotDescription, WireImage, WirePose,
+    self, ErrorKind, HandedPlan, HandedReachability, JobStage, Message, PosedCapture,
+    RobotDescription, WireImage, WirePose,
 };
+use protocol::placement;
 use serde::Serialize;
 use zenoh::Wait;
 
@@ -48,6 +55,9 @@ pub struct AgentConfig {
     /// While waiting, re-announce the job this often when nothing arrives (covers a server
     /// restart whose liveliness change was missed).
     pub resync_interval: Duration,
+    /// How long the job's server may be gone before the job moves to another live server
+    /// (a restart quicker than this keeps the job where it is).
+    pub failover_after: Duration,
     /// Motion planning options.
     pub motion: MotionConfig,
     /// Safety sphere radius as a multiple of the object size.
@@ -68,6 +78,7 @@ impl AgentConfig {
             robot: robot.into(),
             reply_timeout: Duration::from_secs(300),
             resync_interval: Duration::from_secs(10),
+            failover_after: Duration::from_secs(1),
             motion: MotionConfig::default(),
             safety_margin: 1.2,
             out: None,
@@ -124,10 +135,14 @@ pub struct AgentStatus {
     pub total: usize,
     /// Plan views found unreachable.
     pub unreachable: usize,
-    /// Whether the server's liveliness token is present.
+    /// The server the agent talks to.
+    pub server: Option<String>,
+    /// Whether that server's liveliness token is present.
     pub server_present: bool,
     /// Times the agent re-announced its job to a (restarted) server.
     pub resumes: u32,
+    /// Times the agent moved its job to another server.
+    pub handovers: u32,
     /// The error that ended the job, if any.
     pub error: Option<String>,
 }
@@ -153,6 +168,10 @@ pub struct AgentReport {
     pub execution_s: f64,
     /// Times the job was resumed with a (restarted) server.
     pub resumes: u32,
+    /// The server that finished the job.
+    pub server: String,
+    /// Times the job moved to another server.
+    pub handovers: u32,
     /// Capture uploads the server did not acknowledge the first time and got again.
     pub reuploads: usize,
     /// Poses of the captured plan views, in order (for the caller's dataset checks).
@@ -185,6 +204,13 @@ pub fn client_config_as(
     set(&mut config, "mode", "\"client\"")?;
     set(&mut config, "connect/endpoints", &json_text(connect)?)?;
     set(&mut config, "scouting/multicast/enabled", "false")?;
+    // Reconnect quickly to a restarted router or the next of `connect` (the default backs off
+    // to 4 s, longer than a server waits before cancelling a lost robot's job).
+    set(
+        &mut config,
+        "connect/retry",
+        r#"{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}"#,
+    )?;
     if let Some((user, password)) = credentials {
         set(&mut config, "transport/auth/usrpwd/user", &json_text(user)?)?;
         set(
@@ -193,6 +219,27 @@ pub fn client_config_as(
             &json_text(password)?,
         )?;
     }
+    Ok(config)
+}
+
+/// Adds the root CA (PEM) that a server's TLS certificate is checked against, for `tls/`
+/// endpoints in `connect` (the certificate must name the endpoint's host).
+pub fn with_tls_root_ca(
+    mut config: zenoh::Config,
+    root_ca: &std::path::Path,
+) -> Result<zenoh::Config, AgentError> {
+    if !root_ca.is_file() {
+        return Err(AgentError::Config(format!(
+            "TLS root CA {} does not exist",
+            root_ca.display()
+        )));
+    }
+    let path = root_ca
+        .to_str()
+        .ok_or_else(|| AgentError::Config("TLS root CA path is not UTF-8".into()))?;
+    config
+        .insert_json5("transport/link/tls/root_ca_certificate", &json_text(path)?)
+        .map_err(zerr)?;
     Ok(config)
 }
 
@@ -226,19 +273,31 @@ pub fn open_client_with(
 type SampleSubscriber =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
-/// The agent's side of the conversation: sends, waits, and rejoins a restarted server.
+/// The agent's side of the conversation: sends, waits, rejoins a restarted server and moves
+/// the job to another server when its own is gone.
 struct Link<'a> {
     session: &'a zenoh::Session,
-    uplink: String,
+    robot: String,
+    description: RobotDescription,
     downlink: SampleSubscriber,
-    server_alive: SampleSubscriber,
+    servers_alive: SampleSubscriber,
+    /// Servers whose liveliness token is present.
+    live: BTreeSet<String>,
+    /// The server the agent talks to.
+    server: Option<String>,
+    /// When the current server's token disappeared (it is gone while this is set).
+    lost_at: Option<Instant>,
+    failover: Duration,
     timeout: Duration,
     resync: Duration,
     hello: Message,
     job: Option<String>,
     /// What the agent sent for the job that a restarted server may lack (replayed on resume).
     journal: Vec<Message>,
-    server_present: bool,
+    /// The plan received (handed over with the journal when the job moves).
+    plan: Option<HandedPlan>,
+    /// Times the agent (re)joined a server for the job: resumes and handovers.
+    joins: u32,
     last_heard: Instant,
     status: Arc<Mutex<AgentStatus>>,
     hook: Option<ProgressHook>,
@@ -246,9 +305,15 @@ struct Link<'a> {
 
 impl Link<'_> {
     fn send(&self, message: &Message) -> Result<(), AgentError> {
+        let server = self
+            .server
+            .as_deref()
+            .ok_or(AgentError::Timeout(self.timeout, "a planning server"))?;
+        let key = keys::robot_uplink(&self.robot, server)
+            .map_err(|e| AgentError::Config(e.to_string()))?;
         let bytes = messages::encode(message).map_err(|e| AgentError::Config(e.to_string()))?;
         self.session
-            .put(&self.uplink, bytes)
+            .put(key, bytes)
             .congestion_control(zenoh::qos::CongestionControl::Block)
             .wait()
             .map_err(zerr)
@@ -280,48 +345,179 @@ impl Link<'_> {
             *resume_job = Some(job);
         }
         self.last_heard = Instant::now();
+        self.joins += 1;
         self.update(|s| s.resumes += 1);
         self.send(&hello)
     }
 
-    /// Drains the server's liveliness changes; a server that comes back gets a resume.
+    /// The job with everything the agent sent and received for it, for a new server.
+    fn handover(&self, job: &str) -> Message {
+        let mut carving = Vec::new();
+        let mut reachability = None;
+        for m in &self.journal {
+            match m {
+                Message::CarvingCapture { captures, .. } => carving = captures.clone(),
+                Message::Reachability {
+                    reachable,
+                    reference_views,
+                    captures,
+                    ..
+                } => {
+                    reachability = Some(HandedReachability {
+                        reachable: reachable.clone(),
+                        reference_views: reference_views.clone(),
+                        captures: captures.clone(),
+                    })
+                }
+                _ => {}
+            }
+        }
+        Message::Handover {
+            robot: self.robot.clone(),
+            description: self.description.clone(),
+            job: job.to_string(),
+            carving,
+            reachability,
+            plan: self.plan.clone(),
+        }
+    }
+
+    /// Talks to `server` from now on: a job in progress is handed over, else the hello goes
+    /// there.
+    fn move_to(&mut self, server: String) -> Result<(), AgentError> {
+        tracing::info!(
+            "{}: server {} gone; moving to {server}",
+            self.robot,
+            self.server.as_deref().unwrap_or("-")
+        );
+        self.server = Some(server.clone());
+        self.lost_at = None;
+        self.last_heard = Instant::now();
+        self.joins += 1;
+        self.update(|s| {
+            s.server = Some(server);
+            s.server_present = true;
+            s.handovers += 1;
+        });
+        match self.job.clone() {
+            Some(job) => self.send(&self.handover(&job)),
+            None => self.send(&self.hello),
+        }
+    }
+
+    /// Drains the servers' liveliness changes: the agent's server coming back gets a resume;
+    /// when it has been gone for `failover` and another is live, the job moves there.
     fn poll_server(&mut self) -> Result<(), AgentError> {
-        while let Ok(Some(sample)) = self.server_alive.try_recv() {
-            let present = sample.kind() != zenoh::sample::SampleKind::Delete;
-            if present && !self.server_present {
-                self.server_present = true;
+        while let Ok(Some(sample)) = self.servers_alive.try_recv() {
+            let Some(id) = keys::id_after(sample.key_expr().as_str(), "server") else {
+                continue;
+            };
+            let ours = self.server.as_deref() == Some(id);
+            if sample.kind() == zenoh::sample::SampleKind::Delete {
+                self.live.remove(id);
+                if ours && self.lost_at.is_none() {
+                    self.lost_at = Some(Instant::now());
+                    self.update(|s| s.server_present = false);
+                    tracing::warn!("server {id} gone; waiting for it or another");
+                }
+            } else {
+                self.live.insert(id.to_string());
+                if ours && self.lost_at.is_some() {
+                    self.lost_at = None;
+                    self.update(|s| s.server_present = true);
+                    tracing::info!("server {id} present again; re-announcing");
+                    self.resume()?;
+                }
+            }
+        }
+        if self.lost_at.is_some_and(|at| at.elapsed() >= self.failover) {
+            // Ask, too: after this session moves to another router, tokens already there may
+            // not be announced again.
+            self.probe_servers();
+            if let Some(current) = self.server.clone().filter(|s| self.live.contains(s)) {
+                self.lost_at = None;
                 self.update(|s| s.server_present = true);
-                tracing::info!("server present; re-announcing");
-                self.resume()?;
-            } else if !present && self.server_present {
-                self.server_present = false;
-                self.update(|s| s.server_present = false);
-                tracing::warn!("server gone; waiting for it to come back");
+                tracing::info!("server {current} answers again; re-announcing");
+                return self.resume();
+            }
+            let next = placement::server_for(&self.robot, self.live.iter().map(String::as_str))
+                .map(str::to_string);
+            if let Some(next) = next {
+                self.move_to(next)?;
             }
         }
         Ok(())
     }
 
-    /// Waits until the server's liveliness token is present.
+    /// Replaces the set of live servers by a liveliness query's answer (when one comes).
+    fn probe_servers(&mut self) {
+        let Ok(replies) = self
+            .session
+            .liveliness()
+            .get(keys::all_servers_liveliness())
+            .timeout(Duration::from_millis(500))
+            .wait()
+        else {
+            return;
+        };
+        let live: BTreeSet<String> = std::iter::from_fn(|| replies.recv().ok())
+            .filter_map(|r| {
+                let sample = r.result().ok()?;
+                keys::id_after(sample.key_expr().as_str(), "server").map(str::to_string)
+            })
+            .collect();
+        if !live.is_empty() {
+            self.live = live;
+        }
+    }
+
+    /// Waits until a server's liveliness token is present and picks the server for this job.
     fn wait_for_server(&mut self) -> Result<(), AgentError> {
         let deadline = Instant::now() + self.timeout;
-        while Instant::now() < deadline {
+        while self.live.is_empty() && Instant::now() < deadline {
             if let Some(sample) = self
-                .server_alive
+                .servers_alive
                 .recv_timeout(Duration::from_millis(200))
                 .map_err(zerr)?
             {
-                if sample.kind() != zenoh::sample::SampleKind::Delete {
-                    self.server_present = true;
-                    self.update(|s| s.server_present = true);
-                    return Ok(());
+                let Some(id) = keys::id_after(sample.key_expr().as_str(), "server") else {
+                    continue;
+                };
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    self.live.remove(id);
+                } else {
+                    self.live.insert(id.to_string());
+                    // The other tokens of the history arrive right behind the first.
+                    std::thread::sleep(Duration::from_millis(50));
+                    self.poll_server()?;
                 }
             }
         }
-        Err(AgentError::Timeout(
-            self.timeout,
-            "the server's liveliness token",
-        ))
+        let Some(server) = placement::server_for(&self.robot, self.live.iter().map(String::as_str))
+            .map(str::to_string)
+        else {
+            return Err(AgentError::Timeout(
+                self.timeout,
+                "a planning server's liveliness token",
+            ));
+        };
+        self.server = Some(server.clone());
+        self.lost_at = None;
+        self.update(|s| {
+            s.server = Some(server);
+            s.server_present = true;
+        });
+        Ok(())
+    }
+
+    /// Another live server after the current one in this robot's preference order.
+    fn next_server(&self) -> Option<String> {
+        let ranked = placement::ranked(&self.robot, self.live.iter().map(String::as_str));
+        let at = ranked
+            .iter()
+            .position(|s| Some(*s) == self.server.as_deref())?;
+        let next = ranked[(at + 1) % ranked.len()];
+        (Some(next) != self.server.as_deref()).then(|| next.to_string())
     }
 
     /// Waits for the next message accepted by `want`; server errors and cancels end the wait.
@@ -349,6 +545,11 @@ impl Link<'_> {
             let Some(sample) = self.downlink.recv_timeout(slice).map_err(zerr)? else {
                 continue;
             };
+            // Only the server that holds the job speaks for it (one that lost it after a
+            // handover may still answer late).
+            if keys::id_after(sample.key_expr().as_str(), "down") != self.server.as_deref() {
+                continue;
+            }
             self.last_heard = Instant::now();
             let message = match messages::decode(&sample.payload().to_bytes()) {
                 Ok(m) => m,
@@ -371,6 +572,11 @@ impl Link<'_> {
                     std::thread::sleep(pause);
                     deadline += pause;
                     if self.job.is_none() {
+                        // Another live server may have room: try the next one.
+                        if let Some(next) = self.next_server() {
+                            self.server = Some(next.clone());
+                            self.update(|s| s.server = Some(next));
+                        }
                         self.send(&self.hello)?;
                     }
                 }
@@ -445,8 +651,7 @@ fn run_job_inner(
 ) -> Result<AgentReport, AgentError> {
     let started = Instant::now();
     let cfg_err = |e: protocol::keys::InvalidId| AgentError::Config(e.to_string());
-    let uplink = keys::robot_uplink(&config.robot).map_err(cfg_err)?;
-    let downlink_key = keys::robot_downlink(&config.robot).map_err(cfg_err)?;
+    let downlinks_key = keys::robot_downlinks(&config.robot).map_err(cfg_err)?;
     let alive_key = keys::agent_liveliness(&config.robot).map_err(cfg_err)?;
     let _token = session
         .liveliness()
@@ -462,35 +667,42 @@ fn run_job_inner(
         .map_err(|e| AgentError::Robot(e.to_string()))?
         .camera
         .intrinsics;
+    let description = RobotDescription {
+        arm: arm.chain.name.clone(),
+        dof: arm.dof() as u32,
+        world_from_base: WirePose::from(&arm.world_from_base),
+        intrinsics,
+    };
     let mut link = Link {
         session,
-        uplink,
+        robot: config.robot.clone(),
+        description: description.clone(),
         downlink: session
-            .declare_subscriber(downlink_key)
+            .declare_subscriber(downlinks_key)
             .wait()
             .map_err(zerr)?,
-        server_alive: session
+        servers_alive: session
             .liveliness()
-            .declare_subscriber(keys::server_liveliness())
+            .declare_subscriber(keys::all_servers_liveliness())
             .history(true)
             .wait()
             .map_err(zerr)?,
+        live: BTreeSet::new(),
+        server: None,
+        lost_at: None,
+        failover: config.failover_after,
         timeout: config.reply_timeout,
         resync: config.resync_interval,
         hello: Message::Hello {
             robot: config.robot.clone(),
             protocol_version: messages::PROTOCOL_VERSION,
-            description: RobotDescription {
-                arm: arm.chain.name.clone(),
-                dof: arm.dof() as u32,
-                world_from_base: WirePose::from(&arm.world_from_base),
-                intrinsics,
-            },
+            description,
             resume_job: None,
         },
         job: None,
         journal: Vec::new(),
-        server_present: false,
+        plan: None,
+        joins: 0,
         last_heard: Instant::now(),
         status,
         hook: config.on_progress.clone(),
@@ -611,6 +823,11 @@ fn run_job_inner(
         } => Some((path, poses, movement_cost)),
         _ => None,
     })?;
+    link.plan = Some(HandedPlan {
+        path: path.clone(),
+        poses: poses.clone(),
+        movement_cost,
+    });
     let planning_s = started.elapsed().as_secs_f64();
     link.update(|s| {
         s.phase = "executing".into();
@@ -658,13 +875,22 @@ fn run_job_inner(
     link.update(|s| s.phase = "confirming uploads".into());
     // Until the server has stored every capture: it lists what it holds, the rest goes again.
     let mut reuploads = 0;
+    // Re-sent to the server the agent talks to since it last (re)joined: a reply to an earlier
+    // `ExecutionDone` (still queued) must not make them go twice; a resume or handover clears
+    // it, since that server may have lost them.
+    let mut resent = std::collections::BTreeSet::new();
+    let mut joined = link.joins;
+    let done = Message::ExecutionDone {
+        job: job.clone(),
+        captured: captures.len() as u32,
+        unreachable: unreachable.clone(),
+    };
+    // Journaled once: a restarted server that missed it gets it again on resume.
+    link.send_journaled(done.clone())?;
     for round in 0.. {
-        // Journaled: a restarted server that missed it gets it again on resume.
-        link.send_journaled(Message::ExecutionDone {
-            job: job.clone(),
-            captured: captures.len() as u32,
-            unreachable: unreachable.clone(),
-        })?;
+        if round > 0 {
+            link.send(&done)?;
+        }
         let (stage, received) = link.wait_for("acknowledgement of the captures", |m| match m {
             Message::JobStatus {
                 job: j,
@@ -675,10 +901,16 @@ fn run_job_inner(
         })?;
         match stage {
             JobStage::Done => break,
-            JobStage::Executing if round < 5 => {
+            // Each round answers one queued or fresh status; a server that still lacks
+            // captures after this many got them re-sent is faulty.
+            JobStage::Executing if round < 32 => {
+                if link.joins != joined {
+                    joined = link.joins;
+                    resent.clear();
+                }
                 let received: std::collections::BTreeSet<u32> = received.into_iter().collect();
                 for (sequence, upload) in &uploads {
-                    if !received.contains(sequence) {
+                    if !received.contains(sequence) && resent.insert(*sequence) {
                         link.send(upload)?;
                         reuploads += 1;
                     }
@@ -718,7 +950,11 @@ fn run_job_inner(
         protocol::dataset::write_dataset(out, &first.camera.intrinsics, &frames, info, &|_| Ok(()))
             .map_err(|e| AgentError::Robot(e.to_string()))?;
     }
-    let resumes = link.status.lock().map_or(0, |s| s.resumes);
+    let (resumes, handovers) = link
+        .status
+        .lock()
+        .map_or((0, 0), |s| (s.resumes, s.handovers));
+    let server = link.server.clone().unwrap_or_default();
     Ok(AgentReport {
         robot: config.robot.clone(),
         job,
@@ -729,6 +965,8 @@ fn run_job_inner(
         planning_s,
         execution_s: t_exec.elapsed().as_secs_f64(),
         resumes,
+        server,
+        handovers,
         reuploads,
         captures,
     })

@@ -28,6 +28,8 @@ pub struct WorkerConfig {
     pub degradation: Degradation,
     /// Password for a server with access control (the worker authenticates as its id).
     pub password: Option<String>,
+    /// Root CA (PEM) of the servers' TLS certificates, for `tls/` endpoints.
+    pub tls_root_ca: Option<PathBuf>,
 }
 
 impl WorkerConfig {
@@ -46,6 +48,7 @@ impl WorkerConfig {
                 seed: 0,
             },
             password: None,
+            tls_root_ca: None,
         }
     }
 }
@@ -85,6 +88,10 @@ pub fn start_worker(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
         .map_err(|e| WorkerError::Config(e.to_string()))?;
     let credentials = config.password.as_deref().map(|p| (config.id.as_str(), p));
     let session = robot_agent::agent::client_config_as(&config.connect, credentials)
+        .and_then(|c| match &config.tls_root_ca {
+            Some(ca) => robot_agent::agent::with_tls_root_ca(c, ca),
+            None => Ok(c),
+        })
         .and_then(|c| robot_agent::agent::open_client_with(c, Duration::from_secs(60)))
         .map_err(|e| WorkerError::Zenoh(e.to_string()))?;
     let queries = session.declare_queryable(&key).wait().map_err(zerr)?;

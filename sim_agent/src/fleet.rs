@@ -15,7 +15,8 @@ use planner_server::view_space::ViewSpace;
 use protocol::dataset::DatasetInfo;
 use rand::SeedableRng;
 use robot_agent::agent::{
-    client_config_as, open_client_with, run_job, AgentConfig, AgentReport, ProgressHook,
+    client_config_as, open_client_with, run_job, with_tls_root_ca, AgentConfig, AgentReport,
+    ProgressHook,
 };
 use serde::Serialize;
 use zenoh::Wait;
@@ -50,6 +51,8 @@ pub struct FleetConfig {
     pub passwords: std::collections::HashMap<String, String>,
     /// Fault injection: fraction of capture uploads not sent the first time (soak tests).
     pub upload_drop_rate: f64,
+    /// Root CA (PEM) of the servers' TLS certificates, for `tls/` endpoints.
+    pub tls_root_ca: Option<PathBuf>,
 }
 
 impl FleetConfig {
@@ -67,6 +70,7 @@ impl FleetConfig {
             on_progress: None,
             passwords: std::collections::HashMap::new(),
             upload_drop_rate: 0.0,
+            tls_root_ca: None,
         }
     }
 }
@@ -192,6 +196,10 @@ fn run_robot_inner(
         .get(robot)
         .map(|password| (robot, password.as_str()));
     let session = client_config_as(&config.connect, credentials)
+        .and_then(|c| match &config.tls_root_ca {
+            Some(ca) => with_tls_root_ca(c, ca),
+            None => Ok(c),
+        })
         .and_then(|c| open_client_with(c, config.reply_timeout))
         .map_err(|e| e.to_string())?;
     let dir = config.out.join(robot);
@@ -208,7 +216,7 @@ fn run_robot_inner(
             return Ok(failed(robot, object, None, e.to_string()));
         }
     };
-    let server = job_record(&session, &report.job);
+    let server = job_record(&session, &report.server, &report.job);
     let _ = session.close().wait();
     write_object(&dir, &cell.scene.object)?;
     let test_views = write_test_views(&cell, &intrinsics, &dir, config.test_views)?;
@@ -231,9 +239,9 @@ fn run_robot_inner(
     })
 }
 
-/// The server's record of a job (monitoring query), if it answers.
-fn job_record(session: &zenoh::Session, job: &str) -> Option<JobRecord> {
-    let key = protocol::keys::server_job(job).ok()?;
+/// The record of a job on the server that finished it (monitoring query), if it answers.
+fn job_record(session: &zenoh::Session, server: &str, job: &str) -> Option<JobRecord> {
+    let key = protocol::keys::server_job(server, job).ok()?;
     let replies = session
         .get(key)
         .timeout(Duration::from_secs(5))

@@ -102,8 +102,8 @@ enum Command {
     },
     /// Simulated arms that each run one job against a planning server.
     Fleet {
-        /// Server endpoint.
-        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        /// Server endpoints (every router of a multi-server site, in order of preference).
+        #[arg(long, default_value = "tcp/127.0.0.1:7447", value_delimiter = ',')]
         connect: Vec<String>,
         /// Number of robots.
         #[arg(long, default_value_t = 3)]
@@ -123,12 +123,15 @@ enum Command {
         /// `robot:password` lines, for a server with access control.
         #[arg(long)]
         passwords: Option<PathBuf>,
+        /// PEM root CA of the servers' certificates, for `tls/` endpoints.
+        #[arg(long)]
+        tls_root_ca: Option<PathBuf>,
     },
     /// A simulated generative worker: answers proxy requests with the degraded true object of
     /// each simulated robot (read from the fleet's `{world}/{robot}/object.obj`).
     DiffusionWorker {
-        /// Server endpoint.
-        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        /// Server endpoints (every router of a multi-server site).
+        #[arg(long, default_value = "tcp/127.0.0.1:7447", value_delimiter = ',')]
         connect: Vec<String>,
         /// Worker id.
         #[arg(long, default_value = "sim-worker")]
@@ -142,6 +145,9 @@ enum Command {
         /// Password of the worker's id, for a server with access control.
         #[arg(long)]
         password: Option<String>,
+        /// PEM root CA of the servers' certificates, for `tls/` endpoints.
+        #[arg(long)]
+        tls_root_ca: Option<PathBuf>,
     },
     /// Server + simulated generative worker + simulated fleet in one process (each its own
     /// Zenoh session on loopback), progress bars, a final summary table.
@@ -203,6 +209,13 @@ enum Command {
         /// Fleet sizes.
         #[arg(long, value_delimiter = ',', default_value = "1,4,16,64")]
         robots: Vec<usize>,
+        /// Numbers of planning servers to run each fleet size with (joined into one network,
+        /// robots placed by rendezvous hashing).
+        #[arg(long, value_delimiter = ',', default_value = "1")]
+        servers: Vec<usize>,
+        /// Threads of each server's planning pool (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        planning_threads: usize,
         /// Jobs per robot.
         #[arg(long, default_value_t = 2)]
         jobs: usize,
@@ -370,6 +383,7 @@ fn run() -> Result<()> {
             out,
             test_views,
             passwords,
+            tls_root_ca,
         } => {
             let mut config = FleetConfig::new(connect, robots, default_objects(objects), out);
             config.seed = seed;
@@ -377,6 +391,7 @@ fn run() -> Result<()> {
             if let Some(file) = passwords {
                 config.passwords = read_passwords(&file)?;
             }
+            config.tls_root_ca = tls_root_ca;
             fleet(config, None).map(drop)
         }
         Command::DiffusionWorker {
@@ -385,10 +400,12 @@ fn run() -> Result<()> {
             world,
             delay_ms,
             password,
+            tls_root_ca,
         } => {
             let mut config = WorkerConfig::new(connect, &id, world);
             config.delay = std::time::Duration::from_millis(delay_ms);
             config.password = password;
+            config.tls_root_ca = tls_root_ca;
             let worker = start_worker(config)?;
             eprintln!("generative worker {id} serving (oracle, degraded); stop with Ctrl-C");
             loop {
@@ -446,6 +463,8 @@ fn run() -> Result<()> {
         }
         Command::BenchServer {
             robots,
+            servers,
+            planning_threads,
             jobs,
             proxy_ms,
             gpu_slots,
@@ -460,6 +479,8 @@ fn run() -> Result<()> {
             };
             let config = sim_agent::server_bench::ServerBenchConfig {
                 fleets: robots,
+                servers,
+                planning_threads,
                 jobs_per_robot: jobs.max(1),
                 proxy_cost: std::time::Duration::from_millis(proxy_ms),
                 gpu_slots,

@@ -6,7 +6,10 @@
 //!
 //! Everything runs in one process (each party its own Zenoh session on loopback), so the
 //! robots' own cost is kept near zero: what is measured is the server's localization, proxy
-//! queue, covering, path, storage and messaging.
+//! queue, covering, path, storage and messaging. With several servers, they are joined into one
+//! Zenoh network (server k connects to server 0) and each robot uses the server that
+//! rendezvous hashing picks for it, as agents do; each server's planning pool has
+//! `planning_threads` threads, so the comparison says what a second machine of that size adds.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -32,6 +35,10 @@ use crate::render::Renderer;
 pub struct ServerBenchConfig {
     /// Fleet sizes to run, one after the other.
     pub fleets: Vec<usize>,
+    /// Numbers of servers to run each fleet size with.
+    pub servers: Vec<usize>,
+    /// Threads of each server's planning pool (0: one per core).
+    pub planning_threads: usize,
     /// Jobs per robot.
     pub jobs_per_robot: usize,
     /// Simulated generative-model time per proxy.
@@ -51,6 +58,8 @@ pub struct ServerBenchConfig {
 /// One fleet size's result.
 #[derive(Clone, Debug, Serialize)]
 pub struct ServerBenchRow {
+    /// Planning servers.
+    pub servers: usize,
     /// Robots.
     pub robots: usize,
     /// Jobs finished (Done).
@@ -116,66 +125,97 @@ pub fn run_server_bench(config: &ServerBenchConfig) -> Result<Vec<ServerBenchRow
         cache: Mutex::new(HashMap::new()),
     });
     let mut rows = Vec::new();
-    for (run, &robots) in config.fleets.iter().enumerate() {
-        let dir = config.dir.join(format!("run{run}-{robots}"));
-        let world = dir.join("world");
-        for name in (0..robots)
-            .map(|r| format!("bench{r}"))
-            .chain(["warmup".to_string()])
-        {
-            let d = world.join(name);
-            std::fs::create_dir_all(&d).map_err(|e| e.to_string())?;
-            protocol::mesh_io::write_obj(&scene.object, &d.join("object.obj"))
-                .map_err(|e| e.to_string())?;
+    let mut run = 0;
+    for &servers in &config.servers {
+        for &robots in &config.fleets {
+            let dir = config.dir.join(format!("run{run}-{servers}-{robots}"));
+            run += 1;
+            let world = dir.join("world");
+            for name in (0..robots)
+                .map(|r| format!("bench{r}"))
+                .chain((0..servers).map(|k| format!("warmup{k}")))
+            {
+                let d = world.join(name);
+                std::fs::create_dir_all(&d).map_err(|e| e.to_string())?;
+                protocol::mesh_io::write_obj(&scene.object, &d.join("object.obj"))
+                    .map_err(|e| e.to_string())?;
+            }
+            rows.push(run_fleet_size(
+                config, servers, robots, &dir, &world, &studio,
+            )?);
         }
-        rows.push(run_fleet_size(config, robots, &dir, &world, &studio)?);
     }
     Ok(rows)
 }
 
+fn free_endpoint() -> Result<String, String> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map_err(|e| e.to_string())?
+        .port();
+    Ok(format!("tcp/127.0.0.1:{port}"))
+}
+
 fn run_fleet_size(
     config: &ServerBenchConfig,
+    servers: usize,
     robots: usize,
     dir: &Path,
     world: &Path,
     studio: &Arc<Studio>,
 ) -> Result<ServerBenchRow, String> {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map_err(|e| e.to_string())?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut server_config = ServerConfig {
-        listen: vec![endpoint.clone()],
-        state_dir: dir.join("server"),
-        gpu_slots: config.gpu_slots,
-        max_active_jobs: robots.max(1) * 2,
-        ..ServerConfig::default()
-    };
-    server_config.plan.views = config.views;
-    let server = start(server_config).map_err(|e| e.to_string())?;
-    let mut worker = WorkerConfig::new(vec![endpoint.clone()], "bench-worker", world.to_path_buf());
+    let servers = servers.max(1);
+    let endpoints: Vec<String> = (0..servers)
+        .map(|_| free_endpoint())
+        .collect::<Result<_, _>>()?;
+    let ids: Vec<String> = (0..servers).map(|k| format!("bench-s{k}")).collect();
+    let mut handles = Vec::new();
+    for k in 0..servers {
+        let mut server_config = ServerConfig {
+            server_id: Some(ids[k].clone()),
+            listen: vec![endpoints[k].clone()],
+            connect: if k == 0 {
+                Vec::new()
+            } else {
+                vec![endpoints[0].clone()]
+            },
+            state_dir: dir.join(format!("server{k}")),
+            gpu_slots: config.gpu_slots,
+            planning_threads: config.planning_threads,
+            max_active_jobs: robots.max(1) * 2,
+            ..ServerConfig::default()
+        };
+        server_config.plan.views = config.views;
+        handles.push(start(server_config).map_err(|e| e.to_string())?);
+    }
+    let mut worker = WorkerConfig::new(
+        vec![endpoints[0].clone()],
+        "bench-worker",
+        world.to_path_buf(),
+    );
     worker.delay = config.proxy_cost;
     let worker = start_worker(worker).map_err(|e| e.to_string())?;
-    // Let the worker's token reach the server before the first job.
-    std::thread::sleep(Duration::from_millis(300));
-    // One warm-up job first, so that per-process caches (view space, pools, the renders the
-    // robots reuse) are not counted as memory per job.
-    instant_robot(&endpoint, "warmup", 1, studio)?;
+    // Let the worker's token reach the servers before the first job.
+    std::thread::sleep(Duration::from_millis(500));
+    // One warm-up job per server first, so that per-process caches (view space, pools, the
+    // renders the robots reuse) are not counted as memory per job.
+    for k in 0..servers {
+        instant_robot(&endpoints[k], &ids[k], &format!("warmup{k}"), 1, studio)?;
+    }
     let rss_before = rss_mib().unwrap_or(0.0);
     let t = Instant::now();
     let latencies: Vec<Result<Vec<f64>, String>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..robots)
             .map(|r| {
-                let endpoint = endpoint.clone();
+                let robot = format!("bench{r}");
+                // The server an agent would pick, reached through its own router.
+                let k = protocol::placement::server_for(&robot, ids.iter().map(String::as_str))
+                    .and_then(|id| ids.iter().position(|i| i == id))
+                    .unwrap_or(0);
+                let (endpoint, server) = (endpoints[k].clone(), ids[k].clone());
                 let studio = studio.clone();
                 scope.spawn(move || {
-                    instant_robot(
-                        &endpoint,
-                        &format!("bench{r}"),
-                        config.jobs_per_robot,
-                        &studio,
-                    )
+                    instant_robot(&endpoint, &server, &robot, config.jobs_per_robot, &studio)
                 })
             })
             .collect();
@@ -188,10 +228,12 @@ fn run_fleet_size(
             .collect()
     });
     let wall_s = t.elapsed().as_secs_f64();
-    let status = server.status();
+    let statuses: Vec<_> = handles.iter().map(|h| h.status()).collect();
     let rss_after = rss_mib().unwrap_or(0.0);
     worker.stop();
-    server.stop();
+    for h in handles {
+        h.stop();
+    }
     let mut all: Vec<f64> = Vec::new();
     let mut failures = Vec::new();
     for l in latencies {
@@ -204,11 +246,13 @@ fn run_fleet_size(
         tracing::warn!("{} robots failed, first: {e}", failures.len());
     }
     all.sort_by(f64::total_cmp);
-    let done = status.completed.saturating_sub(1);
+    let completed: usize = statuses.iter().map(|s| s.completed).sum();
+    let done = completed.saturating_sub(servers);
     Ok(ServerBenchRow {
+        servers,
         robots,
         jobs_done: done,
-        jobs_failed: status.failed + status.cancelled,
+        jobs_failed: statuses.iter().map(|s| s.failed + s.cancelled).sum(),
         wall_s,
         jobs_per_min: done as f64 / wall_s * 60.0,
         p50_s: planner_server::server::stats::percentile(&all, 0.5),
@@ -240,15 +284,16 @@ fn next(down: &Downlink, deadline: Instant) -> Result<Message, String> {
 /// A robot that answers every request at once; returns each job's latency (s).
 fn instant_robot(
     endpoint: &str,
+    server: &str,
     robot: &str,
     jobs: usize,
     studio: &Studio,
 ) -> Result<Vec<f64>, String> {
     let session = robot_agent::agent::open_client(&[endpoint.to_string()], Duration::from_secs(30))
         .map_err(|e| e.to_string())?;
-    let up = keys::robot_uplink(robot).map_err(|e| e.to_string())?;
+    let up = keys::robot_uplink(robot, server).map_err(|e| e.to_string())?;
     let down = session
-        .declare_subscriber(keys::robot_downlink(robot).map_err(|e| e.to_string())?)
+        .declare_subscriber(keys::robot_downlink(robot, server).map_err(|e| e.to_string())?)
         .wait()
         .map_err(|e| e.to_string())?;
     let _token = session
@@ -372,12 +417,13 @@ fn instant_robot(
 /// The result table as Markdown.
 pub fn table(rows: &[ServerBenchRow]) -> String {
     let mut out = vec![
-        "| robots | jobs done | failed | wall (s) | jobs/min | latency p50 (s) | p99 (s) | RSS growth per job (MiB) |".to_string(),
-        "|---|---|---|---|---|---|---|---|".to_string(),
+        "| servers | robots | jobs done | failed | wall (s) | jobs/min | latency p50 (s) | p99 (s) | RSS growth per job (MiB) |".to_string(),
+        "|---|---|---|---|---|---|---|---|---|".to_string(),
     ];
     for r in rows {
         out.push(format!(
-            "| {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} |",
+            "| {} | {} | {} | {} | {:.1} | {:.1} | {:.2} | {:.2} | {:.2} |",
+            r.servers,
             r.robots,
             r.jobs_done,
             r.jobs_failed,

@@ -20,11 +20,17 @@ pub fn free_loopback_endpoint() -> String {
     format!("tcp/127.0.0.1:{port}")
 }
 
-/// A server configuration bounded for tests: 64 candidates, a 40³ surface grid, 10⁵ samples.
+/// The server id of [`test_server_config`].
+pub const SERVER: &str = "s1";
+
+/// A server configuration bounded for tests: id [`SERVER`], 64 candidates, a 40³ surface
+/// grid, 10⁵ samples; a robot's job is cancelled 0.3 s after its token disappears.
 pub fn test_server_config(endpoint: &str, state_dir: &Path) -> ServerConfig {
     let mut config = ServerConfig {
+        server_id: Some(SERVER.into()),
         listen: vec![endpoint.to_string()],
         state_dir: state_dir.to_path_buf(),
+        robot_loss_ms: 300,
         ..ServerConfig::default()
     };
     config.plan.views = 64;
@@ -145,7 +151,7 @@ pub fn client(endpoint: &str) -> zenoh::Session {
         .expect("client session")
 }
 
-/// Every job record the server answers on `osvp/server/jobs/*` (empty while it is down).
+/// Every job record the servers answer on `osvp/server/*/jobs/*` (empty while they are down).
 pub fn query_jobs(session: &zenoh::Session) -> Vec<JobRecord> {
     let Ok(replies) = session
         .get(protocol::keys::all_server_jobs())

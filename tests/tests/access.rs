@@ -5,7 +5,7 @@
 
 use std::time::Duration;
 
-use osvp_tests::hello_bytes;
+use osvp_tests::{hello_bytes, SERVER};
 use planner_server::server::access::AccessConfig;
 use planner_server::server::start;
 use protocol::keys;
@@ -43,12 +43,12 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
 
     // r1 works as usual.
     let r1_down = r1
-        .declare_subscriber(keys::robot_downlink("r1").expect("key"))
+        .declare_subscriber(keys::robot_downlink("r1", SERVER).expect("key"))
         .wait()
         .expect("subscriber");
     // r2 tries to read r1's downlink, to fake r1's token and the server's status.
     let spy = r2
-        .declare_subscriber(keys::robot_downlink("r1").expect("key"))
+        .declare_subscriber(keys::robot_downlink("r1", SERVER).expect("key"))
         .wait()
         .expect("declaring is local; the router drops it");
     let fake_token = r2
@@ -57,16 +57,21 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
         .wait()
         .expect("token");
     let fake_status = r2
-        .declare_queryable(keys::server_status())
+        .declare_queryable(keys::server_status(SERVER).expect("key"))
         .callback(|q| {
-            let _ = q.reply(keys::server_status(), "{\"fake\":true}").wait();
+            let _ = q
+                .reply(keys::server_status(SERVER).expect("key"), "{\"fake\":true}")
+                .wait();
         })
         .wait()
         .expect("queryable");
     std::thread::sleep(Duration::from_millis(500));
-    r1.put(keys::robot_uplink("r1").expect("key"), hello_bytes("r1"))
-        .wait()
-        .expect("put");
+    r1.put(
+        keys::robot_uplink("r1", SERVER).expect("key"),
+        hello_bytes("r1"),
+    )
+    .wait()
+    .expect("put");
     let ack = r1_down
         .recv_timeout(Duration::from_secs(10))
         .expect("channel")
@@ -77,7 +82,7 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
     };
 
     // r2 acts as r1: a new hello (would supersede r1's job), a cancel, garbage.
-    let r1_up = keys::robot_uplink("r1").expect("key");
+    let r1_up = keys::robot_uplink("r1", SERVER).expect("key");
     r2.put(&r1_up, hello_bytes("r1"))
         .wait()
         .expect("put is local");
@@ -115,7 +120,7 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
     );
     // Monitoring answers only from the server; r2's fake queryable never declared.
     let replies = mon
-        .get(keys::server_status())
+        .get(keys::server_status(SERVER).expect("key"))
         .timeout(Duration::from_secs(3))
         .wait()
         .expect("query");
@@ -133,13 +138,16 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
 
     // r2 is still a robot in its own right.
     let r2_down = r2
-        .declare_subscriber(keys::robot_downlink("r2").expect("key"))
+        .declare_subscriber(keys::robot_downlink("r2", SERVER).expect("key"))
         .wait()
         .expect("subscriber");
     std::thread::sleep(Duration::from_millis(300));
-    r2.put(keys::robot_uplink("r2").expect("key"), hello_bytes("r2"))
-        .wait()
-        .expect("put");
+    r2.put(
+        keys::robot_uplink("r2", SERVER).expect("key"),
+        hello_bytes("r2"),
+    )
+    .wait()
+    .expect("put");
     let ack = r2_down
         .recv_timeout(Duration::from_secs(10))
         .expect("channel")

@@ -14,6 +14,7 @@ fn bad_messages_get_error_replies_and_the_server_keeps_serving() {
     let state = tempfile::tempdir().expect("tempdir");
     let endpoint = osvp_tests::free_loopback_endpoint();
     let server = start(ServerConfig {
+        server_id: Some(osvp_tests::SERVER.into()),
         listen: vec![endpoint.clone()],
         state_dir: state.path().to_path_buf(),
         ..ServerConfig::default()
@@ -25,11 +26,11 @@ fn bad_messages_get_error_replies_and_the_server_keeps_serving() {
             .expect("client session");
     let robot = "probe";
     let down = session
-        .declare_subscriber(keys::robot_downlink(robot).expect("key"))
+        .declare_subscriber(keys::robot_downlink(robot, osvp_tests::SERVER).expect("key"))
         .wait()
         .expect("subscriber");
     std::thread::sleep(Duration::from_millis(300));
-    let up = keys::robot_uplink(robot).expect("key");
+    let up = keys::robot_uplink(robot, osvp_tests::SERVER).expect("key");
     let hello = hello(robot);
     let valid = messages::encode(&hello).expect("encodes");
     let mut trailing = valid.clone();
@@ -88,13 +89,16 @@ fn a_full_server_answers_busy_and_keeps_the_accepted_job() {
     let mut replies = Vec::new();
     for robot in ["first", "second"] {
         let down = session
-            .declare_subscriber(keys::robot_downlink(robot).expect("key"))
+            .declare_subscriber(keys::robot_downlink(robot, osvp_tests::SERVER).expect("key"))
             .wait()
             .expect("subscriber");
         std::thread::sleep(Duration::from_millis(200));
         let bytes = messages::encode(&hello(robot)).expect("encodes");
         session
-            .put(keys::robot_uplink(robot).expect("key"), bytes)
+            .put(
+                keys::robot_uplink(robot, osvp_tests::SERVER).expect("key"),
+                bytes,
+            )
             .wait()
             .expect("put");
         let sample = down

@@ -82,7 +82,7 @@ fn a_killed_server_restarts_and_every_job_finishes_with_no_capture_lost_or_dupli
     let watch = client(&endpoint);
     let status_up = || {
         watch
-            .get(protocol::keys::server_status())
+            .get(protocol::keys::all_server_status())
             .timeout(Duration::from_secs(1))
             .wait()
             .ok()

@@ -14,11 +14,25 @@ use protocol::messages::JobStage;
 
 const NODE: &str = env!("CARGO_BIN_EXE_osvp_node");
 
+/// The bound on the restarted server's resident-memory growth per job it saw (allocator and
+/// warm-up included; 2.6 MiB measured). The exact part of "memory flat" is the server's own
+/// count of what it holds: after the run, no capture and no localization (a server that kept
+/// them — checked by disabling the release — holds 146 captures and 9 localizations here).
+const MAX_GROWTH_MIB_PER_JOB: f64 = 8.0;
+
 fn env_or(name: &str, default: usize) -> usize {
     std::env::var(name)
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
+}
+
+/// The server's status as JSON.
+fn server_status(watch: &zenoh::Session) -> Option<serde_json::Value> {
+    let key = protocol::keys::server_status(osvp_tests::SERVER).ok()?;
+    let replies = zenoh::Wait::wait(watch.get(key).timeout(Duration::from_secs(2))).ok()?;
+    let sample = replies.recv().ok()?.into_result().ok()?;
+    serde_json::from_slice(&sample.payload().to_bytes()).ok()
 }
 
 fn rss_kib(pid: u32) -> Option<u64> {
@@ -101,8 +115,6 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
             .find(|j| j.robot == "victim" && j.stage == JobStage::Executing)
     });
     victim.kill();
-    let mut rss = Vec::new();
-    rss.extend(rss_kib(server.pid()));
     // Fault 2: kill the server while some job executes with captures, restart it.
     wait_until(
         Duration::from_secs(240),
@@ -122,6 +134,12 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
         "the restarted server answering",
         || query_jobs(&watch).first().cloned(),
     );
+    // The restarted server's memory after recovery: the baseline of the flatness check.
+    let rss_recovered = wait_until(
+        Duration::from_secs(60),
+        "the restarted server's RSS",
+        || rss_kib(server.pid()),
+    );
     std::thread::sleep(Duration::from_millis(500));
     worker.kill();
     std::thread::sleep(Duration::from_millis(2000));
@@ -131,9 +149,8 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
         .into_iter()
         .flat_map(|h| h.join().expect("fleet thread"))
         .collect();
-    rss.extend(rss_kib(server.pid()));
     eprintln!(
-        "soak: {} jobs by {robots} robots in {:.1} s; server RSS (KiB) before/after the restart: {rss:?}",
+        "soak: {} jobs by {robots} robots in {:.1} s",
         results.len(),
         t.elapsed().as_secs_f64()
     );
@@ -170,6 +187,25 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
         }
         osvp_tests::check_done_job(j, &results);
     }
+    // Memory stays flat: finished jobs hold no images or localization in the server, and its
+    // resident memory grew by less than a job's working set per job since the restart.
+    let status = wait_until(Duration::from_secs(10), "the server's status", || {
+        server_status(&watch)
+    });
+    assert_eq!(status["held_captures"], 0, "{status}");
+    assert_eq!(status["held_localizations"], 0, "{status}");
+    let rss_end = rss_kib(server.pid()).expect("server RSS");
+    let finished_since = records.len() as f64;
+    let growth_mib = (rss_end as f64 - rss_recovered as f64) / 1024.0;
+    eprintln!(
+        "server RSS after recovery {:.1} MiB, at the end {:.1} MiB ({growth_mib:.1} MiB over {finished_since} jobs)",
+        rss_recovered as f64 / 1024.0,
+        rss_end as f64 / 1024.0
+    );
+    assert!(
+        growth_mib / finished_since < MAX_GROWTH_MIB_PER_JOB,
+        "server RSS grew {growth_mib:.1} MiB over {finished_since} jobs"
+    );
     let reuploads: usize = results
         .iter()
         .filter_map(|r| r.report.as_ref().map(|rep| rep.reuploads))

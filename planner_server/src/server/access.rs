@@ -2,9 +2,10 @@
 //! (Zenoh's `usrpwd` transport authentication, a `user:password` dictionary file on the
 //! router), and the router's access-control rules (default deny) give each username exactly
 //! its keys. A robot's username is its robot id; it may
-//! - publish only its uplink `osvp/robot/{robot}/up`, subscribe only to its downlink (so it reads
-//!   only its own plans), declare only its own liveliness token and status queryable;
-//! - query the monitoring keys (`osvp/server/**`) and watch the server's liveliness token.
+//! - publish only its uplinks `osvp/robot/{robot}/up/*`, subscribe only to its downlinks
+//!   `osvp/robot/{robot}/down/*` (so it reads only its own plans), declare only its own liveliness
+//!   token and status queryable;
+//! - query the monitoring keys (`osvp/server/**`) and watch the servers' liveliness tokens.
 //!
 //! A worker may only serve its own proxy queryable and token; a monitor may only query. Other
 //! planning servers (peer routers) are trusted. Nobody but the server itself can declare the
@@ -17,6 +18,52 @@ use std::path::PathBuf;
 use protocol::keys;
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
+
+/// TLS on the router's `tls/` endpoints (Zenoh's `transport_tls`): the certificate it presents
+/// to every party, and the root CA it checks peer routers against when it connects to one.
+/// Agents and workers connect to `tls/HOST:PORT` with the root CA that signed the certificate
+/// (the certificate must name HOST).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TlsConfig {
+    /// PEM certificate (chain) of this router.
+    pub certificate: PathBuf,
+    /// PEM private key of the certificate.
+    pub private_key: PathBuf,
+    /// PEM root CA for connecting to other routers over TLS (none: WebPKI roots).
+    pub root_ca: Option<PathBuf>,
+}
+
+/// The Zenoh configuration entries (`transport/link/tls/...`, JSON values) for `tls`; files
+/// that do not exist are an error here rather than a failed listener later.
+pub fn tls_entries(tls: &TlsConfig) -> Result<Vec<(&'static str, String)>, String> {
+    let path = |p: &PathBuf, what: &str| -> Result<String, String> {
+        if !p.is_file() {
+            return Err(format!("TLS {what} {} does not exist", p.display()));
+        }
+        let text = p
+            .to_str()
+            .ok_or_else(|| format!("TLS {what} path is not UTF-8"))?;
+        serde_json::to_string(text).map_err(|e| e.to_string())
+    };
+    let mut entries = vec![
+        (
+            "transport/link/tls/listen_certificate",
+            path(&tls.certificate, "certificate")?,
+        ),
+        (
+            "transport/link/tls/listen_private_key",
+            path(&tls.private_key, "private key")?,
+        ),
+    ];
+    if let Some(ca) = &tls.root_ca {
+        entries.push((
+            "transport/link/tls/root_ca_certificate",
+            path(ca, "root CA")?,
+        ));
+    }
+    Ok(entries)
+}
 
 /// Who may connect and what each may do.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -74,7 +121,7 @@ pub fn access_control(access: &AccessConfig) -> Result<Value, String> {
     ));
     rules.push(rule("out-replies", "egress", &["reply"], &everything));
     rules.push(rule("in-monitoring", "ingress", &["query"], &monitoring));
-    let server_alive = vec![keys::server_liveliness()];
+    let server_alive = vec![keys::all_servers_liveliness()];
     rules.push(rule(
         "in-server-liveliness",
         "ingress",
@@ -83,8 +130,8 @@ pub fn access_control(access: &AccessConfig) -> Result<Value, String> {
     ));
     let mut common_subjects = Vec::new();
     for robot in &access.robots {
-        let up = keys::robot_uplink(robot).map_err(|_| invalid(robot))?;
-        let down = keys::robot_downlink(robot).map_err(|_| invalid(robot))?;
+        let up = keys::robot_uplinks(robot).map_err(|_| invalid(robot))?;
+        let down = keys::robot_downlinks(robot).map_err(|_| invalid(robot))?;
         let alive = keys::agent_liveliness(robot).map_err(|_| invalid(robot))?;
         let status = keys::robot_status(robot).map_err(|_| invalid(robot))?;
         let id = format!("robot-{robot}");
@@ -219,6 +266,30 @@ pub fn access_control(access: &AccessConfig) -> Result<Value, String> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn the_example_configurations_parse_and_generate_rules() {
+        for (name, text) in [
+            (
+                "server-acl.toml",
+                include_str!("../../../config/server-acl.toml"),
+            ),
+            (
+                "server-tls.toml",
+                include_str!("../../../config/server-tls.toml"),
+            ),
+        ] {
+            let config: crate::server::ServerConfig =
+                toml::from_str(text).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let access = config.access.expect("an [access] section");
+            assert!(access_control(&access).is_ok(), "{name}");
+        }
+        let tls: crate::server::ServerConfig =
+            toml::from_str(include_str!("../../../config/server-tls.toml")).expect("parses");
+        let tls = tls.tls.expect("a [tls] section");
+        // Files that do not exist are reported before Zenoh tries to listen.
+        assert!(tls_entries(&tls).is_err_and(|e| e.contains("does not exist")));
+    }
+
     use super::*;
 
     #[test]
@@ -236,7 +307,7 @@ mod tests {
             .iter()
             .find(|r| r["id"] == "robot-r1-put")
             .expect("r1 put rule");
-        assert_eq!(put["key_exprs"], json!(["osvp/robot/r1/up"]));
+        assert_eq!(put["key_exprs"], json!(["osvp/robot/r1/up/*"]));
         let bad = AccessConfig {
             robots: vec!["r*".into()],
             ..AccessConfig::default()

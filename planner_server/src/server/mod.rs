@@ -52,6 +52,9 @@ use workers::{WorkerEntry, Workers};
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct ServerConfig {
+    /// This server's id (one key chunk, at most 48 characters); none: the id drawn when the
+    /// state dir was created (kept across restarts). Servers of one network need distinct ids.
+    pub server_id: Option<String>,
     /// Zenoh endpoints to listen on (router mode).
     pub listen: Vec<String>,
     /// Zenoh endpoints of other routers to join (several servers, one network).
@@ -72,6 +75,10 @@ pub struct ServerConfig {
     pub worker_attempts: usize,
     /// After a restart, how long recovered jobs wait for their robot to come back (ms).
     pub resume_grace_ms: u64,
+    /// How long after a robot's liveliness token disappears its job is cancelled unless a
+    /// token is back (ms): longer than an agent takes to reconnect to another router of the
+    /// site, shorter than anyone would wait for a dead robot.
+    pub robot_loss_ms: u64,
     /// Reference views per job.
     pub reference_views: u32,
     /// Planning configuration (α, planner, views, ...).
@@ -88,11 +95,14 @@ pub struct ServerConfig {
     pub carving_views: usize,
     /// Authentication and access control (none: an open network, e.g. for tests and demos).
     pub access: Option<access::AccessConfig>,
+    /// TLS for `tls/` endpoints in `listen` and `connect`.
+    pub tls: Option<access::TlsConfig>,
 }
 
 impl Default for ServerConfig {
     fn default() -> Self {
         Self {
+            server_id: None,
             listen: vec!["tcp/127.0.0.1:7447".into()],
             connect: Vec::new(),
             state_dir: PathBuf::from("osvp-state"),
@@ -102,6 +112,7 @@ impl Default for ServerConfig {
             worker_timeout_ms: 60_000,
             worker_attempts: 2,
             resume_grace_ms: 20_000,
+            robot_loss_ms: 2_000,
             reference_views: 3,
             plan: PlanConfig::default(),
             region_center_in_base: [0.5, 0.0, 0.0],
@@ -110,6 +121,7 @@ impl Default for ServerConfig {
             carving_distance: 0.45,
             carving_views: 2,
             access: None,
+            tls: None,
         }
     }
 }
@@ -143,6 +155,17 @@ pub fn router_config(config: &ServerConfig) -> Result<zenoh::Config, ServerError
     set(&mut zc, "connect/endpoints", &json_text(&config.connect)?)?;
     set(&mut zc, "scouting/multicast/enabled", "false")?;
     set(&mut zc, "scouting/gossip/enabled", "false")?;
+    // Rejoin a restarted peer router quickly (Zenoh's default backs off to 4 s).
+    set(
+        &mut zc,
+        "connect/retry",
+        r#"{"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}"#,
+    )?;
+    if let Some(tls) = &config.tls {
+        for (key, value) in access::tls_entries(tls).map_err(ServerError::Config)? {
+            set(&mut zc, key, &value)?;
+        }
+    }
     if let Some(access) = &config.access {
         let file = access
             .users_file
@@ -218,6 +241,9 @@ pub struct JobRecord {
     pub dataset: Option<PathBuf>,
     /// What built the proxy (`worker:{id}` or `hull`, with the reason for a fallback).
     pub proxy_backend: Option<String>,
+    /// Where the job came from or went to, if its robot moved it between servers.
+    #[serde(default)]
+    pub handover: Option<String>,
 }
 
 impl JobRecord {
@@ -235,6 +261,7 @@ impl JobRecord {
             error: None,
             dataset: None,
             proxy_backend: None,
+            handover: None,
         }
     }
 }
@@ -242,7 +269,7 @@ impl JobRecord {
 fn terminal(stage: JobStage) -> bool {
     matches!(
         stage,
-        JobStage::Done | JobStage::Failed | JobStage::Cancelled
+        JobStage::Done | JobStage::Failed | JobStage::Cancelled | JobStage::HandedOver
     )
 }
 
@@ -267,6 +294,9 @@ struct Job {
     proxy_note: Option<String>,
     /// Recovered from the store and not yet rejoined by its robot.
     awaiting_robot: bool,
+    /// Cancelled because its robot did not come back after a restart (it may have moved the
+    /// job to a server this one had not rejoined yet: a peer that joins is asked).
+    cancelled_on_recovery: bool,
 }
 
 impl Job {
@@ -308,6 +338,11 @@ enum Outcome {
         result: Result<(Vec<u32>, f64), String>,
         ms: f64,
     },
+    /// A handed-over job rebuilt from the robot's journal (or the problem with it).
+    Adopted {
+        job: Box<Job>,
+        problem: Option<String>,
+    },
 }
 
 /// A robot as monitoring sees it.
@@ -337,6 +372,8 @@ pub struct StageLoad {
 /// Server status (JSON on `osvp/server/status`).
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct ServerStatus {
+    /// This server's id.
+    pub server: String,
     /// Crate version.
     pub version: String,
     /// Protocol version.
@@ -361,8 +398,19 @@ pub struct ServerStatus {
     pub cancelled: usize,
     /// Jobs recovered from the store at start.
     pub recovered: usize,
+    /// Jobs handed over to this server by robots whose server left.
+    pub adopted: usize,
+    /// Jobs this server held that their robots moved to another server.
+    pub handed_over: usize,
     /// Hellos answered "busy".
     pub busy_replies: usize,
+    /// Other live planning servers of the network.
+    pub peers: Vec<String>,
+    /// Captures held in memory (only unfinished jobs hold theirs; finished ones live in the
+    /// store and the archive).
+    pub held_captures: usize,
+    /// Jobs holding a localization and candidate views in memory (unfinished ones only).
+    pub held_localizations: usize,
     /// Latency per stage (and `job`: hello → done) over the jobs of this process.
     pub latency: BTreeMap<String, Percentiles>,
     /// Recent errors (newest last, at most 20).
@@ -371,12 +419,18 @@ pub struct ServerStatus {
 
 /// A running server.
 pub struct ServerHandle {
+    server_id: String,
     thread: background::BackgroundThread,
     jobs: Arc<Mutex<Vec<JobRecord>>>,
     status: Arc<Mutex<ServerStatus>>,
 }
 
 impl ServerHandle {
+    /// This server's id (the last chunk of its keys).
+    pub fn server_id(&self) -> &str {
+        &self.server_id
+    }
+
     /// Snapshot of all jobs.
     pub fn jobs(&self) -> Vec<JobRecord> {
         self.jobs.lock().map(|j| j.clone()).unwrap_or_default()
@@ -414,10 +468,24 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
         .build()
         .map_err(|e| ServerError::Config(format!("planning pool: {e}")))?;
     let store = Store::open(&config.state_dir)?;
+    let server_id = match &config.server_id {
+        Some(id) if keys::valid_id(id) && id.len() <= 48 => id.clone(),
+        Some(id) => {
+            return Err(ServerError::Config(format!(
+                "server id '{id}' must be 1–48 characters from A-Z a-z 0-9 _ . -"
+            )))
+        }
+        None => store.server_id()?,
+    };
+    let key =
+        |r: Result<String, keys::InvalidId>| r.map_err(|e| ServerError::Config(e.to_string()));
+    let status_key = key(keys::server_status(&server_id))?;
+    let jobs_key = key(keys::server_jobs(&server_id))?;
+    let alive_key = key(keys::server_liveliness(&server_id))?;
     let loaded = store.load()?;
     let session = zenoh::open(router_config(&config)?).wait().map_err(zerr)?;
     let uplinks = session
-        .declare_subscriber(keys::all_robot_uplinks())
+        .declare_subscriber(key(keys::uplinks_to(&server_id))?)
         .wait()
         .map_err(zerr)?;
     let alive = session
@@ -432,32 +500,41 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
         .history(true)
         .wait()
         .map_err(zerr)?;
+    let servers_alive = session
+        .liveliness()
+        .declare_subscriber(keys::all_servers_liveliness())
+        .history(true)
+        .wait()
+        .map_err(zerr)?;
     let status = Arc::new(Mutex::new(ServerStatus {
+        server: server_id.clone(),
         version: env!("CARGO_PKG_VERSION").into(),
         protocol_version: messages::PROTOCOL_VERSION,
         ..ServerStatus::default()
     }));
     let jobs_view = Arc::new(Mutex::new(Vec::<JobRecord>::new()));
     let status_q = status.clone();
+    let reply_key = status_key.clone();
     let status_queryable = session
-        .declare_queryable(keys::server_status())
+        .declare_queryable(&status_key)
         .callback(move |query| {
             let body = status_q
                 .lock()
                 .ok()
                 .and_then(|s| serde_json::to_string(&*s).ok())
                 .unwrap_or_else(|| "{}".into());
-            json_reply(&query, &keys::server_status(), body);
+            json_reply(&query, &reply_key, body);
         })
         .wait()
         .map_err(zerr)?;
     let jobs_q = jobs_view.clone();
+    let id_q = server_id.clone();
     let jobs_queryable = session
-        .declare_queryable(keys::all_server_jobs())
+        .declare_queryable(&jobs_key)
         .callback(move |query| {
             let Ok(jobs) = jobs_q.lock() else { return };
             for j in jobs.iter() {
-                let Ok(key) = keys::server_job(&j.job) else {
+                let Ok(key) = keys::server_job(&id_q, &j.job) else {
                     continue;
                 };
                 let Ok(ke) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
@@ -473,6 +550,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
         .wait()
         .map_err(zerr)?;
     let mut state = State {
+        server_id: server_id.clone(),
         config,
         session: session.clone(),
         planning_pool: Arc::new(planning_pool),
@@ -494,11 +572,15 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
         busy_replies: 0,
         grace_checked: false,
         pending_losses: HashMap::new(),
+        adopting: HashSet::new(),
+        adopted: 0,
+        handed_over: 0,
+        peers: std::collections::BTreeSet::new(),
     };
     state.recover(loaded);
     let token = session
         .liveliness()
-        .declare_token(keys::server_liveliness())
+        .declare_token(alive_key)
         .wait()
         .map_err(zerr)?;
     let thread = background::BackgroundThread::spawn("osvp-server".into(), move |stop| {
@@ -525,9 +607,10 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
                     state.alive_robots.remove(robot);
                     // Confirmed shortly: the robot's next session may already hold a new
                     // token (a Delete of the old one can arrive after the new job's hello).
+                    let delay = Duration::from_millis(state.config.robot_loss_ms);
                     state
                         .pending_losses
-                        .insert(robot.to_string(), Instant::now() + LOSS_CONFIRM_DELAY);
+                        .insert(robot.to_string(), Instant::now() + delay);
                 } else {
                     state.alive_robots.insert(robot.to_string());
                 }
@@ -543,6 +626,23 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
                     tracing::info!("generative worker {worker} joined");
                     state.workers.joined(worker);
                     state.dispatch_proxies(&tx);
+                }
+            }
+            while let Ok(Some(sample)) = servers_alive.try_recv() {
+                let Some(server) = keys::id_after(sample.key_expr().as_str(), "server") else {
+                    continue;
+                };
+                if server == state.server_id {
+                    continue;
+                }
+                if sample.kind() == zenoh::sample::SampleKind::Delete {
+                    tracing::info!("peer server {server} left");
+                    state.peers.remove(server);
+                } else {
+                    tracing::info!("peer server {server} joined");
+                    state.peers.insert(server.to_string());
+                    state.on_peer_joined();
+                    changed = true;
                 }
             }
             while let Ok(outcome) = rx.try_recv() {
@@ -565,6 +665,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
     })
     .map_err(|e| ServerError::Config(e.to_string()))?;
     Ok(ServerHandle {
+        server_id,
         thread,
         jobs: jobs_view,
         status,
@@ -572,6 +673,7 @@ pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
 }
 
 struct State {
+    server_id: String,
     config: ServerConfig,
     session: zenoh::Session,
     planning_pool: Arc<rayon::ThreadPool>,
@@ -595,13 +697,16 @@ struct State {
     grace_checked: bool,
     /// Robots whose token disappeared, to confirm (by a liveliness query) at the instant given.
     pending_losses: HashMap<String, Instant>,
+    /// Handed-over jobs being rebuilt.
+    adopting: HashSet<String>,
+    adopted: usize,
+    handed_over: usize,
+    /// Other live servers of the network.
+    peers: std::collections::BTreeSet<String>,
 }
 
 /// How often the monitoring snapshot (status and job records) is refreshed when idle.
 const STATUS_REFRESH: Duration = Duration::from_millis(250);
-
-/// How long after a robot's token disappears the server checks that no token is left.
-const LOSS_CONFIRM_DELAY: Duration = Duration::from_millis(300);
 
 fn capture_to_posed(c: &PosedCapture) -> Result<PosedImage, String> {
     let world_from_camera = c
@@ -660,7 +765,7 @@ fn ms_since(t: Instant) -> f64 {
 
 impl State {
     fn send(&mut self, robot: &str, message: &Message) {
-        let Ok(key) = keys::robot_downlink(robot) else {
+        let Ok(key) = keys::robot_downlink(robot, &self.server_id) else {
             return;
         };
         match messages::encode(message) {
@@ -797,21 +902,27 @@ impl State {
             return;
         }
         self.grace_checked = true;
-        let stale: Vec<String> = self
+        let mut stale: Vec<String> = self
             .jobs
             .values()
-            .filter(|j| {
-                j.awaiting_robot
-                    && !terminal(j.record().stage)
-                    && !self.alive_robots.contains(&j.record().robot)
-            })
+            .filter(|j| j.awaiting_robot && !terminal(j.record().stage))
             .map(|j| j.record().job.clone())
             .collect();
+        self.mark_moved_jobs(&mut stale);
+        // A robot that is alive but has not resumed yet may still do so.
+        stale.retain(|job| {
+            self.jobs
+                .get(job)
+                .is_some_and(|j| !self.alive_robots.contains(&j.record().robot))
+        });
         for job in stale {
             self.cancel(
                 &job,
                 "its robot did not come back after the server restarted".into(),
             );
+            if let Some(j) = self.jobs.get_mut(&job) {
+                j.cancelled_on_recovery = true;
+            }
         }
     }
 
@@ -848,6 +959,11 @@ impl State {
             }
         };
         if let Some(job) = job_of(&message) {
+            // Uploads that overtake a handover being rebuilt: the agent sends them again when
+            // the server's `JobStatus` lacks them.
+            if self.adopting.contains(&job) {
+                return;
+            }
             if current.as_deref() != Some(job.as_str()) {
                 let message = "not this robot's current job".to_string();
                 self.reply_error(&robot, Some(job), ErrorKind::WrongState, message);
@@ -874,6 +990,30 @@ impl State {
                     Some(job) => self.on_resume(&robot, &job),
                     None => self.on_new_job(&robot, &description),
                 }
+            }
+            Message::Handover {
+                robot: named,
+                description,
+                job,
+                carving,
+                reachability,
+                plan,
+            } => {
+                if named != robot {
+                    self.reply_error(
+                        &robot,
+                        None,
+                        ErrorKind::BadMessage,
+                        format!("handover names {named} on {robot}'s key"),
+                    );
+                    return;
+                }
+                let journal = Journal {
+                    carving,
+                    reachability,
+                    plan,
+                };
+                self.on_handover(&robot, &description, &job, journal, tx);
             }
             Message::CarvingCapture { job, captures } => {
                 let Some(j) = self.jobs.get(&job) else {
@@ -1055,7 +1195,7 @@ impl State {
         }
         let region = self.region(&world_from_base);
         let record = self.store.create_job(|n| StoredRecord {
-            record: JobRecord::new(&format!("job-{n:06}"), robot),
+            record: JobRecord::new(&format!("job-{n:06}.{}", self.server_id), robot),
             world_from_base: description.world_from_base,
             created_unix_ms: unix_ms(),
         });
@@ -1166,6 +1306,16 @@ impl State {
                     .clone()
                     .unwrap_or_else(|| "cancelled".into()),
             }),
+            // The agent moved the job away; a resume here means it lost that server too and
+            // must hand the job over again (with its journal) rather than resume.
+            JobStage::HandedOver => Some(Message::Error {
+                job: Some(job_id.to_string()),
+                kind: ErrorKind::WrongState,
+                message: format!(
+                    "{job_id} was handed over ({}); send a handover",
+                    j.record().handover.clone().unwrap_or_default()
+                ),
+            }),
             JobStage::Localize | JobStage::Proxy | JobStage::Covering | JobStage::Path => None,
         };
         if let Some(m) = follow_up {
@@ -1211,6 +1361,263 @@ impl State {
     }
 }
 
+/// What an agent hands over with a job (see [`Message::Handover`]).
+struct Journal {
+    carving: Vec<PosedCapture>,
+    reachability: Option<messages::HandedReachability>,
+    plan: Option<messages::HandedPlan>,
+}
+
+impl Journal {
+    /// The stage the job is in, and its inputs as the store keeps them (encoded messages).
+    fn inputs(self, job: &str) -> Result<(JobStage, store::Inputs), String> {
+        let stage = if self.plan.is_some() {
+            JobStage::Executing
+        } else if self.reachability.is_some() {
+            JobStage::Proxy
+        } else {
+            JobStage::Localize
+        };
+        let mut inputs = Vec::new();
+        let mut add = |name: &str, m: Message| -> Result<(), String> {
+            inputs.push((
+                name.to_string(),
+                messages::encode(&m).map_err(|e| e.to_string())?,
+            ));
+            Ok(())
+        };
+        if !self.carving.is_empty() {
+            let captures = self.carving;
+            add(
+                "carving",
+                Message::CarvingCapture {
+                    job: job.into(),
+                    captures,
+                },
+            )?;
+        }
+        if let Some(r) = self.reachability {
+            add(
+                "reachability",
+                Message::Reachability {
+                    job: job.into(),
+                    reachable: r.reachable,
+                    reference_views: r.reference_views,
+                    captures: r.captures,
+                },
+            )?;
+        }
+        if let Some(p) = self.plan {
+            add(
+                "plan",
+                Message::Plan {
+                    job: job.into(),
+                    path: p.path,
+                    poses: p.poses,
+                    movement_cost: p.movement_cost,
+                },
+            )?;
+        }
+        Ok((stage, inputs))
+    }
+}
+
+/// Whether a handed-over plan is a plan of this job's candidates (same localization and view
+/// space as the server that made it: servers of one site share their planning settings).
+fn check_handed_plan(job: &Job) -> Option<String> {
+    let (path, poses, _) = job.plan.as_ref()?;
+    for (i, (&view, pose)) in path.iter().zip(poses).enumerate() {
+        let Some(candidate) = job.candidates.get(view as usize) else {
+            return Some(format!("plan view {view} is not a candidate"));
+        };
+        let Some(pose) = pose.isometry() else {
+            return Some(format!("plan pose {i} is invalid"));
+        };
+        let moved = (pose.translation.vector - candidate.translation.vector).norm();
+        let turned = pose.rotation.angle_to(&candidate.rotation);
+        if moved > 1e-6 || turned > 1e-6 {
+            return Some(format!(
+                "plan pose {i} is not candidate {view} here ({moved:.2e} m, {turned:.2e} rad \
+                 off): the servers' planning settings differ"
+            ));
+        }
+    }
+    None
+}
+
+impl State {
+    /// A robot moves its job here (its server left): rebuild the job from the robot's journal
+    /// (off the event loop) and answer like a resume. A job this server still holds is simply
+    /// resumed.
+    fn on_handover(
+        &mut self,
+        robot: &str,
+        description: &messages::RobotDescription,
+        job_id: &str,
+        journal: Journal,
+        tx: &mpsc::Sender<Outcome>,
+    ) {
+        if let Some(j) = self.jobs.get(job_id) {
+            if j.record().robot != robot {
+                let message = format!("{job_id} is not {robot}'s job");
+                self.reply_error(robot, Some(job_id.into()), ErrorKind::WrongState, message);
+                return;
+            }
+            if j.record().stage != JobStage::HandedOver {
+                return self.on_resume(robot, job_id);
+            }
+        }
+        if self.adopting.contains(job_id) {
+            return;
+        }
+        let Some(world_from_base) = description.world_from_base.isometry() else {
+            return;
+        };
+        let (stage, inputs) = match journal.inputs(job_id) {
+            Ok(x) => x,
+            Err(e) => {
+                let message = format!("handover of {job_id}: {e}");
+                return self.reply_error(
+                    robot,
+                    Some(job_id.into()),
+                    ErrorKind::BadMessage,
+                    message,
+                );
+            }
+        };
+        if let Some(old) = self.robot_job.get(robot).cloned() {
+            if old != job_id {
+                self.cancel(&old, "the robot moved on to another job".into());
+            }
+        }
+        let mut record = JobRecord::new(job_id, robot);
+        record.stage = stage;
+        record.handover = Some(format!("handed over to {} by its robot", self.server_id));
+        let stored = StoredRecord {
+            record,
+            world_from_base: description.world_from_base,
+            created_unix_ms: unix_ms(),
+        };
+        if let Err(e) = self.store.adopt_job(&stored, &inputs) {
+            self.log_error(format!("adopting {job_id}: {e}"));
+            let message = format!("the server cannot store the job: {e}");
+            return self.reply_error(robot, Some(job_id.into()), ErrorKind::Internal, message);
+        }
+        tracing::info!("{robot} hands over {job_id} at stage {stage:?}");
+        self.adopting.insert(job_id.to_string());
+        let region = self.region(&world_from_base);
+        let plan = self.config.plan.clone();
+        let loaded = LoadedJob {
+            record: stored,
+            inputs,
+            captures: Vec::new(),
+            sequences: Vec::new(),
+        };
+        let tx = tx.clone();
+        rayon::spawn(move || {
+            let (mut job, problem) = recover_job(loaded, Some(region), &plan);
+            job.awaiting_robot = false;
+            let problem = problem.or_else(|| check_handed_plan(&job));
+            let _ = tx.send(Outcome::Adopted {
+                job: Box::new(job),
+                problem,
+            });
+        });
+    }
+
+    /// A handed-over job is rebuilt: take it on and answer the robot.
+    fn on_adopted(&mut self, job: Job, problem: Option<String>, tx: &mpsc::Sender<Outcome>) {
+        let id = job.record().job.clone();
+        let robot = job.record().robot.clone();
+        self.adopting.remove(&id);
+        let stage = job.record().stage;
+        self.jobs.insert(id.clone(), job);
+        self.robot_job.insert(robot.clone(), id.clone());
+        if let Some(problem) = problem {
+            return self.fail(&id, ErrorKind::BadMessage, format!("handover: {problem}"));
+        }
+        self.adopted += 1;
+        if let Some(j) = self.jobs.get_mut(&id) {
+            if let Some((path, _, cost)) = &j.plan {
+                j.stored.record.planned_views = path.len();
+                j.stored.record.movement_cost = *cost;
+            }
+        }
+        self.persist(&id);
+        if stage == JobStage::Proxy {
+            self.proxy_queue.push_back(id.clone());
+            self.dispatch_proxies(tx);
+        }
+        self.on_resume(&robot, &id);
+    }
+
+    /// A peer server joined (or rejoined after this one restarted): recovered jobs not resumed
+    /// here may be held there.
+    fn on_peer_joined(&mut self) {
+        let mut unsettled: Vec<String> = self
+            .jobs
+            .values()
+            .filter(|j| {
+                (j.awaiting_robot && !terminal(j.record().stage)) || j.cancelled_on_recovery
+            })
+            .map(|j| j.record().job.clone())
+            .collect();
+        if !unsettled.is_empty() {
+            self.mark_moved_jobs(&mut unsettled);
+        }
+    }
+
+    /// Recovered jobs whose robot did not come back: those another server now holds (their
+    /// robot moved them while this one was down) are marked handed over.
+    fn mark_moved_jobs(&mut self, stale: &mut Vec<String>) {
+        let mut moved = Vec::new();
+        for job in stale.iter() {
+            let Ok(key) = keys::job_on_any_server(job) else {
+                continue;
+            };
+            let Ok(replies) = self
+                .session
+                .get(key)
+                .timeout(Duration::from_millis(1_000))
+                .wait()
+            else {
+                continue;
+            };
+            while let Ok(reply) = replies.recv() {
+                let Ok(sample) = reply.result() else { continue };
+                let Some(server) = keys::id_after(sample.key_expr().as_str(), "server") else {
+                    continue;
+                };
+                if server == self.server_id {
+                    continue;
+                }
+                let Ok(record) = serde_json::from_slice::<JobRecord>(&sample.payload().to_bytes())
+                else {
+                    continue;
+                };
+                if record.stage != JobStage::HandedOver {
+                    moved.push((job.clone(), server.to_string()));
+                    break;
+                }
+            }
+        }
+        for (job, server) in moved {
+            stale.retain(|j| *j != job);
+            if let Some(j) = self.jobs.get_mut(&job) {
+                j.record_mut().stage = JobStage::HandedOver;
+                j.record_mut().handover = Some(format!("handed over to {server} by its robot"));
+                j.record_mut().error = None;
+                j.awaiting_robot = false;
+                j.cancelled_on_recovery = false;
+                j.release();
+                self.handed_over += 1;
+                tracing::info!("{job} moved to {server} while this server was down");
+                self.persist(&job);
+            }
+        }
+    }
+}
+
 fn new_job(stored: StoredRecord, region: CarvingRegion) -> Job {
     Job {
         stored,
@@ -1229,6 +1636,7 @@ fn new_job(stored: StoredRecord, region: CarvingRegion) -> Job {
         proxy_failed_workers: Vec::new(),
         proxy_note: None,
         awaiting_robot: false,
+        cancelled_on_recovery: false,
     }
 }
 
@@ -1518,6 +1926,7 @@ impl State {
                 });
                 self.dispatch_proxies(tx);
             }
+            Outcome::Adopted { job, problem } => self.on_adopted(*job, problem, tx),
             Outcome::Planned { job, result, ms } => {
                 self.planning = self.planning.saturating_sub(1);
                 let Some(j) = self.jobs.get_mut(&job) else {
@@ -1725,6 +2134,15 @@ impl State {
             s.failed = count(JobStage::Failed);
             s.cancelled = count(JobStage::Cancelled);
             s.recovered = self.recovered;
+            s.adopted = self.adopted;
+            s.peers = self.peers.iter().cloned().collect();
+            s.held_captures = self.jobs.values().map(|j| j.captures.len()).sum();
+            s.held_localizations = self
+                .jobs
+                .values()
+                .filter(|j| j.localization.is_some())
+                .count();
+            s.handed_over = self.handed_over;
             s.busy_replies = self.busy_replies;
             s.latency = self.latencies.summary();
             s.recent_errors = self.errors.clone();

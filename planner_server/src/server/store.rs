@@ -4,7 +4,7 @@
 //!
 //! Tables: `records` job → [`StoredRecord`]; `inputs` `{job}/{name}` → encoded message
 //! (`carving`, `reachability`, `plan`); `captures` `{job}/{sequence:08}` → [`StoredCapture`];
-//! `meta` `next_job` → counter. Values are postcard; ids are valid key chunks, so `/` never
+//! `meta` `next_job` → counter, `server_nonce` → this store's random server id. Values are postcard; ids are valid key chunks, so `/` never
 //! occurs inside one and prefix scans are exact.
 
 use std::path::Path;
@@ -63,13 +63,16 @@ pub struct StoredCapture {
     pub capture: PosedCapture,
 }
 
+/// A job's inputs: (name, encoded message) pairs.
+pub type Inputs = Vec<(String, Vec<u8>)>;
+
 /// A job as loaded at start-up.
 #[derive(Debug)]
 pub struct LoadedJob {
     /// Record.
     pub record: StoredRecord,
     /// Inputs by name.
-    pub inputs: Vec<(String, Vec<u8>)>,
+    pub inputs: Inputs,
     /// Captures by sequence, ascending (only for unfinished jobs: a finished job's captures
     /// stay on disk and in its dataset archive).
     pub captures: Vec<(u32, StoredCapture)>,
@@ -132,6 +135,67 @@ impl Store {
         };
         tx.commit().map_err(db)?;
         Ok(record)
+    }
+
+    /// This store's server id (`s` + 8 hex digits), drawn once when the store is created and
+    /// kept, so a restarted server keeps its id (and its robots' placement).
+    pub fn server_id(&self) -> Result<String, StoreError> {
+        let tx = self.db.begin_write().map_err(db)?;
+        let nonce = {
+            let mut meta = tx.open_table(META).map_err(db)?;
+            let stored = meta.get("server_nonce").map_err(db)?.map(|v| v.value());
+            match stored {
+                Some(n) => n,
+                None => {
+                    // std's per-process random hasher keys: enough entropy for a site's ids.
+                    use std::hash::{BuildHasher, Hasher};
+                    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+                    h.write_u128(
+                        std::time::SystemTime::now()
+                            .duration_since(std::time::UNIX_EPOCH)
+                            .map_or(0, |d| d.as_nanos()),
+                    );
+                    let n = h.finish();
+                    meta.insert("server_nonce", n).map_err(db)?;
+                    n
+                }
+            }
+        };
+        tx.commit().map_err(db)?;
+        Ok(format!("s{:08x}", nonce & 0xffff_ffff))
+    }
+
+    /// Stores a job handed over by its robot: record and inputs, replacing whatever this store
+    /// held under that id (a job handed back keeps none of its old inputs or captures).
+    pub fn adopt_job(
+        &self,
+        record: &StoredRecord,
+        inputs: &[(String, Vec<u8>)],
+    ) -> Result<(), StoreError> {
+        let job = record.record.job.as_str();
+        let prefix = format!("{job}/");
+        let end = format!("{job}0"); // '0' follows '/' in ASCII: the end of the prefix range
+        let tx = self.db.begin_write().map_err(db)?;
+        {
+            let mut table = tx.open_table(INPUTS).map_err(db)?;
+            table
+                .retain_in(prefix.as_str()..end.as_str(), |_, _| false)
+                .map_err(db)?;
+            for (name, bytes) in inputs {
+                table
+                    .insert(format!("{job}/{name}").as_str(), bytes.as_slice())
+                    .map_err(db)?;
+            }
+            tx.open_table(CAPTURES)
+                .map_err(db)?
+                .retain_in(prefix.as_str()..end.as_str(), |_, _| false)
+                .map_err(db)?;
+            tx.open_table(RECORDS)
+                .map_err(db)?
+                .insert(job, encode(record).as_slice())
+                .map_err(db)?;
+        }
+        tx.commit().map_err(db)
     }
 
     /// Rewrites a job's record.
@@ -214,6 +278,7 @@ impl Store {
                 protocol::messages::JobStage::Done
                     | protocol::messages::JobStage::Failed
                     | protocol::messages::JobStage::Cancelled
+                    | protocol::messages::JobStage::HandedOver
             );
             let mut job_captures = Vec::new();
             let mut sequences = Vec::new();
@@ -303,5 +368,42 @@ mod tests {
             .find(|j| j.record.record.job == "job-000002")
             .expect("job 2");
         assert!(b.inputs.is_empty() && b.captures.is_empty());
+    }
+
+    #[test]
+    fn the_server_id_is_kept_and_an_adopted_job_replaces_what_was_stored() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let id = {
+            let store = Store::open(dir.path()).expect("opens");
+            let id = store.server_id().expect("id");
+            assert!(protocol::keys::valid_id(&id) && id.len() == 9, "{id}");
+            let a = record("job-000007.s0");
+            store.put_input(&a, "carving", b"old").expect("input");
+            store.put_input(&a, "plan", b"old plan").expect("input");
+            assert!(store
+                .put_capture("job-000007.s0", 0, &capture())
+                .expect("put"));
+            // A neighbour whose id extends this one keeps its data.
+            store
+                .put_input(&record("job-000007.s01"), "carving", b"n")
+                .expect("input");
+            let inputs = vec![("carving".to_string(), b"new".to_vec())];
+            store.adopt_job(&a, &inputs).expect("adopts");
+            id
+        };
+        let store = Store::open(dir.path()).expect("reopens");
+        assert_eq!(store.server_id().expect("id"), id);
+        let jobs = store.load().expect("loads");
+        let a = jobs
+            .iter()
+            .find(|j| j.record.record.job == "job-000007.s0")
+            .expect("adopted");
+        assert_eq!(a.inputs, vec![("carving".to_string(), b"new".to_vec())]);
+        assert!(a.sequences.is_empty());
+        let n = jobs
+            .iter()
+            .find(|j| j.record.record.job == "job-000007.s01")
+            .expect("neighbour");
+        assert_eq!(n.inputs.len(), 1);
     }
 }

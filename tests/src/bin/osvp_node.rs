@@ -22,11 +22,22 @@ fn run(args: &[String]) -> Result<(), String> {
         .ok_or("usage: osvp_node server|worker|robot ...")?;
     match role.as_str() {
         "server" => {
+            // Optional: --server-id (default the tests' `s1`), --connect (other routers, comma
+            // separated), --resume-grace-ms, --robot-loss-ms.
             let endpoint = required(args, "--listen")?;
             let state = PathBuf::from(required(args, "--state-dir")?);
             let mut config = osvp_tests::test_server_config(&endpoint, &state);
             if let Some(ms) = arg(args, "--resume-grace-ms") {
                 config.resume_grace_ms = ms.parse().map_err(|e| format!("{e}"))?;
+            }
+            if let Some(ms) = arg(args, "--robot-loss-ms") {
+                config.robot_loss_ms = ms.parse().map_err(|e| format!("{e}"))?;
+            }
+            if let Some(id) = arg(args, "--server-id") {
+                config.server_id = Some(id);
+            }
+            if let Some(connect) = arg(args, "--connect") {
+                config.connect = connect.split(',').map(str::to_string).collect();
             }
             let _server = planner_server::server::start(config).map_err(|e| e.to_string())?;
             eprintln!("server up on {endpoint}");
@@ -35,9 +46,9 @@ fn run(args: &[String]) -> Result<(), String> {
             }
         }
         "worker" => {
-            let endpoint = required(args, "--connect")?;
+            let endpoints = required(args, "--connect")?;
             let mut config = sim_agent::diffusion_worker::WorkerConfig::new(
-                vec![endpoint],
+                endpoints.split(',').map(str::to_string).collect(),
                 &required(args, "--id")?,
                 PathBuf::from(required(args, "--world")?),
             );
@@ -55,7 +66,9 @@ fn run(args: &[String]) -> Result<(), String> {
             let endpoint = required(args, "--connect")?;
             let out = PathBuf::from(required(args, "--out")?);
             let robot = required(args, "--robot")?;
-            let config = osvp_tests::test_fleet_config(&endpoint, 1, &out);
+            // Several endpoints (comma-separated): the routers of a multi-server site.
+            let mut config = osvp_tests::test_fleet_config(&endpoint, 1, &out);
+            config.connect = endpoint.split(',').map(str::to_string).collect();
             let placement = sim_agent::scene::Placement {
                 xy: [0.5, 0.0],
                 rpy: [0.0, 0.0, 0.3],

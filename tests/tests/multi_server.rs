@@ -1,0 +1,166 @@
+//! Two planning servers joined into one Zenoh network share the robots (rendezvous hashing
+//! over their liveliness tokens); one is SIGKILLed while its robots execute, they hand their
+//! jobs over to the survivor and finish with no capture lost or duplicated; restarted, the
+//! killed server marks those jobs handed over instead of resuming them.
+
+use std::time::Duration;
+
+use osvp_tests::{check_dataset, client, query_jobs, wait_until, Node};
+use protocol::messages::JobStage;
+use zenoh::Wait;
+
+const NODE: &str = env!("CARGO_BIN_EXE_osvp_node");
+
+/// Two server ids under which the fleet's robots split over both servers (robots are named
+/// `robot0..`), the first one holding at least one.
+fn split_ids(robots: usize) -> (String, String) {
+    for k in 0.. {
+        let (a, b) = (format!("a{k}"), format!("b{k}"));
+        let on_a = (0..robots)
+            .filter(|r| {
+                protocol::placement::server_for(&format!("robot{r}"), [a.as_str(), b.as_str()])
+                    == Some(a.as_str())
+            })
+            .count();
+        if on_a > 0 && on_a < robots {
+            return (a, b);
+        }
+    }
+    unreachable!("some ids split the robots")
+}
+
+fn server_args<'a>(
+    id: &'a str,
+    listen: &'a str,
+    state: &'a str,
+    connect: Option<&'a str>,
+) -> Vec<&'a str> {
+    let mut args = vec![
+        "server",
+        "--server-id",
+        id,
+        "--listen",
+        listen,
+        "--state-dir",
+        state,
+        // Robots connected through the killed router reconnect to the survivor meanwhile.
+        "--robot-loss-ms",
+        "8000",
+        "--resume-grace-ms",
+        "1500",
+    ];
+    if let Some(c) = connect {
+        args.extend(["--connect", c]);
+    }
+    args
+}
+
+#[test]
+fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
+    let robots = 4;
+    let (id_a, id_b) = split_ids(robots);
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (ep_a, ep_b) = (
+        osvp_tests::free_loopback_endpoint(),
+        osvp_tests::free_loopback_endpoint(),
+    );
+    let state_a = dir.path().join("a").to_str().expect("utf-8").to_string();
+    let state_b = dir.path().join("b").to_str().expect("utf-8").to_string();
+    let args_a = server_args(&id_a, &ep_a, &state_a, None);
+    let mut server_a = Node::spawn(NODE, &args_a, &dir.path().join("a1.log"));
+    let server_b = Node::spawn(
+        NODE,
+        &server_args(&id_b, &ep_b, &state_b, Some(&ep_a)),
+        &dir.path().join("b.log"),
+    );
+    let watch = client(&ep_b);
+    let servers_up = || {
+        let replies = watch
+            .get(protocol::keys::all_server_status())
+            .timeout(Duration::from_secs(1))
+            .wait()
+            .ok()?;
+        let n = std::iter::from_fn(|| replies.recv().ok())
+            .filter(|r| r.result().is_ok())
+            .count();
+        (n == 2).then_some(())
+    };
+    wait_until(
+        Duration::from_secs(30),
+        "both servers answering",
+        servers_up,
+    );
+
+    // Every robot connects through A first: A's death also moves their sessions.
+    let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &dir.path().join("fleet"));
+    fleet.connect = vec![ep_a.clone(), ep_b.clone()];
+    let fleet_out = fleet.out.clone();
+    let run = std::thread::spawn(move || sim_agent::fleet::run_fleet(&fleet));
+    let suffix_a = format!(".{id_a}");
+    wait_until(
+        Duration::from_secs(240),
+        "a job of server A executing with a capture",
+        || {
+            query_jobs(&watch).into_iter().find(|j| {
+                j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
+            })
+        },
+    );
+    let on_a: Vec<String> = query_jobs(&watch)
+        .into_iter()
+        .filter(|j| j.job.ends_with(&suffix_a) && j.stage != JobStage::Done)
+        .map(|j| j.job)
+        .collect();
+    server_a.kill();
+    eprintln!("server {id_a} killed; its unfinished jobs: {on_a:?}");
+    let results = run.join().expect("fleet thread");
+    for r in &results {
+        assert_eq!(r.error, None, "{}; B: {}", r.robot, server_b.log_tail());
+        check_dataset(
+            &fleet_out.join(&r.robot),
+            "transforms.json",
+            r.views_captured,
+        );
+    }
+    let moved: Vec<_> = results
+        .iter()
+        .filter(|r| r.job.as_ref().is_some_and(|j| on_a.contains(j)))
+        .collect();
+    assert!(!moved.is_empty());
+    for r in &moved {
+        let report = r.report.as_ref().expect("report");
+        assert_eq!(report.server, id_b, "{} finished on the survivor", r.robot);
+        assert!(report.handovers >= 1, "{} handed its job over", r.robot);
+        eprintln!(
+            "{}: {} captured, {} re-uploads after the handover",
+            r.robot, r.views_captured, report.reuploads
+        );
+    }
+
+    // A restarts on its store: the jobs its robots moved are marked handed over, not resumed.
+    let _server_a = Node::spawn(NODE, &args_a, &dir.path().join("a2.log"));
+    let jobs = wait_until(
+        Duration::from_secs(60),
+        "the restarted server marking the moved jobs",
+        || {
+            let jobs = query_jobs(&watch);
+            let marked = on_a.iter().all(|job| {
+                jobs.iter()
+                    .any(|j| &j.job == job && j.stage == JobStage::HandedOver)
+            });
+            marked.then_some(jobs)
+        },
+    );
+    // Every robot's job is done exactly once, holding exactly the robot's captures.
+    for r in &results {
+        let job = r.job.as_deref().expect("job id");
+        let done: Vec<_> = jobs
+            .iter()
+            .filter(|j| j.job == job && j.stage == JobStage::Done)
+            .collect();
+        assert_eq!(done.len(), 1, "{job}: {jobs:?}");
+        osvp_tests::check_done_job(done[0], &results);
+    }
+    let _ = watch.close().wait();
+    drop(server_b);
+}
