@@ -545,55 +545,75 @@ impl Link<'_> {
             let Some(sample) = self.downlink.recv_timeout(slice).map_err(zerr)? else {
                 continue;
             };
-            // Only the server that holds the job speaks for it (one that lost it after a
-            // handover may still answer late).
-            if keys::id_after(sample.key_expr().as_str(), "down") != self.server.as_deref() {
-                continue;
-            }
-            self.last_heard = Instant::now();
-            let message = match messages::decode(&sample.payload().to_bytes()) {
-                Ok(m) => m,
-                Err(e) => {
-                    tracing::warn!("undecodable message from the server: {e}");
-                    continue;
-                }
-            };
-            let ours = |j: &str| self.job.as_deref() == Some(j);
-            match message {
-                Message::Error { kind, message, job } if job.as_deref().is_none_or(&ours) => {
-                    return Err(AgentError::Server { kind, message })
-                }
-                Message::Cancel { reason, job } if ours(&job) => {
-                    return Err(AgentError::Cancelled(reason))
-                }
-                Message::Busy { retry_after_ms } => {
-                    let pause = Duration::from_millis(retry_after_ms.clamp(100, 10_000));
-                    tracing::info!("server busy; retrying in {pause:?}");
-                    std::thread::sleep(pause);
-                    deadline += pause;
-                    if self.job.is_none() {
-                        // Another live server may have room: try the next one.
-                        if let Some(next) = self.next_server() {
-                            self.server = Some(next.clone());
-                            self.update(|s| s.server = Some(next));
-                        }
-                        self.send(&self.hello)?;
-                    }
-                }
-                Message::HelloAck { job, .. } if ours(&job) => {
-                    // The (restarted) server knows the job: replay what it may lack.
-                    deadline = Instant::now() + self.timeout;
-                    for m in &self.journal {
-                        self.send(m)?;
-                    }
-                }
-                other => {
-                    if let Some(t) = want(other) {
-                        return Ok(t);
-                    }
+            if let Some(message) = self.handle(&sample, &mut deadline)? {
+                if let Some(t) = want(message) {
+                    return Ok(t);
                 }
             }
         }
+    }
+
+    /// Handles what every wait handles (errors and cancels end it, busy replies, a resuming
+    /// server's ack); returns any other message of the agent's server.
+    fn handle(
+        &mut self,
+        sample: &zenoh::sample::Sample,
+        deadline: &mut Instant,
+    ) -> Result<Option<Message>, AgentError> {
+        // Only the server that holds the job speaks for it (one that lost it after a handover
+        // may still answer late).
+        if keys::id_after(sample.key_expr().as_str(), "down") != self.server.as_deref() {
+            return Ok(None);
+        }
+        self.last_heard = Instant::now();
+        let message = match messages::decode(&sample.payload().to_bytes()) {
+            Ok(m) => m,
+            Err(e) => {
+                tracing::warn!("undecodable message from the server: {e}");
+                return Ok(None);
+            }
+        };
+        let ours = |j: &str| self.job.as_deref() == Some(j);
+        match message {
+            Message::Error { kind, message, job } if job.as_deref().is_none_or(&ours) => {
+                Err(AgentError::Server { kind, message })
+            }
+            Message::Cancel { reason, job } if ours(&job) => Err(AgentError::Cancelled(reason)),
+            Message::Busy { retry_after_ms } => {
+                let pause = Duration::from_millis(retry_after_ms.clamp(100, 10_000));
+                tracing::info!("server busy; retrying in {pause:?}");
+                std::thread::sleep(pause);
+                *deadline += pause;
+                if self.job.is_none() {
+                    // Another live server may have room: try the next one.
+                    if let Some(next) = self.next_server() {
+                        self.server = Some(next.clone());
+                        self.update(|s| s.server = Some(next));
+                    }
+                    self.send(&self.hello)?;
+                }
+                Ok(None)
+            }
+            Message::HelloAck { job, .. } if ours(&job) => {
+                // The (restarted) server knows the job: replay what it may lack.
+                *deadline = Instant::now() + self.timeout;
+                for m in &self.journal {
+                    self.send(m)?;
+                }
+                Ok(None)
+            }
+            other => Ok(Some(other)),
+        }
+    }
+
+    /// Handles what arrived while the agent was not listening (during execution) and drops
+    /// the rest: a capture status sent then is older than the uploads that followed it.
+    fn drain_queued(&mut self) -> Result<(), AgentError> {
+        let mut deadline = Instant::now() + self.timeout;
+        while let Some(sample) = self.downlink.try_recv().map_err(zerr)? {
+            self.handle(&sample, &mut deadline)?;
+        }
+        Ok(())
     }
 }
 
@@ -885,6 +905,8 @@ fn run_job_inner(
         captured: captures.len() as u32,
         unreachable: unreachable.clone(),
     };
+    link.poll_server()?;
+    link.drain_queued()?;
     // Journaled once: a restarted server that missed it gets it again on resume.
     link.send_journaled(done.clone())?;
     for round in 0.. {

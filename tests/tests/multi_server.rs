@@ -1,7 +1,8 @@
 //! Two planning servers joined into one Zenoh network share the robots (rendezvous hashing
 //! over their liveliness tokens); one is SIGKILLed while its robots execute, they hand their
 //! jobs over to the survivor and finish with no capture lost or duplicated; restarted, the
-//! killed server marks those jobs handed over instead of resuming them.
+//! killed server marks those jobs handed over instead of resuming them. One generative worker,
+//! connected to the survivor's router, serves both servers.
 
 use std::time::Duration;
 
@@ -90,6 +91,36 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
         "both servers answering",
         servers_up,
     );
+    let world = dir.path().join("fleet").join("world");
+    let mut worker =
+        sim_agent::diffusion_worker::WorkerConfig::new(vec![ep_b.clone()], "w1", world);
+    worker.delay = Duration::from_millis(100);
+    let worker = sim_agent::diffusion_worker::start_worker(worker).expect("worker starts");
+    // Both servers see the worker, A through B's router.
+    let both_see_it = || {
+        let replies = watch
+            .get(protocol::keys::all_server_status())
+            .timeout(Duration::from_secs(1))
+            .wait()
+            .ok()?;
+        let seeing = std::iter::from_fn(|| replies.recv().ok())
+            .filter_map(|r| r.into_result().ok())
+            .filter_map(|s| {
+                serde_json::from_slice::<serde_json::Value>(&s.payload().to_bytes()).ok()
+            })
+            .filter(|v| {
+                v["workers"]
+                    .as_array()
+                    .is_some_and(|w| w.iter().any(|w| w["worker"] == "w1"))
+            })
+            .count();
+        (seeing == 2).then_some(())
+    };
+    wait_until(
+        Duration::from_secs(30),
+        "both servers seeing the worker",
+        both_see_it,
+    );
 
     // Every robot connects through A first: A's death also moves their sessions.
     let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &dir.path().join("fleet"));
@@ -160,7 +191,13 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
             .collect();
         assert_eq!(done.len(), 1, "{job}: {jobs:?}");
         osvp_tests::check_done_job(done[0], &results);
+        // Jobs planned where they finished used the worker, whichever router it is on.
+        if done[0].handover.is_none() {
+            let backend = done[0].proxy_backend.as_deref().unwrap_or_default();
+            assert!(backend.starts_with("worker:w1"), "{job}: {backend}");
+        }
     }
+    worker.stop();
     let _ = watch.close().wait();
     drop(server_b);
 }
