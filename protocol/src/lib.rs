@@ -4,7 +4,8 @@
 //! naming (`a_from_b`), camera models and the OpenCV/OpenGL conventions, images, coloured meshes and
 //! how they are read from files, and the names of the everyday objects the simulator uses.
 //! The fleet's wire messages ([`messages`], one `encode`/`decode` pair) and every Zenoh key
-//! expression ([`keys`]) live here too. There is no runtime and no network code in this crate.
+//! expression ([`keys`]) live here too, and the rule that places a robot's job on one of several
+//! servers ([`placement`]). There is no runtime and no network code in this crate.
 
 pub mod assets;
 pub mod camera;

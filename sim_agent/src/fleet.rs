@@ -98,7 +98,7 @@ pub struct RobotSummary {
     pub planning_s: f64,
     /// Agent: seconds of execution.
     pub execution_s: f64,
-    /// Server: time per stage (ms), from `osvp/server/jobs/{job}`.
+    /// Server: time per stage (ms), from `osvp/server/{server}/jobs/{job}`.
     pub stage_ms: Option<StageTimes>,
     /// Server: what built the proxy.
     pub proxy_backend: Option<String>,

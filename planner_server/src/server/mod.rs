@@ -369,7 +369,7 @@ pub struct StageLoad {
     pub slots: usize,
 }
 
-/// Server status (JSON on `osvp/server/status`).
+/// Server status (JSON on `osvp/server/{id}/status`).
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct ServerStatus {
     /// This server's id.
