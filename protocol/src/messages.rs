@@ -567,6 +567,35 @@ fn check_capture(c: &PosedCapture) -> Result<(), String> {
     Ok(())
 }
 
+fn check_description(d: &RobotDescription) -> Result<(), String> {
+    d.intrinsics.validate()?;
+    check_poses(&[d.world_from_base])
+}
+
+fn check_reachability(
+    reachable: &[bool],
+    reference_views: &[u32],
+    captures: &[PosedCapture],
+) -> Result<(), String> {
+    if reference_views.len() != captures.len() {
+        return Err("one capture per reference view".into());
+    }
+    if reference_views
+        .iter()
+        .any(|&v| v as usize >= reachable.len())
+    {
+        return Err("reference view index out of range".into());
+    }
+    captures.iter().try_for_each(check_capture)
+}
+
+fn check_plan(path: &[u32], poses: &[WirePose], movement_cost: f64) -> Result<(), String> {
+    if path.len() != poses.len() || !movement_cost.is_finite() {
+        return Err("plan path and poses differ in length".into());
+    }
+    check_poses(poses)
+}
+
 fn check_id(id: &str) -> Result<(), String> {
     if valid_id(id) {
         Ok(())
@@ -589,8 +618,7 @@ impl Message {
                 if let Some(j) = resume_job {
                     check_id(j)?;
                 }
-                description.intrinsics.validate()?;
-                check_poses(&[description.world_from_base])
+                check_description(description)
             }
             Message::HelloAck {
                 job, carving_poses, ..
@@ -622,16 +650,7 @@ impl Message {
                 captures,
             } => {
                 check_id(job)?;
-                if reference_views.len() != captures.len() {
-                    return Err("one capture per reference view".into());
-                }
-                if reference_views
-                    .iter()
-                    .any(|&v| v as usize >= reachable.len())
-                {
-                    return Err("reference view index out of range".into());
-                }
-                captures.iter().try_for_each(check_capture)
+                check_reachability(reachable, reference_views, captures)
             }
             Message::Plan {
                 job,
@@ -640,10 +659,7 @@ impl Message {
                 movement_cost,
             } => {
                 check_id(job)?;
-                if path.len() != poses.len() || !movement_cost.is_finite() {
-                    return Err("plan path and poses differ in length".into());
-                }
-                check_poses(poses)
+                check_plan(path, poses, *movement_cost)
             }
             Message::Progress { job, .. }
             | Message::ExecutionDone { job, .. }
@@ -664,26 +680,13 @@ impl Message {
             } => {
                 check_id(robot)?;
                 check_id(job)?;
-                description.intrinsics.validate()?;
-                check_poses(&[description.world_from_base])?;
+                check_description(description)?;
                 carving.iter().try_for_each(check_capture)?;
                 if let Some(r) = reachability {
-                    if r.reference_views.len() != r.captures.len() {
-                        return Err("one capture per reference view".into());
-                    }
-                    if r.reference_views
-                        .iter()
-                        .any(|&v| v as usize >= r.reachable.len())
-                    {
-                        return Err("reference view index out of range".into());
-                    }
-                    r.captures.iter().try_for_each(check_capture)?;
+                    check_reachability(&r.reachable, &r.reference_views, &r.captures)?;
                 }
                 if let Some(p) = plan {
-                    if p.path.len() != p.poses.len() || !p.movement_cost.is_finite() {
-                        return Err("plan path and poses differ in length".into());
-                    }
-                    check_poses(&p.poses)?;
+                    check_plan(&p.path, &p.poses, p.movement_cost)?;
                 }
                 // Each stage needs the ones before it.
                 if (reachability.is_some() && carving.is_empty())

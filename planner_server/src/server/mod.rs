@@ -977,13 +977,7 @@ impl State {
                 resume_job,
                 ..
             } => {
-                if named != robot {
-                    self.reply_error(
-                        &robot,
-                        None,
-                        ErrorKind::BadMessage,
-                        format!("hello names {named} on {robot}'s key"),
-                    );
+                if !self.speaks_for_itself(&robot, &named) {
                     return;
                 }
                 match resume_job {
@@ -999,13 +993,7 @@ impl State {
                 reachability,
                 plan,
             } => {
-                if named != robot {
-                    self.reply_error(
-                        &robot,
-                        None,
-                        ErrorKind::BadMessage,
-                        format!("handover names {named} on {robot}'s key"),
-                    );
+                if !self.speaks_for_itself(&robot, &named) {
                     return;
                 }
                 let journal = Journal {
@@ -1165,6 +1153,15 @@ impl State {
                 );
             }
         }
+    }
+
+    /// Whether a message on `robot`'s key names that robot (else it gets an error reply).
+    fn speaks_for_itself(&mut self, robot: &str, named: &str) -> bool {
+        if named != robot {
+            let message = format!("the message names {named} on {robot}'s key");
+            self.reply_error(robot, None, ErrorKind::BadMessage, message);
+        }
+        named == robot
     }
 
     fn active_jobs(&self) -> usize {
