@@ -298,6 +298,8 @@ struct Link<'a> {
     plan: Option<HandedPlan>,
     /// Times the agent (re)joined a server for the job: resumes and handovers.
     joins: u32,
+    /// When the live servers were last asked for.
+    last_probe: Instant,
     last_heard: Instant,
     status: Arc<Mutex<AgentStatus>>,
     hook: Option<ProgressHook>,
@@ -431,9 +433,12 @@ impl Link<'_> {
             }
         }
         if self.lost_at.is_some_and(|at| at.elapsed() >= self.failover) {
-            // Ask, too: after this session moves to another router, tokens already there may
-            // not be announced again.
-            self.probe_servers();
+            // Ask, too (at most twice a second): after this session moves to another router,
+            // tokens already there may not be announced again.
+            if self.last_probe.elapsed() >= Duration::from_millis(500) {
+                self.last_probe = Instant::now();
+                self.probe_servers();
+            }
             if let Some(current) = self.server.clone().filter(|s| self.live.contains(s)) {
                 self.lost_at = None;
                 self.update(|s| s.server_present = true);
@@ -723,6 +728,7 @@ fn run_job_inner(
         journal: Vec::new(),
         plan: None,
         joins: 0,
+        last_probe: Instant::now(),
         last_heard: Instant::now(),
         status,
         hook: config.on_progress.clone(),
