@@ -10,6 +10,15 @@ export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-/var/tmp/osvp-target}"
 # The real assets are used by some tests when present; fetching them is allowed to fail
 # (tests then use procedurally generated objects).
 bash scripts/fetch_assets.sh || echo "assets not fetched: tests use generated objects"
+# The shared target dir only grows (each test binary ~0.4 GB, a new one per changed build;
+# incremental caches): drop what no build has written for a week. A build that still wants a
+# dropped file just makes it again.
+if [ -d "$CARGO_TARGET_DIR/debug" ]; then
+  find "$CARGO_TARGET_DIR/debug/deps" -maxdepth 1 -type f -perm -u+x -size +20M -mtime +7 \
+    -delete 2>/dev/null || true
+  find "$CARGO_TARGET_DIR/debug/incremental" -mindepth 1 -maxdepth 1 -mtime +7 \
+    -exec rm -rf {} + 2>/dev/null || true
+fi
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo test --workspace --locked -- --test-threads 2
