@@ -151,6 +151,22 @@ pub fn client(endpoint: &str) -> zenoh::Session {
         .expect("client session")
 }
 
+/// Every server's status (`osvp/server/*/status`) as JSON, one per answering server (empty
+/// while none is up).
+pub fn server_statuses(session: &zenoh::Session) -> Vec<serde_json::Value> {
+    let Ok(replies) = session
+        .get(protocol::keys::all_server_status())
+        .timeout(Duration::from_secs(2))
+        .wait()
+    else {
+        return Vec::new();
+    };
+    std::iter::from_fn(|| replies.recv().ok())
+        .filter_map(|r| r.into_result().ok())
+        .filter_map(|s| serde_json::from_slice(&s.payload().to_bytes()).ok())
+        .collect()
+}
+
 /// Every job record the servers answer on `osvp/server/*/jobs/*` (empty while they are down).
 pub fn query_jobs(session: &zenoh::Session) -> Vec<JobRecord> {
     let Ok(replies) = session

@@ -80,15 +80,7 @@ fn a_killed_server_restarts_and_every_job_finishes_with_no_capture_lost_or_dupli
     ];
     let mut server = Node::spawn(NODE, &args, &out.path().join("server1.log"));
     let watch = client(&endpoint);
-    let status_up = || {
-        watch
-            .get(protocol::keys::all_server_status())
-            .timeout(Duration::from_secs(1))
-            .wait()
-            .ok()
-            .and_then(|r| r.recv().ok())
-            .filter(|r| r.result().is_ok())
-    };
+    let status_up = || osvp_tests::server_statuses(&watch).pop();
     wait_until(Duration::from_secs(30), "the server up", status_up);
     let fleet = osvp_tests::test_fleet_config(&endpoint, 2, &out.path().join("fleet"));
     let fleet_out = fleet.out.clone();

@@ -75,17 +75,7 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
         &dir.path().join("b.log"),
     );
     let watch = client(&ep_b);
-    let servers_up = || {
-        let replies = watch
-            .get(protocol::keys::all_server_status())
-            .timeout(Duration::from_secs(1))
-            .wait()
-            .ok()?;
-        let n = std::iter::from_fn(|| replies.recv().ok())
-            .filter(|r| r.result().is_ok())
-            .count();
-        (n == 2).then_some(())
-    };
+    let servers_up = || (osvp_tests::server_statuses(&watch).len() == 2).then_some(());
     wait_until(
         Duration::from_secs(30),
         "both servers answering",
@@ -98,16 +88,8 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
     let worker = sim_agent::diffusion_worker::start_worker(worker).expect("worker starts");
     // Both servers see the worker, A through B's router.
     let both_see_it = || {
-        let replies = watch
-            .get(protocol::keys::all_server_status())
-            .timeout(Duration::from_secs(1))
-            .wait()
-            .ok()?;
-        let seeing = std::iter::from_fn(|| replies.recv().ok())
-            .filter_map(|r| r.into_result().ok())
-            .filter_map(|s| {
-                serde_json::from_slice::<serde_json::Value>(&s.payload().to_bytes()).ok()
-            })
+        let seeing = osvp_tests::server_statuses(&watch)
+            .into_iter()
             .filter(|v| {
                 v["workers"]
                     .as_array()

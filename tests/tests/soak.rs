@@ -27,14 +27,6 @@ fn env_or(name: &str, default: usize) -> usize {
         .unwrap_or(default)
 }
 
-/// The server's status as JSON.
-fn server_status(watch: &zenoh::Session) -> Option<serde_json::Value> {
-    let key = protocol::keys::server_status(osvp_tests::SERVER).ok()?;
-    let replies = zenoh::Wait::wait(watch.get(key).timeout(Duration::from_secs(2))).ok()?;
-    let sample = replies.recv().ok()?.into_result().ok()?;
-    serde_json::from_slice(&sample.payload().to_bytes()).ok()
-}
-
 fn rss_kib(pid: u32) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
     let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
@@ -190,7 +182,7 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
     // Memory stays flat: finished jobs hold no images or localization in the server, and its
     // resident memory grew by less than a job's working set per job since the restart.
     let status = wait_until(Duration::from_secs(10), "the server's status", || {
-        server_status(&watch)
+        osvp_tests::server_statuses(&watch).pop()
     });
     assert_eq!(status["held_captures"], 0, "{status}");
     assert_eq!(status["held_localizations"], 0, "{status}");
