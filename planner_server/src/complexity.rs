@@ -185,10 +185,16 @@ pub fn pair_bins(
     Some((i1 + 5 * i2 + 25 * i3, c[0] + 5 * c[1] + 25 * c[2]))
 }
 
-/// Window of cached pair bins around each point: offsets up to ±`reach` voxels per axis.
+/// Cached pair bins per point `a`, one slot for every offset `b − a` two neighbours of one
+/// query can have (the differences of two neighbourhood offsets). Keeping only those slots
+/// (≈ 500 instead of the 11³ of the enclosing cube at 2.5 voxels) keeps the table small
+/// enough for the caches, which is what the histogram loop waits on.
 struct PairCache {
     reach: i64,
     side: usize,
+    /// Compact slot of each offset in the enclosing cube (`u32::MAX`: impossible offset).
+    slot_of: Vec<u32>,
+    slots: usize,
     entries: Vec<u16>,
 }
 
@@ -196,23 +202,43 @@ const NOT_COMPUTED: u16 = u16::MAX;
 const SKIPPED: u16 = u16::MAX - 1;
 
 impl PairCache {
-    fn new(points: usize, radius: f64) -> Self {
-        // Two neighbours of one query are less than 2r apart.
-        let reach = (2.0 * radius).ceil() as i64;
+    fn new(points: usize, offsets: &[[i64; 3]]) -> Self {
+        let max_component = offsets
+            .iter()
+            .flat_map(|o| o.iter().map(|c| c.abs()))
+            .max()
+            .unwrap_or(0);
+        let reach = 2 * max_component;
         let side = (2 * reach + 1) as usize;
+        let cube = |d: [i64; 3]| {
+            ((d[0] + reach) as usize * side + (d[1] + reach) as usize) * side
+                + (d[2] + reach) as usize
+        };
+        let mut slot_of = vec![u32::MAX; side * side * side];
+        let mut slots = 0usize;
+        for oa in offsets {
+            for ob in offsets {
+                let at = cube([ob[0] - oa[0], ob[1] - oa[1], ob[2] - oa[2]]);
+                if slot_of[at] == u32::MAX {
+                    slot_of[at] = slots as u32;
+                    slots += 1;
+                }
+            }
+        }
         Self {
             reach,
             side,
-            entries: vec![NOT_COMPUTED; points * side * side * side],
+            slot_of,
+            slots,
+            entries: vec![NOT_COMPUTED; points * slots],
         }
     }
 
     fn slot(&self, a: usize, off: [i64; 3]) -> usize {
         let s = self.side;
         let r = self.reach;
-        a * s * s * s
-            + ((off[0] + r) as usize * s + (off[1] + r) as usize) * s
-            + (off[2] + r) as usize
+        let at = ((off[0] + r) as usize * s + (off[1] + r) as usize) * s + (off[2] + r) as usize;
+        a * self.slots + self.slot_of[at] as usize
     }
 }
 
@@ -229,6 +255,7 @@ struct Pfhrgb<'a> {
 
 impl<'a> Pfhrgb<'a> {
     fn new(surface: &'a SurfaceSet, normals: &'a [[f32; 3]], radius_voxels: f64) -> Self {
+        let offsets = neighbour_offsets(radius_voxels);
         Self {
             surface,
             normals,
@@ -243,8 +270,8 @@ impl<'a> Pfhrgb<'a> {
                     ]
                 })
                 .collect(),
-            offsets: neighbour_offsets(radius_voxels),
-            cache: PairCache::new(surface.len(), radius_voxels),
+            cache: PairCache::new(surface.len(), &offsets),
+            offsets,
             neighbours: Vec::new(),
         }
     }

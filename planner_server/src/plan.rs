@@ -420,6 +420,7 @@ pub fn plan_in_world(
     let covering_params = CoveringParams {
         min_views: cfg.min_views,
         time_limit: cfg.time_limit,
+        seed: cfg.seed,
         ..Default::default()
     };
     let selection = select(

@@ -35,7 +35,9 @@ impl VoxelGrid {
     pub fn key_of(&self, p: &Point3<f64>) -> Option<[u32; 3]> {
         let mut key = [0u32; 3];
         for a in 0..3 {
-            let f = ((p[a] - self.origin[a]) / self.voxel_size).floor();
+            // Truncation is the floor for non-negative values (and avoids libm's floor, hot
+            // in surface sampling).
+            let f = (p[a] - self.origin[a]) / self.voxel_size;
             if !(f >= 0.0 && f < self.dims[a] as f64) {
                 return None;
             }
@@ -48,7 +50,8 @@ impl VoxelGrid {
     pub fn key_clamped(&self, p: &Point3<f64>) -> [u32; 3] {
         let mut key = [0u32; 3];
         for a in 0..3 {
-            let f = ((p[a] - self.origin[a]) / self.voxel_size).floor();
+            // Truncation equals the floor once clamped at 0.
+            let f = (p[a] - self.origin[a]) / self.voxel_size;
             key[a] = f.clamp(0.0, (self.dims[a] - 1) as f64) as u32;
         }
         key

@@ -133,10 +133,16 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
                 world_from_camera: view.world_from_camera,
             };
             let eye = view.position;
+            // The image region is convex, so when the box of occupied voxels projects inside
+            // the image every point does: the per-point test is then skipped.
+            let whole_box_in_view = occupancy
+                .box_corners()
+                .iter()
+                .all(|c| camera.project_world(c).is_some());
             let mut hit = vec![false; surface.len()];
             for p in &surface.points {
                 // The hit voxel lies on the same ray, so it projects to the same pixel.
-                if camera.project_world(&p.position).is_none() {
+                if !whole_box_in_view && camera.project_world(&p.position).is_none() {
                     continue;
                 }
                 if let Some(li) = occupancy.first_hit(&eye, &p.position) {
@@ -170,37 +176,113 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
     vis
 }
 
-/// Occupied-voxel bitset for fast ray traversal.
+/// Occupied voxels with a Chebyshev distance field for fast ray traversal.
+///
+/// `clearance[li]` is the L∞ distance (in voxels, capped) from voxel `li` to the nearest
+/// occupied voxel: every voxel closer than that is empty, so a ray may jump `clearance − 1`
+/// voxels along its longest axis without passing an occupied voxel. The traversal then meets
+/// exactly the same first occupied voxel as a step-by-step one, in a fraction of the steps
+/// (most of a ray's path lies in the empty margin between the grid box and the surface).
 struct Occupancy<'a> {
     surface: &'a SurfaceSet,
-    bits: Vec<u64>,
+    clearance: Vec<u8>,
+    /// Box of the occupied voxels, world frame (rays are clipped to it).
+    box_min: Point3<f64>,
+    box_max: Point3<f64>,
 }
 
 impl<'a> Occupancy<'a> {
     fn new(surface: &'a SurfaceSet) -> Self {
-        let mut bits = vec![0u64; surface.grid.len().div_ceil(64)];
+        let g = &surface.grid;
+        let dims = g.dims;
+        let stride = [dims[1] * dims[2], dims[2], 1];
+        let mut clearance = vec![u8::MAX; g.len()];
+        let mut frontier = Vec::with_capacity(surface.points.len());
+        let mut key_min = [u32::MAX; 3];
+        let mut key_max = [0u32; 3];
         for p in &surface.points {
-            let li = surface.grid.linear(p.key);
-            bits[li / 64] |= 1 << (li % 64);
+            let li = g.linear(p.key);
+            clearance[li] = 0;
+            frontier.push(p.key);
+            for a in 0..3 {
+                key_min[a] = key_min[a].min(p.key[a]);
+                key_max[a] = key_max[a].max(p.key[a]);
+            }
         }
-        Self { surface, bits }
+        // Breadth-first dilation over the 26-neighbourhood gives the L∞ distance.
+        let mut level = 0u8;
+        while !frontier.is_empty() && level < u8::MAX - 1 {
+            level += 1;
+            let mut next = Vec::new();
+            for key in &frontier {
+                for dx in -1i64..=1 {
+                    for dy in -1i64..=1 {
+                        for dz in -1i64..=1 {
+                            let n = [key[0] as i64 + dx, key[1] as i64 + dy, key[2] as i64 + dz];
+                            if (0..3).any(|a| n[a] < 0 || n[a] >= dims[a] as i64) {
+                                continue;
+                            }
+                            let li = n[0] as usize * stride[0]
+                                + n[1] as usize * stride[1]
+                                + n[2] as usize;
+                            if clearance[li] == u8::MAX {
+                                clearance[li] = level;
+                                next.push([n[0] as u32, n[1] as u32, n[2] as u32]);
+                            }
+                        }
+                    }
+                }
+            }
+            frontier = next;
+        }
+        let (box_min, box_max) = if surface.points.is_empty() {
+            (g.origin, g.origin)
+        } else {
+            let corner = |k: [u32; 3], off: f64| {
+                Point3::new(
+                    g.origin.x + (f64::from(k[0]) + off) * g.voxel_size,
+                    g.origin.y + (f64::from(k[1]) + off) * g.voxel_size,
+                    g.origin.z + (f64::from(k[2]) + off) * g.voxel_size,
+                )
+            };
+            (corner(key_min, 0.0), corner(key_max, 1.0))
+        };
+        Self {
+            surface,
+            clearance,
+            box_min,
+            box_max,
+        }
     }
 
-    fn occupied(&self, li: usize) -> bool {
-        self.bits[li / 64] & (1 << (li % 64)) != 0
+    /// The eight corners of the box of occupied voxels.
+    fn box_corners(&self) -> [Point3<f64>; 8] {
+        let (a, b) = (self.box_min, self.box_max);
+        [0, 1, 2, 3, 4, 5, 6, 7].map(|i| {
+            Point3::new(
+                if i & 1 == 0 { a.x } else { b.x },
+                if i & 2 == 0 { a.y } else { b.y },
+                if i & 4 == 0 { a.z } else { b.z },
+            )
+        })
     }
 
     /// Linear index of the first occupied voxel on the segment from `from` to `to` (inclusive of
-    /// the voxel containing `to`), by Amanatides–Woo traversal.
+    /// the voxel containing `to`), by Amanatides–Woo traversal with empty-space jumps.
     fn first_hit(&self, from: &Point3<f64>, to: &Point3<f64>) -> Option<usize> {
+        self.traverse(from, to, true)
+    }
+
+    /// The traversal; `jumps = false` steps through every voxel (the reference in tests).
+    fn traverse(&self, from: &Point3<f64>, to: &Point3<f64>, jumps: bool) -> Option<usize> {
         let g = &self.surface.grid;
         let dir = to - from;
-        // Clip the segment to the grid box.
+        // Clip the segment to the box of occupied voxels.
         let mut t0: f64 = 0.0;
         let mut t1: f64 = 1.0;
         for a in 0..3 {
-            let lo = g.origin[a];
-            let hi = lo + g.voxel_size * g.dims[a] as f64;
+            let lo = self.box_min[a];
+            let hi = self.box_max[a];
             if dir[a].abs() < 1e-15 {
                 if from[a] < lo || from[a] > hi {
                     return None;
@@ -215,52 +297,73 @@ impl<'a> Occupancy<'a> {
         if t0 > t1 {
             return None;
         }
-        let start = from + dir * t0;
-        let mut key = [0i64; 3];
-        let mut step = [0i64; 3];
-        let mut t_max = [f64::INFINITY; 3];
-        let mut t_delta = [f64::INFINITY; 3];
-        for a in 0..3 {
-            let f = ((start[a] - g.origin[a]) / g.voxel_size).floor();
-            key[a] = (f as i64).clamp(0, g.dims[a] as i64 - 1);
-            if dir[a] > 0.0 {
-                step[a] = 1;
-                let boundary = g.origin[a] + (key[a] + 1) as f64 * g.voxel_size;
-                t_max[a] = (boundary - from[a]) / dir[a];
-                t_delta[a] = g.voxel_size / dir[a];
-            } else if dir[a] < 0.0 {
-                step[a] = -1;
-                let boundary = g.origin[a] + key[a] as f64 * g.voxel_size;
-                t_max[a] = (boundary - from[a]) / dir[a];
-                t_delta[a] = -g.voxel_size / dir[a];
-            }
-        }
+        let longest = dir.x.abs().max(dir.y.abs()).max(dir.z.abs());
+        // Parameter length of one voxel along the longest axis.
+        let t_per_voxel = g.voxel_size / longest;
         let stride = [g.dims[1] * g.dims[2], g.dims[2], 1];
-        loop {
-            let li = key[0] as usize * stride[0] + key[1] as usize * stride[1] + key[2] as usize;
-            if self.occupied(li) {
-                return Some(li);
+        let mut t_start = t0;
+        'restart: loop {
+            let start = from + dir * t_start;
+            let mut key = [0i64; 3];
+            let mut step = [0i64; 3];
+            let mut t_max = [f64::INFINITY; 3];
+            let mut t_delta = [f64::INFINITY; 3];
+            for a in 0..3 {
+                // Truncation equals the floor once clamped at 0 (libm's floor is a call).
+                let f = (start[a] - g.origin[a]) / g.voxel_size;
+                key[a] = (f as i64).clamp(0, g.dims[a] as i64 - 1);
+                if dir[a] > 0.0 {
+                    step[a] = 1;
+                    let boundary = g.origin[a] + (key[a] + 1) as f64 * g.voxel_size;
+                    t_max[a] = (boundary - from[a]) / dir[a];
+                    t_delta[a] = g.voxel_size / dir[a];
+                } else if dir[a] < 0.0 {
+                    step[a] = -1;
+                    let boundary = g.origin[a] + key[a] as f64 * g.voxel_size;
+                    t_max[a] = (boundary - from[a]) / dir[a];
+                    t_delta[a] = -g.voxel_size / dir[a];
+                }
             }
-            // Advance along the axis whose boundary comes first.
-            let a = if t_max[0] < t_max[1] {
-                if t_max[0] < t_max[2] {
-                    0
+            // Parameter at which the ray entered the current voxel.
+            let mut t_enter = t_start;
+            loop {
+                let li =
+                    key[0] as usize * stride[0] + key[1] as usize * stride[1] + key[2] as usize;
+                let clearance = self.clearance[li];
+                if clearance == 0 {
+                    return Some(li);
+                }
+                if jumps && clearance >= 3 {
+                    // Every voxel within L∞ distance clearance − 1 is empty; stay half a voxel
+                    // inside that box so rounding cannot carry the ray past it.
+                    t_start = t_enter + (f64::from(clearance) - 1.5) * t_per_voxel;
+                    if t_start > t1 {
+                        return None;
+                    }
+                    continue 'restart;
+                }
+                // Advance along the axis whose boundary comes first.
+                let a = if t_max[0] < t_max[1] {
+                    if t_max[0] < t_max[2] {
+                        0
+                    } else {
+                        2
+                    }
+                } else if t_max[1] < t_max[2] {
+                    1
                 } else {
                     2
+                };
+                if t_max[a] > t1 + 1e-12 {
+                    return None;
                 }
-            } else if t_max[1] < t_max[2] {
-                1
-            } else {
-                2
-            };
-            if t_max[a] > t1 + 1e-12 {
-                return None;
+                t_enter = t_max[a];
+                key[a] += step[a];
+                if key[a] < 0 || key[a] >= g.dims[a] as i64 {
+                    return None;
+                }
+                t_max[a] += t_delta[a];
             }
-            key[a] += step[a];
-            if key[a] < 0 || key[a] >= g.dims[a] as i64 {
-                return None;
-            }
-            t_max[a] += t_delta[a];
         }
     }
 }
@@ -322,6 +425,56 @@ mod tests {
             assert!(seen.len() >= 121, "{}", seen.len());
             assert!(seen.iter().all(|&p| surface.points[p].key[v] >= 2));
         }
+    }
+
+    #[test]
+    fn empty_space_jumps_meet_the_same_first_voxel_as_single_steps() {
+        use rand::{Rng, SeedableRng};
+        // Two spheres and a box: concave gaps, thin parts and large empty regions.
+        let mut mesh = shapes::uv_sphere(Point3::new(0.3, 0.0, 0.1), 0.25, 24, 12, [1.0, 0.0, 0.0]);
+        mesh.append(&shapes::uv_sphere(
+            Point3::new(-0.35, 0.2, -0.1),
+            0.15,
+            24,
+            12,
+            [0.0, 1.0, 0.0],
+        ));
+        let slab = shapes::cuboid([0.8, 0.1, 0.05]).transformed(&nalgebra::Similarity3::new(
+            Vector3::new(0.0, -0.3, -0.2),
+            Vector3::zeros(),
+            1.0,
+        ));
+        mesh.append(&slab);
+        let surface = SurfaceSet::from_mesh(
+            &mesh,
+            Point3::origin(),
+            0.6,
+            &SurfaceParams {
+                grid: 40,
+                samples: 100_000,
+                seed: 1,
+            },
+        )
+        .expect("ok");
+        let occupancy = Occupancy::new(&surface);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut hits = 0;
+        for _ in 0..40 {
+            let d = Vector3::new(
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+                rng.random::<f64>() - 0.5,
+            )
+            .normalize();
+            let eye = Point3::from(d * 2.5);
+            for p in surface.points.iter().step_by(3) {
+                let jumped = occupancy.traverse(&eye, &p.position, true);
+                let stepped = occupancy.traverse(&eye, &p.position, false);
+                assert_eq!(jumped, stepped, "eye {eye:?} target {:?}", p.position);
+                hits += usize::from(jumped.is_some());
+            }
+        }
+        assert!(hits > 1000, "{hits}");
     }
 
     #[test]

@@ -15,14 +15,22 @@
 //!    `r_p ≥ r_q` make q redundant).
 //! 2. Per β, unit propagation (a row whose available views equal its need forces them on, which
 //!    forces their conflict neighbours off) proves many β infeasible without a solver.
-//! 3. The LP relaxation (with the clique inequalities of step 4) proves a β infeasible when it
+//! 3. Walking up one grid step at a time from the best known β, a short local search
+//!    ([`local_search`]) repairs the selection found below into one feasible at the probed β
+//!    (a few dozen moves when it exists). Failing that,
+//!    the LP relaxation (with the clique inequalities of step 4) proves the β infeasible when it
 //!    is itself infeasible; otherwise its fractional values steer a randomised greedy
 //!    construction. A selection's own smallest spacing ratio `min d(v,v') / max(d_min)` proves
 //!    every grid β below it feasible at once.
 //! 4. HiGHS answers the remaining probes as pure feasibility problems, with the distance rule as
-//!    clique inequalities of the conflict graph (a much tighter relaxation than pairwise rows).
-//! 5. The final model at β* minimises Σx with the best known selection as a warm start and the
-//!    cut `Σx ≤ k − 1`: infeasibility proves the incumbent optimal; a time limit yields a gap.
+//!    clique inequalities of the conflict graph (a much tighter relaxation than pairwise rows)
+//!    and the rows left after applying the propagated fixings.
+//! 5. At β*, the local search shrinks the incumbent down to the LP bound ⌈LP⌉ (reaching it
+//!    proves optimality without a MIP). Otherwise the final model minimises Σx with the
+//!    incumbent as a warm start and the cut `Σx ≤ k − 1`: infeasibility proves the incumbent
+//!    optimal. A first call is kept short; if it runs out, more local searches (other seeds)
+//!    usually find the better selection, and a second call with the full limit settles it; a
+//!    time limit there yields a gap.
 
 use std::time::Instant;
 
@@ -32,6 +40,24 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::visibility::Visibility;
+
+mod local_search;
+
+use local_search::LocalSearch;
+
+/// Time limit of the first HiGHS call of the final model, seconds.
+const FIRST_PROOF_LIMIT_S: f64 = 0.25;
+
+/// Local searches (other seeds) run when that first call hits its limit.
+const EXTRA_SEARCHES: u64 = 2;
+
+/// Moves per size of the local search before the final model: the last size tried usually
+/// has no solution, so this is mostly spent in vain where the incumbent is already optimal.
+const FIRST_SEARCH_MOVES: usize = 5_000;
+
+/// Moves per size of each extra search (after the first HiGHS call hit its limit, a better
+/// selection probably exists).
+const EXTRA_SEARCH_MOVES: usize = 20_000;
 
 /// The β values searched: 0, then 1.0 to 10.0 in steps of 0.1.
 pub fn beta_grid() -> Vec<f64> {
@@ -81,6 +107,9 @@ pub struct CoveringParams {
     pub distance_constraints: bool,
     /// Greedy restarts per heuristic probe.
     pub heuristic_restarts: usize,
+    /// Seed of the randomised heuristics (the result is optimal whatever the seed; the
+    /// selection among equally small ones and the time taken depend on it).
+    pub seed: u64,
 }
 
 impl Default for CoveringParams {
@@ -89,7 +118,8 @@ impl Default for CoveringParams {
             min_views: 20,
             time_limit: 60.0,
             distance_constraints: true,
-            heuristic_restarts: 12,
+            heuristic_restarts: 3,
+            seed: 0,
         }
     }
 }
@@ -102,6 +132,8 @@ pub enum ProbeMethod {
     Propagation,
     /// The greedy heuristic found a selection.
     Heuristic,
+    /// The local search found a selection (from one at a smaller β).
+    LocalSearch,
     /// The LP relaxation (with clique inequalities) is infeasible.
     Relaxation,
     /// HiGHS decided it.
@@ -277,33 +309,38 @@ impl CoveringProblem {
 
     /// Merges identical rows (keeping the largest need) and drops dominated rows.
     fn reduce_rows(&mut self) {
-        use std::collections::HashMap;
-        let mut by_set: HashMap<Vec<u64>, u32> = HashMap::new();
-        for r in self.rows.drain(..) {
-            let e = by_set.entry(r.views).or_insert(0);
-            *e = (*e).max(r.need);
-        }
-        let mut rows: Vec<CoverRow> = by_set
-            .into_iter()
-            .map(|(views, need)| CoverRow { views, need })
+        self.rows = without_dominated(std::mem::take(&mut self.rows));
+    }
+
+    /// The rows left once forced views are applied: forced-on views count towards each need,
+    /// forced-off views leave, met rows go, and rows the others dominate go (HiGHS runs without
+    /// presolve, which would otherwise find these).
+    fn residual_rows(&self, forced: &(Vec<u64>, Vec<u64>)) -> Vec<CoverRow> {
+        let (on, off) = forced;
+        let rows = self
+            .rows
+            .iter()
+            .filter_map(|r| {
+                let have: u32 = r
+                    .views
+                    .iter()
+                    .zip(on)
+                    .map(|(a, b)| (a & b).count_ones())
+                    .sum();
+                let views: Vec<u64> = r
+                    .views
+                    .iter()
+                    .zip(on)
+                    .zip(off)
+                    .map(|((a, b), c)| a & !b & !c)
+                    .collect();
+                (have < r.need).then(|| CoverRow {
+                    views,
+                    need: r.need - have,
+                })
+            })
             .collect();
-        // Small sets first: a row can only be dominated by a row with fewer (or equal) views.
-        rows.sort_by(|a, b| {
-            popcount(&a.views)
-                .cmp(&popcount(&b.views))
-                .then(b.need.cmp(&a.need))
-                .then(a.views.cmp(&b.views))
-        });
-        let mut kept: Vec<CoverRow> = Vec::with_capacity(rows.len());
-        for r in rows {
-            let dominated = kept.iter().any(|k| {
-                k.need >= r.need && k.views.iter().zip(&r.views).all(|(a, b)| a & !b == 0)
-            });
-            if !dominated {
-                kept.push(r);
-            }
-        }
-        self.rows = kept;
+        without_dominated(rows)
     }
 
     /// Distance between two views.
@@ -563,27 +600,47 @@ impl CoveringProblem {
         }
     }
 
-    /// LP-guided randomised greedy at `beta`. An infeasible LP relaxation proves the β infeasible.
+    /// The heuristics at `beta`: the local search from `start` (a selection feasible at a
+    /// smaller β); else an infeasible LP relaxation proves the β infeasible; else the LP-guided
+    /// randomised greedy.
     fn heuristic(
         &self,
         beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
+        start: Option<&[usize]>,
         restarts: usize,
         seed: u64,
     ) -> Result<Guess, CoveringError> {
+        // A short repair first: when it succeeds, the LP is not needed.
+        if let Some(s) = start.and_then(|start| self.local_search(beta, forced, start, seed)) {
+            return Ok(Guess::Found(s, ProbeMethod::LocalSearch));
+        }
         let Some(guide) = self.solve_lp(beta, forced)? else {
             return Ok(Guess::Infeasible);
         };
+        let best = self.guided_greedy(beta, forced, &guide, restarts, seed);
+        Ok(best.map_or(Guess::Unknown, |s| Guess::Found(s, ProbeMethod::Heuristic)))
+    }
+
+    /// The smallest of `restarts` greedy constructions steered by the LP values `guide`.
+    fn guided_greedy(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        guide: &[f64],
+        restarts: usize,
+        seed: u64,
+    ) -> Option<Vec<usize>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut best: Option<Vec<usize>> = None;
         for k in 0..restarts.max(1) {
             // The first run follows the LP exactly; later ones perturb it, then drop it.
             let (g, noise) = if k == 0 {
-                (guide.as_slice(), 0.0)
+                (guide, 0.0)
             } else if k % 3 == 2 {
                 (&[][..], 0.3)
             } else {
-                (guide.as_slice(), 0.3)
+                (guide, 0.3)
             };
             if let Some(s) = self.greedy(beta, forced, &mut rng, g, noise) {
                 if best.as_ref().is_none_or(|b| s.len() < b.len()) {
@@ -591,7 +648,22 @@ impl CoveringProblem {
                 }
             }
         }
-        Ok(best.map_or(Guess::Unknown, Guess::Found))
+        best
+    }
+
+    /// Local search at `beta` from `start` (feasible at a smaller β): a feasible selection of at
+    /// most `start.len() + 3` views, if the search finds one.
+    fn local_search(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        start: &[usize],
+        seed: u64,
+    ) -> Option<Vec<usize>> {
+        let mut search = LocalSearch::new(self, beta, &forced.0, &forced.1, seed);
+        let found = search.repair(start, start.len() + 3)?;
+        // The search keeps its own counts; the model's check is cheap insurance.
+        Some(found).filter(|s| self.is_feasible(s, beta))
     }
 
     /// Greedy clique cover of the conflict graph's edges among views not forced off.
@@ -663,11 +735,8 @@ impl CoveringProblem {
                 }
             })
             .collect();
-        for r in &self.rows {
-            let terms: Vec<(highs::Col, f64)> = ones(&r.views)
-                .filter(|&v| !bit(off, v))
-                .map(|v| (cols[v], 1.0))
-                .collect();
+        for r in self.residual_rows(forced) {
+            let terms: Vec<(highs::Col, f64)> = ones(&r.views).map(|v| (cols[v], 1.0)).collect();
             pb.add_row(f64::from(r.need).., &terms);
         }
         for clique in self.conflict_cliques(beta, off) {
@@ -692,6 +761,8 @@ impl CoveringProblem {
             .model(beta, forced, false, 1.0, None)
             .optimise(Sense::Minimise);
         let _ = model.try_set_option("threads", 1);
+        // Measured on the duck: 6–16 ms per relaxation without presolve, 10–18 ms with it.
+        let _ = model.try_set_option("presolve", "off");
         let solved = model
             .try_solve()
             .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
@@ -731,6 +802,14 @@ impl CoveringProblem {
         }
         let _ = model.try_set_option("threads", 1);
         let _ = model.try_set_option("random_seed", 0);
+        // HiGHS is called where the local search found nothing, so mostly to prove
+        // infeasibility: its feasibility-jump heuristic then only costs time (measured on the
+        // duck: 90 → 50 ms for the β = 2.0 proof, 152 → 103 ms for the final one).
+        let _ = model.try_set_option("mip_heuristic_run_feasibility_jump", false);
+        // Presolve finds little in these models (duck: 12 of 144 columns, no rows) but takes
+        // 40 ms; measured off against on, interleaved: the one HiGHS probe left in the asset
+        // sweep 52 vs 81–128 ms, final proofs equal or faster (tray α = 6: 73–99 vs 151–182 ms).
+        let _ = model.try_set_option("presolve", "off");
         if let Some(start) = start {
             let mut x = vec![0.0; n];
             for &v in start {
@@ -739,9 +818,18 @@ impl CoveringProblem {
             // A rejected warm start only costs time.
             let _ = model.try_set_solution(Some(&x), None, None, None);
         }
+        let t_solve = Instant::now();
         let solved = model
             .try_solve()
             .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
+        tracing::debug!(
+            beta,
+            minimise,
+            ?cap,
+            ms = t_solve.elapsed().as_secs_f64() * 1e3,
+            status = ?solved.status(),
+            "HiGHS"
+        );
         let selection = |s: &highs::SolvedModel| -> Vec<usize> {
             s.get_solution()
                 .columns()
@@ -784,11 +872,12 @@ impl CoveringProblem {
         let mut calls = 0usize;
         let mut certified = true;
         let forced0 = self.propagate(0.0).ok_or(CoveringError::Infeasible)?;
-        let mut best = match self.heuristic(0.0, &forced0, params.heuristic_restarts, 0)? {
-            Guess::Found(s) => Some(s),
-            Guess::Infeasible => return Err(CoveringError::Infeasible),
-            Guess::Unknown => None,
-        };
+        let mut best =
+            match self.heuristic(0.0, &forced0, None, params.heuristic_restarts, params.seed)? {
+                Guess::Found(s, _) => Some(s),
+                Guess::Infeasible => return Err(CoveringError::Infeasible),
+                Guess::Unknown => None,
+            };
         if best.is_none() {
             calls += 1;
             match self.solve_highs(0.0, &forced0, false, None, None, params.time_limit)? {
@@ -821,15 +910,28 @@ impl CoveringProblem {
             }
             hi = hi.min(b);
         }
-        // Heuristic bisection: raise lo as far as greedy selections prove.
+        // Heuristic walk: one grid step above lo at a time, each repaired from the selection
+        // below (a millisecond or two when it succeeds; a selection's own spacing ratio often
+        // jumps several steps), so only the first infeasible step needs an LP. Measured against
+        // bisection over the asset sweep: time to incumbent down 20–40 % on most cases (duck,
+        // α = 6: 103–107 vs 137–144 ms), where bisection spent LPs on values far above β*.
+        // Grid indices where the local search failed are not searched again.
+        let mut searched = vec![false; grid.len()];
         {
             let (mut a, mut b) = (lo, hi);
             while b - a > 1 {
-                let mid = (a + b) / 2;
+                let mid = a + 1;
                 let t = Instant::now();
                 let found = match self.propagate(grid[mid]) {
                     Some(f) => {
-                        self.heuristic(grid[mid], &f, params.heuristic_restarts, mid as u64)?
+                        searched[mid] = true;
+                        self.heuristic(
+                            grid[mid],
+                            &f,
+                            Some(&best),
+                            params.heuristic_restarts,
+                            params.seed.wrapping_add(mid as u64),
+                        )?
                     }
                     None => Guess::Infeasible,
                 };
@@ -844,12 +946,12 @@ impl CoveringProblem {
                         b = mid;
                         hi = mid;
                     }
-                    Guess::Found(s) => {
+                    Guess::Found(s, method) => {
                         let k = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
                         probes.push(BetaProbe {
                             beta: grid[mid],
                             feasible: true,
-                            method: ProbeMethod::Heuristic,
+                            method,
                             ms: ms(t),
                         });
                         a = k;
@@ -892,6 +994,30 @@ impl CoveringProblem {
                 });
                 continue;
             };
+            let searched_here = std::mem::replace(&mut searched[mid], true);
+            let found = if searched_here {
+                None
+            } else {
+                self.local_search(
+                    grid[mid],
+                    &forced,
+                    &best,
+                    params.seed.wrapping_add(mid as u64),
+                )
+            };
+            if let Some(s) = found {
+                probes.push(BetaProbe {
+                    beta: grid[mid],
+                    feasible: true,
+                    method: ProbeMethod::LocalSearch,
+                    ms: ms(t),
+                });
+                lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
+                best = s;
+                t_incumbent = ms(t0);
+                step *= 2;
+                continue;
+            }
             calls += 1;
             let outcome =
                 self.solve_highs(grid[mid], &forced, false, None, None, params.time_limit)?;
@@ -931,22 +1057,71 @@ impl CoveringProblem {
         let forced = self
             .propagate(beta)
             .ok_or_else(|| CoveringError::Solver("feasible β failed propagation".into()))?;
-        // A better start for the final model: the heuristic at β* itself.
-        if let Guess::Found(s) = self.heuristic(beta, &forced, params.heuristic_restarts, 99)? {
+        // The LP relaxation at β* bounds the optimum from below and steers a greedy start.
+        let guide = self.solve_lp(beta, &forced)?.ok_or_else(|| {
+            CoveringError::Solver("feasible β has an infeasible relaxation".into())
+        })?;
+        let lp_bound = (guide.iter().sum::<f64>() - 1e-6).ceil().max(0.0) as usize;
+        if let Some(s) = self.guided_greedy(
+            beta,
+            &forced,
+            &guide,
+            params.heuristic_restarts,
+            params.seed.wrapping_add(99),
+        ) {
             if s.len() < best.len() {
                 best = s;
                 t_incumbent = ms(t0);
             }
+        }
+        let t_ls = Instant::now();
+        let smaller = LocalSearch::new(
+            self,
+            beta,
+            &forced.0,
+            &forced.1,
+            params.seed.wrapping_add(7),
+        )
+        .minimise(&best, lp_bound, FIRST_SEARCH_MOVES);
+        tracing::debug!(
+            ms = ms(t_ls),
+            from = best.len(),
+            to = smaller.len(),
+            lp_bound,
+            "local search"
+        );
+        if smaller.len() < best.len() && self.is_feasible(&smaller, beta) {
+            best = smaller;
+            t_incumbent = ms(t0);
         }
         if !self.is_feasible(&best, beta) {
             return Err(CoveringError::Solver("incumbent violates the model".into()));
         }
         // Final: is there a selection with fewer views?
         let t_final = Instant::now();
-        tracing::debug!(beta, views = best.len(), at_ms = ms(t0), "final model");
-        let (optimal, gap) = if best.len() <= popcount(&forced.0) as usize {
-            (true, 0.0)
-        } else {
+        tracing::debug!(
+            beta,
+            views = best.len(),
+            lp_bound,
+            at_ms = ms(t0),
+            "final model"
+        );
+        let mut floor = lp_bound.max(popcount(&forced.0) as usize);
+        let mut optimal = best.len() <= floor;
+        let mut gap = 0.0;
+        // A short first HiGHS call: when the incumbent is optimal it is usually proven within
+        // it (duck: ≈ 100 ms). When the limit is hit instead, more local search with other
+        // seeds tends to find the better selection far sooner than HiGHS does (soccer ball,
+        // α = 6: HiGHS took 3 s to find the 29-view optimum the search finds in 40 ms), and
+        // the second call then gets the whole limit.
+        let mut attempt = 0;
+        while !optimal {
+            attempt += 1;
+            let limit = if attempt == 1 {
+                params.time_limit.min(FIRST_PROOF_LIMIT_S)
+            } else {
+                params.time_limit
+            };
             calls += 1;
             // Measured on the duck, mug and soccer ball: the cap plus the warm start is fastest;
             // without the cap the proof takes 1.7–8× longer.
@@ -956,24 +1131,47 @@ impl CoveringProblem {
                 true,
                 Some(best.len() - 1),
                 Some(&best),
-                params.time_limit,
+                limit,
             )? {
-                HighsOutcome::Infeasible => (true, 0.0),
+                HighsOutcome::Infeasible => optimal = true,
                 HighsOutcome::Solved(s) => {
                     best = s;
                     t_incumbent = ms(t0);
-                    (true, 0.0)
+                    optimal = true;
                 }
                 HighsOutcome::TimeLimit { selection, bound } => {
                     if let Some(s) = selection.filter(|s| s.len() < best.len()) {
                         best = s;
                         t_incumbent = ms(t0);
                     }
-                    let k = best.len() as f64;
-                    (false, ((k - bound.ceil().max(0.0)) / k).max(0.0))
+                    floor = floor.max((bound - 1e-6).ceil().max(0.0) as usize);
+                    if attempt == 1 {
+                        for seed in 0..EXTRA_SEARCHES {
+                            if best.len() <= floor {
+                                break;
+                            }
+                            let smaller = LocalSearch::new(
+                                self,
+                                beta,
+                                &forced.0,
+                                &forced.1,
+                                params.seed.wrapping_add(11 + seed),
+                            )
+                            .minimise(&best, floor, EXTRA_SEARCH_MOVES);
+                            if smaller.len() < best.len() && self.is_feasible(&smaller, beta) {
+                                best = smaller;
+                                t_incumbent = ms(t0);
+                            }
+                        }
+                        optimal = best.len() <= floor;
+                    } else {
+                        let k = best.len() as f64;
+                        gap = ((k - floor as f64) / k).max(0.0);
+                        break;
+                    }
                 }
             }
-        };
+        }
         tracing::debug!(
             ms = ms(t_final),
             optimal,
@@ -997,9 +1195,41 @@ impl CoveringProblem {
     }
 }
 
+/// Merges identical rows (keeping the largest need) and drops rows another row dominates
+/// (`S_p ⊆ S_q` and `r_p ≥ r_q` make q redundant).
+fn without_dominated(rows: Vec<CoverRow>) -> Vec<CoverRow> {
+    use std::collections::HashMap;
+    let mut by_set: HashMap<Vec<u64>, u32> = HashMap::new();
+    for r in rows {
+        let e = by_set.entry(r.views).or_insert(0);
+        *e = (*e).max(r.need);
+    }
+    let mut rows: Vec<CoverRow> = by_set
+        .into_iter()
+        .map(|(views, need)| CoverRow { views, need })
+        .collect();
+    // Small sets first: a row can only be dominated by a row with fewer (or equal) views.
+    rows.sort_by(|a, b| {
+        popcount(&a.views)
+            .cmp(&popcount(&b.views))
+            .then(b.need.cmp(&a.need))
+            .then(a.views.cmp(&b.views))
+    });
+    let mut kept: Vec<CoverRow> = Vec::with_capacity(rows.len());
+    for r in rows {
+        let dominated = kept
+            .iter()
+            .any(|k| k.need >= r.need && k.views.iter().zip(&r.views).all(|(a, b)| a & !b == 0));
+        if !dominated {
+            kept.push(r);
+        }
+    }
+    kept
+}
+
 /// What the heuristic learned about one β.
 enum Guess {
-    Found(Vec<usize>),
+    Found(Vec<usize>, ProbeMethod),
     Infeasible,
     Unknown,
 }
@@ -1014,12 +1244,16 @@ enum HighsOutcome {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use nalgebra::{Point3, Vector3};
 
     /// Random instance: `n` views on a ring, `m` points each seen by a random arc of views.
-    fn instance(n: usize, m: usize, seed: u64) -> (Visibility, Vec<u32>, Vec<Point3<f64>>) {
+    pub(super) fn instance(
+        n: usize,
+        m: usize,
+        seed: u64,
+    ) -> (Visibility, Vec<u32>, Vec<Point3<f64>>) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let positions: Vec<Point3<f64>> = (0..n)
             .map(|i| {
@@ -1043,7 +1277,7 @@ mod tests {
         (vis, reqs, positions)
     }
 
-    fn brute_force(problem: &CoveringProblem, grid: &[f64]) -> (f64, usize) {
+    pub(super) fn brute_force(problem: &CoveringProblem, grid: &[f64]) -> (f64, usize) {
         let n = problem.n_views;
         let mut best = (0.0, usize::MAX);
         for &beta in grid {

@@ -1,0 +1,449 @@
+//! Weighted local search for small feasible selections at one β.
+//!
+//! The greedy construction of the covering heuristic stops a few views above the optimum
+//! (measured: 24 vs 22 views on the duck at α = 6, 31 vs 27 on the tray), and the final HiGHS
+//! solve then has to find the optimum as well as prove it; with the optimum as incumbent the
+//! proof alone is several times faster (duck: 150 ms instead of 240 ms; soccer ball: 130 ms
+//! instead of 1.9 s). This search closes most of that gap: it keeps a conflict-free set of at
+//! most `K` views and moves one view at a time (add the best view of a random short row,
+//! displacing the members it conflicts with, and drop the member whose loss is smallest while
+//! more than `K` are selected), guided by row weights that grow while a row stays short (the
+//! configuration-weighting idea of NuMVC-style vertex-cover solvers), with a short tabu tenure.
+//! When every row is met it records the selection and tries `K − 1`. Deterministic per seed.
+//!
+//! Scores are evaluated on demand from row bitsets (short rows, tight rows), which keeps a
+//! move at a few microseconds.
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::{bit, ones, set_bit, CoveringProblem};
+
+/// Moves tried by [`LocalSearch::repair`]. Repairs that succeed are quick (at most 70 moves
+/// over the six asset objects at α = 1, 6, 10); a failure is cheaper to settle by the LP
+/// relaxation and HiGHS than by a long search.
+const REPAIR_MOVES: usize = 500;
+
+/// Moves a view stays out after being dropped (and in after being added).
+const TABU_TENURE: usize = 4;
+
+fn clear_bit(set: &mut [u64], i: usize) {
+    set[i / 64] &= !(1 << (i % 64));
+}
+
+/// The search state at one β.
+pub(super) struct LocalSearch<'a> {
+    problem: &'a CoveringProblem,
+    /// Rows containing each view, as a list and as a bitset over rows.
+    view_rows: Vec<Vec<u32>>,
+    view_row_bits: Vec<Vec<u64>>,
+    /// Conflict neighbours of each view at β (bitset over views).
+    conflicts: Vec<Vec<u64>>,
+    /// Views that must stay selected (fixed, or forced on by propagation).
+    locked: Vec<bool>,
+    /// Views that may not be selected.
+    banned: Vec<bool>,
+    selected: Vec<bool>,
+    selected_bits: Vec<u64>,
+    members: Vec<usize>,
+    cover: Vec<u32>,
+    weight: Vec<u64>,
+    /// Rows with `cover < need` (bitset over rows) and as a list with each row's place in it.
+    short_bits: Vec<u64>,
+    short: Vec<usize>,
+    short_at: Vec<usize>,
+    /// Rows with `cover <= need`: dropping one of their views leaves them short.
+    tight_bits: Vec<u64>,
+    /// Move at which each view last changed state.
+    changed_at: Vec<usize>,
+    iteration: usize,
+    rng: ChaCha8Rng,
+}
+
+impl<'a> LocalSearch<'a> {
+    /// A search at `beta` where `on` views must be selected and `off` views may not be.
+    pub(super) fn new(
+        problem: &'a CoveringProblem,
+        beta: f64,
+        on: &[u64],
+        off: &[u64],
+        seed: u64,
+    ) -> Self {
+        let n = problem.n_views;
+        let n_rows = problem.rows.len();
+        let row_words = n_rows.div_ceil(64).max(1);
+        let mut view_rows = vec![Vec::new(); n];
+        let mut view_row_bits = vec![vec![0u64; row_words]; n];
+        for (r, row) in problem.rows.iter().enumerate() {
+            for v in ones(&row.views) {
+                view_rows[v].push(r as u32);
+                set_bit(&mut view_row_bits[v], r);
+            }
+        }
+        let conflicts = (0..n)
+            .map(|v| {
+                let mut set = vec![0u64; problem.words];
+                for u in 0..n {
+                    if problem.conflict(v, u, beta) {
+                        set_bit(&mut set, u);
+                    }
+                }
+                set
+            })
+            .collect();
+        let mut search = Self {
+            problem,
+            view_rows,
+            view_row_bits,
+            conflicts,
+            locked: (0..n).map(|v| bit(on, v) || problem.fixed[v]).collect(),
+            banned: (0..n).map(|v| bit(off, v) || !problem.allowed[v]).collect(),
+            selected: vec![false; n],
+            selected_bits: vec![0; problem.words],
+            members: Vec::new(),
+            cover: vec![0; n_rows],
+            weight: vec![1; n_rows],
+            short_bits: vec![0; row_words],
+            short: Vec::new(),
+            short_at: vec![usize::MAX; n_rows],
+            tight_bits: vec![0; row_words],
+            changed_at: vec![0; n],
+            iteration: 0,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        };
+        search.iteration = TABU_TENURE + 1;
+        for r in 0..n_rows {
+            // Every row starts short (nothing selected; rows need at least one view).
+            search.set_short(r, true);
+            set_bit(&mut search.tight_bits, r);
+        }
+        search
+    }
+
+    fn set_short(&mut self, r: usize, short: bool) {
+        if short {
+            set_bit(&mut self.short_bits, r);
+            self.short_at[r] = self.short.len();
+            self.short.push(r);
+        } else {
+            clear_bit(&mut self.short_bits, r);
+            let at = self.short_at[r];
+            let last = self.short.len() - 1;
+            self.short.swap(at, last);
+            self.short_at[self.short[at]] = at;
+            self.short.pop();
+            self.short_at[r] = usize::MAX;
+        }
+    }
+
+    /// Changes row `r`'s cover by one, keeping the short and tight sets current.
+    fn cover_changed(&mut self, r: usize, up: bool) {
+        let need = self.problem.rows[r].need;
+        let before = self.cover[r];
+        let after = if up { before + 1 } else { before - 1 };
+        self.cover[r] = after;
+        if (before < need) != (after < need) {
+            self.set_short(r, after < need);
+        }
+        if (before <= need) != (after <= need) {
+            if after <= need {
+                set_bit(&mut self.tight_bits, r);
+            } else {
+                clear_bit(&mut self.tight_bits, r);
+            }
+        }
+    }
+
+    fn add(&mut self, v: usize) {
+        debug_assert!(!self.selected[v]);
+        self.selected[v] = true;
+        set_bit(&mut self.selected_bits, v);
+        self.members.push(v);
+        for i in 0..self.view_rows[v].len() {
+            self.cover_changed(self.view_rows[v][i] as usize, true);
+        }
+        self.changed_at[v] = self.iteration;
+    }
+
+    fn remove(&mut self, v: usize) {
+        debug_assert!(self.selected[v]);
+        self.selected[v] = false;
+        clear_bit(&mut self.selected_bits, v);
+        self.members.retain(|&m| m != v);
+        for i in 0..self.view_rows[v].len() {
+            self.cover_changed(self.view_rows[v][i] as usize, false);
+        }
+        self.changed_at[v] = self.iteration;
+    }
+
+    fn recent(&self, v: usize) -> bool {
+        self.iteration - self.changed_at[v] <= TABU_TENURE
+    }
+
+    /// Sum of the weights of the rows in `a ∧ b` (and `c` if given).
+    fn weight_of(&self, a: &[u64], b: &[u64], c: Option<&[u64]>) -> u64 {
+        let mut total = 0;
+        for w in 0..a.len() {
+            let mut bits = a[w] & b[w] & c.map_or(u64::MAX, |c| c[w]);
+            while bits != 0 {
+                total += self.weight[w * 64 + bits.trailing_zeros() as usize];
+                bits &= bits - 1;
+            }
+        }
+        total
+    }
+
+    /// Weight of the short rows `v` would help if added.
+    fn gain(&self, v: usize) -> u64 {
+        self.weight_of(&self.view_row_bits[v], &self.short_bits, None)
+    }
+
+    /// Weight of the rows that dropping `u` would leave short.
+    fn loss(&self, u: usize) -> u64 {
+        self.weight_of(&self.view_row_bits[u], &self.tight_bits, None)
+    }
+
+    /// The loss of dropping `u` while adding `v` (rows holding both keep their cover).
+    fn swap_loss(&self, u: usize, v: usize) -> u64 {
+        self.loss(u)
+            - self.weight_of(
+                &self.view_row_bits[u],
+                &self.tight_bits,
+                Some(&self.view_row_bits[v]),
+            )
+    }
+
+    /// Selected views in conflict with `v` (written into `out`).
+    fn conflicting_members(&self, v: usize, out: &mut Vec<usize>) {
+        out.clear();
+        for (w, (&a, &b)) in self.conflicts[v]
+            .iter()
+            .zip(&self.selected_bits)
+            .enumerate()
+        {
+            let mut bits = a & b;
+            while bits != 0 {
+                out.push(w * 64 + bits.trailing_zeros() as usize);
+                bits &= bits - 1;
+            }
+        }
+    }
+
+    /// Loads `start`: locked views are added, banned ones skipped, and conflicts resolved by
+    /// dropping the view with the most conflicts (never a locked one). `None` when two locked
+    /// views conflict.
+    fn load(&mut self, start: &[usize]) -> Option<()> {
+        for v in self.members.clone() {
+            self.remove(v);
+        }
+        for v in 0..self.problem.n_views {
+            if self.locked[v] {
+                self.add(v);
+            }
+        }
+        for &v in start {
+            if !self.selected[v] && !self.banned[v] {
+                self.add(v);
+            }
+        }
+        loop {
+            let count = |s: &Self, v: usize| {
+                s.conflicts[v]
+                    .iter()
+                    .zip(&s.selected_bits)
+                    .map(|(a, b)| (a & b).count_ones())
+                    .sum::<u32>()
+            };
+            let worst = self
+                .members
+                .iter()
+                .map(|&v| (count(self, v), v))
+                .filter(|&(c, _)| c > 0)
+                .max();
+            let Some((_, v)) = worst else {
+                return Some(());
+            };
+            if self.locked[v] {
+                // Drop an unlocked partner instead; two locked views in conflict are hopeless.
+                let partner =
+                    ones(&self.conflicts[v]).find(|&u| self.selected[u] && !self.locked[u])?;
+                self.remove(partner);
+            } else {
+                self.remove(v);
+            }
+        }
+    }
+
+    /// Runs up to `moves` moves keeping at most `size` views; `true` once every row is met.
+    fn run(&mut self, size: usize, moves: usize) -> bool {
+        let mut displaced = Vec::new();
+        for _ in 0..moves {
+            if self.short.is_empty() {
+                return true;
+            }
+            self.iteration += 1;
+            let r = self.short[self.rng.random_range(0..self.short.len())];
+            // The best view of the row: its gain minus what the views it displaces lose.
+            // Views displacing two or more members are a last resort (measured: allowing
+            // them freely makes the search much weaker on real objects), but without them a
+            // search can be left with no move at all.
+            let mut best: Option<(bool, i64, u64, usize)> = None;
+            for v in ones(&self.problem.rows[r].views) {
+                if self.selected[v] || self.banned[v] || self.recent(v) {
+                    continue;
+                }
+                self.conflicting_members(v, &mut displaced);
+                if displaced.iter().any(|&u| self.locked[u]) {
+                    continue;
+                }
+                let lost: u64 = displaced.iter().map(|&u| self.swap_loss(u, v)).sum();
+                let key = (
+                    displaced.len() <= 1,
+                    self.gain(v) as i64 - lost as i64,
+                    self.rng.random::<u64>(),
+                    v,
+                );
+                if best.is_none_or(|b| key > b) {
+                    best = Some(key);
+                }
+            }
+            if let Some((_, _, _, v)) = best {
+                self.conflicting_members(v, &mut displaced);
+                for &u in &displaced {
+                    self.remove(u);
+                }
+                self.add(v);
+                if self.members.len() > size {
+                    let mut drop = None;
+                    for &u in &self.members {
+                        if u == v || self.locked[u] || self.recent(u) {
+                            continue;
+                        }
+                        let key = (self.loss(u), self.rng.random::<u64>(), u);
+                        if drop.is_none_or(|d| key < d) {
+                            drop = Some(key);
+                        }
+                    }
+                    self.remove(drop.map_or(v, |(_, _, u)| u));
+                }
+            }
+            for i in 0..self.short.len() {
+                self.weight[self.short[i]] += 1;
+            }
+        }
+        self.short.is_empty()
+    }
+
+    /// Drops the unlocked view whose loss (with unit weights) is smallest.
+    fn shrink(&mut self) -> bool {
+        self.weight.iter_mut().for_each(|w| *w = 1);
+        let drop = self
+            .members
+            .iter()
+            .copied()
+            .filter(|&u| !self.locked[u])
+            .map(|u| (self.loss(u), u))
+            .min();
+        match drop {
+            Some((_, u)) => {
+                self.remove(u);
+                true
+            }
+            None => false,
+        }
+    }
+
+    /// A feasible selection of at most `size` views near `start`, if the search finds one.
+    pub(super) fn repair(&mut self, start: &[usize], size: usize) -> Option<Vec<usize>> {
+        self.load(start)?;
+        while self.members.len() > size {
+            if !self.shrink() {
+                return None;
+            }
+        }
+        self.run(size, REPAIR_MOVES).then(|| self.members.clone())
+    }
+
+    /// Starting from the feasible `start`, the smallest feasible selection the search finds
+    /// with `moves` moves per size, stopping at `floor` views (a lower bound on the optimum).
+    pub(super) fn minimise(&mut self, start: &[usize], floor: usize, moves: usize) -> Vec<usize> {
+        let mut best = start.to_vec();
+        if self.load(start).is_none() {
+            return best;
+        }
+        while self.members.len() == best.len() && best.len() > floor && self.shrink() {
+            let size = self.members.len();
+            if !self.run(size, moves) {
+                break;
+            }
+            best = self.members.clone();
+        }
+        best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::covering::tests::{brute_force, instance};
+
+    #[test]
+    fn minimise_reaches_the_brute_force_optimum_and_stays_feasible() {
+        for seed in 0..10u64 {
+            let n = 10 + (seed as usize % 4);
+            let (vis, reqs, positions) = instance(n, 25, seed);
+            let fixed: Vec<usize> = if seed % 3 == 0 { vec![2] } else { vec![] };
+            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &fixed, 0)
+                .expect("valid");
+            let (on, off) = problem.propagate(0.0).expect("feasible at β = 0");
+            // Everything allowed is feasible at β = 0.
+            let all: Vec<usize> = (0..n).filter(|&v| !bit(&off, v)).collect();
+            assert!(problem.is_feasible(&all, 0.0));
+            let (_, optimum) = brute_force(&problem, &[0.0]);
+            let found = LocalSearch::new(&problem, 0.0, &on, &off, seed).minimise(&all, 0, 10_000);
+            assert!(problem.is_feasible(&found, 0.0), "seed {seed}: infeasible");
+            assert_eq!(found.len(), optimum, "seed {seed}: not the optimum");
+            for f in &fixed {
+                assert!(found.contains(f), "seed {seed}: fixed view dropped");
+            }
+            // A floor stops the search there.
+            let stopped = LocalSearch::new(&problem, 0.0, &on, &off, seed).minimise(
+                &all,
+                all.len() - 1,
+                10_000,
+            );
+            assert_eq!(stopped.len(), all.len() - 1);
+            assert!(problem.is_feasible(&stopped, 0.0));
+        }
+    }
+
+    #[test]
+    fn repair_resolves_conflicts_of_a_start_from_a_smaller_beta() {
+        let mut repaired_count = 0;
+        for seed in 0..10u64 {
+            let n = 12;
+            let (vis, _, positions) = instance(n, 6, 100 + seed);
+            // Single-view needs leave room for the distance rule.
+            let reqs = vec![1; 6];
+            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 0)
+                .expect("valid");
+            let grid = crate::covering::beta_grid();
+            let (beta, _) = brute_force(&problem, &grid);
+            if beta == 0.0 {
+                continue;
+            }
+            let (on, off) = problem.propagate(beta).expect("feasible");
+            // All views: feasible at β = 0, full of conflicts at β.
+            let all: Vec<usize> = (0..n).collect();
+            let repaired = LocalSearch::new(&problem, beta, &on, &off, seed)
+                .repair(&all, n)
+                .expect("the search repairs a small feasible instance");
+            assert!(problem.is_feasible(&repaired, beta), "seed {seed}");
+            repaired_count += 1;
+        }
+        assert!(
+            repaired_count >= 3,
+            "only {repaired_count} instances had a β > 0"
+        );
+    }
+}
