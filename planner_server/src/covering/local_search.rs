@@ -385,16 +385,13 @@ impl<'a> LocalSearch<'a> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::covering::tests::{brute_force, instance};
+    use crate::covering::tests::{brute_force, instance, seeded_problem};
 
     #[test]
     fn minimise_reaches_the_brute_force_optimum_and_stays_feasible() {
         for seed in 0..10u64 {
-            let n = 10 + (seed as usize % 4);
-            let (vis, reqs, positions) = instance(n, 25, seed);
-            let fixed: Vec<usize> = if seed % 3 == 0 { vec![2] } else { vec![] };
-            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &fixed, 0)
-                .expect("valid");
+            let (problem, fixed) = seeded_problem(seed, 2);
+            let n = problem.n_views;
             let (on, off) = problem.propagate(0.0).expect("feasible at β = 0");
             // Everything allowed is feasible at β = 0.
             let all: Vec<usize> = (0..n).filter(|&v| !bit(&off, v)).collect();

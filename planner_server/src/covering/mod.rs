@@ -1296,15 +1296,21 @@ pub(super) mod tests {
         best
     }
 
+    /// A random instance of 10–13 views and 25 points; every third seed fixes view `fixed`.
+    pub(super) fn seeded_problem(seed: u64, fixed: usize) -> (CoveringProblem, Vec<usize>) {
+        let n = 10 + (seed as usize % 4);
+        let (vis, reqs, positions) = instance(n, 25, seed);
+        let fixed: Vec<usize> = if seed % 3 == 0 { vec![fixed] } else { vec![] };
+        let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &fixed, 0)
+            .expect("valid");
+        (problem, fixed)
+    }
+
     #[test]
     fn beta_search_and_optimum_match_brute_force() {
         let grid = beta_grid();
         for seed in 0..12u64 {
-            let n = 10 + (seed as usize % 4);
-            let (vis, reqs, positions) = instance(n, 25, seed);
-            let fixed: Vec<usize> = if seed % 3 == 0 { vec![0] } else { vec![] };
-            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &fixed, 0)
-                .expect("valid");
+            let (problem, fixed) = seeded_problem(seed, 0);
             let sol = problem
                 .solve(&CoveringParams {
                     min_views: 0,
