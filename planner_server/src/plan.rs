@@ -156,7 +156,7 @@ impl From<&BetaProbe> for ProbeRecord {
         Self {
             beta: p.beta,
             feasible: p.feasible,
-            method: format!("{:?}", p.method).to_lowercase(),
+            method: p.method.name().into(),
             ms: p.ms,
         }
     }

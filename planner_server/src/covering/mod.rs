@@ -142,6 +142,20 @@ pub enum ProbeMethod {
     TimeLimit,
 }
 
+impl ProbeMethod {
+    /// The name written to `plan.json` (the same as its serde name).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Propagation => "propagation",
+            Self::Heuristic => "heuristic",
+            Self::LocalSearch => "local_search",
+            Self::Relaxation => "relaxation",
+            Self::Highs => "highs",
+            Self::TimeLimit => "time_limit",
+        }
+    }
+}
+
 /// One decided β value.
 #[derive(Clone, Debug, Serialize)]
 pub struct BetaProbe {
@@ -1343,6 +1357,23 @@ pub(super) mod tests {
                 raw.selected.len(),
                 brute_force(&problem, &[0.0]).1,
                 "seed {seed}: setraw"
+            );
+        }
+    }
+
+    #[test]
+    fn probe_method_names_are_the_serde_names() {
+        for m in [
+            ProbeMethod::Propagation,
+            ProbeMethod::Heuristic,
+            ProbeMethod::LocalSearch,
+            ProbeMethod::Relaxation,
+            ProbeMethod::Highs,
+            ProbeMethod::TimeLimit,
+        ] {
+            assert_eq!(
+                serde_json::to_value(m).expect("serialises"),
+                serde_json::Value::String(m.name().into())
             );
         }
     }
