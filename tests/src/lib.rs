@@ -151,14 +151,10 @@ pub fn client(endpoint: &str) -> zenoh::Session {
         .expect("client session")
 }
 
-/// Every server's status (`osvp/server/*/status`) as JSON, one per answering server (empty
-/// while none is up).
-pub fn server_statuses(session: &zenoh::Session) -> Vec<serde_json::Value> {
-    let Ok(replies) = session
-        .get(protocol::keys::all_server_status())
-        .timeout(Duration::from_secs(2))
-        .wait()
-    else {
+/// Every reply to a monitoring query on `key` that decodes as JSON `T` (empty while no server
+/// answers).
+fn query_json<T: serde::de::DeserializeOwned>(session: &zenoh::Session, key: String) -> Vec<T> {
+    let Ok(replies) = session.get(key).timeout(Duration::from_secs(2)).wait() else {
         return Vec::new();
     };
     std::iter::from_fn(|| replies.recv().ok())
@@ -167,23 +163,15 @@ pub fn server_statuses(session: &zenoh::Session) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// Every server's status (`osvp/server/*/status`) as JSON, one per answering server (empty
+/// while none is up).
+pub fn server_statuses(session: &zenoh::Session) -> Vec<serde_json::Value> {
+    query_json(session, protocol::keys::all_server_status())
+}
+
 /// Every job record the servers answer on `osvp/server/*/jobs/*` (empty while they are down).
 pub fn query_jobs(session: &zenoh::Session) -> Vec<JobRecord> {
-    let Ok(replies) = session
-        .get(protocol::keys::all_server_jobs())
-        .timeout(Duration::from_secs(2))
-        .wait()
-    else {
-        return Vec::new();
-    };
-    let mut jobs = Vec::new();
-    while let Ok(reply) = replies.recv() {
-        if let Ok(sample) = reply.result() {
-            if let Ok(j) = serde_json::from_slice::<JobRecord>(&sample.payload().to_bytes()) {
-                jobs.push(j);
-            }
-        }
-    }
+    let mut jobs: Vec<JobRecord> = query_json(session, protocol::keys::all_server_jobs());
     jobs.sort_by(|a, b| a.job.cmp(&b.job));
     jobs
 }
