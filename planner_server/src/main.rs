@@ -136,6 +136,10 @@ struct ServeArgs {
     /// elsewhere [default: 60s].
     #[arg(long, value_parser = planner_server::worker::parse_duration)]
     worker_stall_timeout: Option<std::time::Duration>,
+    /// Serve a non-loopback address without `[access]` and TLS (an open network: anyone on it
+    /// can act as a robot, a worker or a server).
+    #[arg(long)]
+    insecure: bool,
 }
 
 #[derive(clap::Args)]
@@ -510,14 +514,34 @@ fn run_serve(args: ServeArgs) -> Result<()> {
     if let Some(d) = args.worker_stall_timeout {
         config.worker_stall_timeout_ms = d.as_millis() as u64;
     }
+    if args.insecure {
+        config.insecure = true;
+    }
     let listen = config.listen.clone();
     let server = planner_server::server::start(config)?;
     tracing::info!("planning server listening on {listen:?}");
-    // Serve until the process is stopped (SIGINT/SIGTERM end it; the store makes that safe).
-    loop {
-        std::thread::sleep(std::time::Duration::from_secs(3600));
-        let _ = &server;
-    }
+    let signal = wait_for_shutdown_signal()?;
+    tracing::info!("{signal}: stopping");
+    // Every commit is already durable: stopping undeclares the token and closes the session.
+    server.stop();
+    Ok(())
+}
+
+/// Blocks until SIGINT or SIGTERM; returns which.
+fn wait_for_shutdown_signal() -> Result<&'static str> {
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    runtime
+        .block_on(async {
+            let mut term =
+                tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())?;
+            tokio::select! {
+                r = tokio::signal::ctrl_c() => r.map(|()| "SIGINT"),
+                _ = term.recv() => Ok("SIGTERM"),
+            }
+        })
+        .context("waiting for a shutdown signal")
 }
 
 fn run_worker(args: WorkerArgs) -> Result<()> {

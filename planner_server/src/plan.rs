@@ -5,6 +5,7 @@ use std::time::Instant;
 use nalgebra::{Point3, Similarity3, Translation3, UnitQuaternion};
 use protocol::geometry::to_row_major;
 use protocol::mesh::ColorSource;
+pub use protocol::monitoring::{PlanReport, Timings};
 use protocol::{Intrinsics, Matrix4RowMajor, Mesh};
 use serde::{Deserialize, Serialize};
 
@@ -99,25 +100,6 @@ pub struct PlanCandidate {
     pub position: [f64; 3],
     /// Camera pose, OpenCV axes, row-major.
     pub world_from_camera: Matrix4RowMajor,
-}
-
-/// Per-stage wall times, milliseconds.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Timings {
-    /// View space (cached per view count within a process).
-    pub view_space: f64,
-    /// Surface sampling and voxelisation.
-    pub surface: f64,
-    /// Visibility.
-    pub visibility: f64,
-    /// Normals and PFHRGB complexity.
-    pub complexity: f64,
-    /// Covering ILP and β search.
-    pub covering: f64,
-    /// Global path.
-    pub path: f64,
-    /// Whole plan.
-    pub total: f64,
 }
 
 /// Optimality certificates.
@@ -234,31 +216,6 @@ pub struct Plan {
     pub covering: Option<CoveringStats>,
     /// The configuration used (without the reachability mask).
     pub config: PlanConfig,
-}
-
-/// What a plan reports about its own quality and cost (the fleet's job records carry it).
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct PlanReport {
-    /// β used.
-    pub beta: f64,
-    /// Whether β is certified as the largest feasible grid value.
-    pub beta_certified: bool,
-    /// Relative gap of the covering selection (0 = proven minimal).
-    pub covering_gap: f64,
-    /// Relative gap of the path (0 = proven shortest).
-    pub path_gap: f64,
-    /// Surface points.
-    pub surface_points: usize,
-    /// Points with a ⌈αC(p)⌉ row.
-    pub constrained_points: usize,
-    /// Points with a coverage-only row.
-    pub coverage_points: usize,
-    /// Views selected only for coverage-only rows.
-    pub coverage_views: usize,
-    /// Mesh samples outside the surface grid.
-    pub surface_clipped_samples: usize,
-    /// Stage times.
-    pub timings_ms: Timings,
 }
 
 impl Plan {

@@ -20,6 +20,7 @@ pub mod local_path;
 pub mod mesh;
 pub mod mesh_io;
 pub mod messages;
+pub mod monitoring;
 pub mod numeric;
 pub mod placement;
 pub mod point_cloud;

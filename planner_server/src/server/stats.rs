@@ -2,23 +2,10 @@
 
 use std::collections::{BTreeMap, VecDeque};
 
-use serde::Serialize;
+pub use protocol::monitoring::Percentiles;
 
 /// Samples kept per stage (older ones are dropped).
 const KEEP: usize = 10_000;
-
-/// Percentiles of one stage's latency.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct Percentiles {
-    /// Samples.
-    pub count: usize,
-    /// Median (ms).
-    pub p50_ms: f64,
-    /// 99th percentile (ms).
-    pub p99_ms: f64,
-    /// Maximum (ms).
-    pub max_ms: f64,
-}
 
 /// Per-stage latency samples.
 #[derive(Clone, Debug, Default)]

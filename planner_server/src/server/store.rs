@@ -10,10 +10,10 @@
 use std::path::Path;
 
 use protocol::messages::{PosedCapture, WirePose};
-use redb::{ReadableDatabase, ReadableTable, TableDefinition};
+use redb::{ReadableDatabase, ReadableTable, ReadableTableMetadata, TableDefinition};
 use serde::{Deserialize, Serialize};
 
-use super::JobRecord;
+use protocol::monitoring::JobRecord;
 
 const RECORDS: TableDefinition<&str, &[u8]> = TableDefinition::new("records");
 const INPUTS: TableDefinition<&str, &[u8]> = TableDefinition::new("inputs");
@@ -80,6 +80,17 @@ pub struct LoadedJob {
     pub sequences: Vec<u32>,
 }
 
+/// Entries in the store's tables.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StoreCounts {
+    /// Job records.
+    pub records: u64,
+    /// Stored inputs.
+    pub inputs: u64,
+    /// Stored captures.
+    pub captures: u64,
+}
+
 /// The open store.
 pub struct Store {
     db: redb::Database,
@@ -95,6 +106,19 @@ fn decode<T: for<'de> Deserialize<'de>>(key: &str, bytes: &[u8]) -> Result<T, St
         key: key.to_string(),
         reason: e.to_string(),
     })
+}
+
+/// A random number for ids: std's per-process random hasher keys mixed with the clock, enough
+/// entropy for a site's server ids and store epochs.
+fn random_u64() -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+    h.write_u128(
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos()),
+    );
+    h.finish()
 }
 
 impl Store {
@@ -119,14 +143,23 @@ impl Store {
     /// Creates a job: takes the next job number and stores the record, in one transaction.
     pub fn create_job(
         &self,
-        make: impl FnOnce(u64) -> StoredRecord,
+        make: impl FnOnce(&str, u64) -> StoredRecord,
     ) -> Result<StoredRecord, StoreError> {
         let tx = self.db.begin_write().map_err(db)?;
         let record = {
             let mut meta = tx.open_table(META).map_err(db)?;
+            let stored = meta.get("epoch").map_err(db)?.map(|v| v.value());
+            let epoch = match stored {
+                Some(e) => e,
+                None => {
+                    let e = random_u64();
+                    meta.insert("epoch", e).map_err(db)?;
+                    e
+                }
+            };
             let next = meta.get("next_job").map_err(db)?.map_or(1, |v| v.value());
             meta.insert("next_job", next + 1).map_err(db)?;
-            let record = make(next);
+            let record = make(&format!("{:06x}", epoch & 0xff_ffff), next);
             let mut records = tx.open_table(RECORDS).map_err(db)?;
             records
                 .insert(record.record.job.as_str(), encode(&record).as_slice())
@@ -147,15 +180,7 @@ impl Store {
             match stored {
                 Some(n) => n,
                 None => {
-                    // std's per-process random hasher keys: enough entropy for a site's ids.
-                    use std::hash::{BuildHasher, Hasher};
-                    let mut h = std::collections::hash_map::RandomState::new().build_hasher();
-                    h.write_u128(
-                        std::time::SystemTime::now()
-                            .duration_since(std::time::UNIX_EPOCH)
-                            .map_or(0, |d| d.as_nanos()),
-                    );
-                    let n = h.finish();
+                    let n = random_u64();
                     meta.insert("server_nonce", n).map_err(db)?;
                     n
                 }
@@ -256,6 +281,81 @@ impl Store {
         Ok(fresh)
     }
 
+    /// Deletes a job's inputs and captures (its record stays).
+    pub fn delete_payloads(&self, job: &str) -> Result<(), StoreError> {
+        let prefix = format!("{job}/");
+        let end = format!("{job}0");
+        let tx = self.db.begin_write().map_err(db)?;
+        tx.open_table(INPUTS)
+            .map_err(db)?
+            .retain_in(prefix.as_str()..end.as_str(), |_, _| false)
+            .map_err(db)?;
+        tx.open_table(CAPTURES)
+            .map_err(db)?
+            .retain_in(prefix.as_str()..end.as_str(), |_, _| false)
+            .map_err(db)?;
+        tx.commit().map_err(db)
+    }
+
+    /// Deletes a job entirely (record, inputs, captures).
+    pub fn delete_job(&self, job: &str) -> Result<(), StoreError> {
+        self.delete_payloads(job)?;
+        let tx = self.db.begin_write().map_err(db)?;
+        tx.open_table(RECORDS)
+            .map_err(db)?
+            .remove(job)
+            .map_err(db)?;
+        tx.commit().map_err(db)
+    }
+
+    /// One job's record.
+    pub fn get_record(&self, job: &str) -> Result<Option<StoredRecord>, StoreError> {
+        let tx = self.db.begin_read().map_err(db)?;
+        let records = tx.open_table(RECORDS).map_err(db)?;
+        let value = records.get(job).map_err(db)?;
+        value.map(|v| decode(job, v.value())).transpose()
+    }
+
+    /// Finished jobs' records created before `before_unix_ms`.
+    pub fn finished_before(&self, before_unix_ms: u64) -> Result<Vec<String>, StoreError> {
+        let tx = self.db.begin_read().map_err(db)?;
+        let records = tx.open_table(RECORDS).map_err(db)?;
+        let mut old = Vec::new();
+        for entry in records.iter().map_err(db)? {
+            let (key, value) = entry.map_err(db)?;
+            let record: StoredRecord = decode(key.value(), value.value())?;
+            let finished = matches!(
+                record.record.stage,
+                protocol::messages::JobStage::Done
+                    | protocol::messages::JobStage::Failed
+                    | protocol::messages::JobStage::Cancelled
+                    | protocol::messages::JobStage::HandedOver
+            );
+            if finished && record.created_unix_ms < before_unix_ms {
+                old.push(key.value().to_string());
+            }
+        }
+        Ok(old)
+    }
+
+    /// Record count and file size (for monitoring and the soak).
+    pub fn counts(&self) -> Result<StoreCounts, StoreError> {
+        let tx = self.db.begin_read().map_err(db)?;
+        let len = |t: TableDefinition<&str, &[u8]>| -> Result<u64, StoreError> {
+            tx.open_table(t).map_err(db)?.len().map_err(db)
+        };
+        Ok(StoreCounts {
+            records: len(RECORDS)?,
+            inputs: len(INPUTS)?,
+            captures: len(CAPTURES)?,
+        })
+    }
+
+    /// Gives freed pages back to the file system.
+    pub fn compact(&mut self) -> Result<bool, StoreError> {
+        self.db.compact().map_err(db)
+    }
+
     /// Every stored job with its inputs and captures.
     pub fn load(&self) -> Result<Vec<LoadedJob>, StoreError> {
         let tx = self.db.begin_read().map_err(db)?;
@@ -341,7 +441,7 @@ mod tests {
         {
             let store = Store::open(dir.path()).expect("opens");
             let a = store
-                .create_job(|n| record(&format!("job-{n:06}")))
+                .create_job(|_, n| record(&format!("job-{n:06}")))
                 .expect("creates");
             assert_eq!(a.record.job, "job-000001");
             store.put_input(&a, "carving", b"abc").expect("input");
@@ -351,7 +451,7 @@ mod tests {
         }
         let store = Store::open(dir.path()).expect("reopens");
         let b = store
-            .create_job(|n| record(&format!("job-{n:06}")))
+            .create_job(|_, n| record(&format!("job-{n:06}")))
             .expect("creates");
         assert_eq!(b.record.job, "job-000002");
         let jobs = store.load().expect("loads");

@@ -15,6 +15,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::Point3;
 use protocol::messages::{self, Message};
+pub use protocol::monitoring::{ProxyRetries, WorkerEntry, WorkerJob};
 use protocol::Mesh;
 use serde::{Deserialize, Serialize};
 use zenoh::Wait;
@@ -25,61 +26,6 @@ pub const RUNNING: u8 = 0;
 pub const CANCELLED: u8 = 1;
 /// The worker's liveliness token disappeared.
 pub const LOST: u8 = 2;
-
-/// A request running on a worker, as monitoring sees it.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct WorkerJob {
-    /// Job id.
-    pub job: String,
-    /// Robot id.
-    pub robot: String,
-    /// Last reported progress in `[0, 1]`.
-    pub progress: f32,
-    /// Last reported note (`queued`, `running`, `registering`).
-    pub note: String,
-    /// Seconds since the request was sent.
-    pub running_s: f64,
-    /// Seconds since the worker last reported.
-    pub since_report_s: f64,
-}
-
-/// A live worker as monitoring sees it.
-#[derive(Clone, Debug, Serialize, Deserialize)]
-pub struct WorkerEntry {
-    /// Worker id.
-    pub worker: String,
-    /// Requests it runs at once (as it declared; 1 until its info arrives).
-    pub slots: usize,
-    /// Its backend, once known.
-    pub backend: Option<String>,
-    /// Requests in flight.
-    pub in_flight: usize,
-    /// Requests answered with a mesh.
-    pub succeeded: usize,
-    /// Requests that failed, timed out, stalled or were lost.
-    pub failed: usize,
-    /// Of those: lost with the worker's token.
-    pub lost: usize,
-    /// Of those: no progress for the stall timeout.
-    pub stalled: usize,
-    /// The requests running on it.
-    pub jobs: Vec<WorkerJob>,
-}
-
-/// Counts of proxy requests retried elsewhere (or fallen back), by reason.
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
-pub struct ProxyRetries {
-    /// The worker's liveliness token disappeared.
-    pub lost: usize,
-    /// No progress for the stall timeout.
-    pub stalled: usize,
-    /// The overall worker timeout.
-    pub timed_out: usize,
-    /// The worker answered an error.
-    pub failed: usize,
-    /// The reply failed the server's checks.
-    pub invalid: usize,
-}
 
 struct Running {
     worker: String,

@@ -6,35 +6,20 @@
 //! reason of every failed attempt.
 
 use std::sync::atomic::Ordering;
-use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 use protocol::messages::{self, ErrorKind, JobStage, Message};
+pub use protocol::monitoring::QueuedProxy;
 use protocol::Mesh;
-use serde::Serialize;
 
-use super::workers::{self, FailureKind, ProxyBuilt, ProxyCall, ProxyFailure};
-use super::{capture_to_posed, ms_since, Outcome, State};
-use crate::proxy::{HullProxy, PosedImage, ProxyBackend, ProxyInput};
+use super::{Core, Effect, RemoteProxy, Work};
+use crate::server::workers::{self, FailureKind, ProxyBuilt, ProxyFailure};
 
-/// A job waiting for the proxy stage, as monitoring sees it.
-#[derive(Clone, Debug, Serialize)]
-pub struct QueuedProxy {
-    /// Position in the queue (0: next).
-    pub position: usize,
-    /// Job id.
-    pub job: String,
-    /// Robot id.
-    pub robot: String,
-    /// Workers that already failed it.
-    pub tried: Vec<String>,
-}
-
-impl State {
+impl Core {
     /// Starts proxy builds while there is capacity: each queued job, in order, goes to the
     /// least-loaded live worker with a free slot that it has not failed on yet; a job with no
     /// such worker alive (or out of attempts) is built locally while a local slot is free.
-    pub(super) fn dispatch_proxies(&mut self, tx: &mpsc::Sender<Outcome>) {
+    pub(crate) fn dispatch_proxies(&mut self, _now: Instant) {
         let mut i = 0;
         while i < self.proxy_queue.len() {
             let job_id = self.proxy_queue[i].clone();
@@ -57,21 +42,21 @@ impl State {
                 match self.workers.take(&tried) {
                     Some(worker) => {
                         self.proxy_queue.remove(i);
-                        self.start_remote(&job_id, worker, tx);
+                        self.start_remote(&job_id, worker);
                     }
                     // Every worker it may use is full: it keeps its place.
                     None => i += 1,
                 }
             } else if self.hull_in_flight < self.config.gpu_slots {
                 self.proxy_queue.remove(i);
-                self.start_hull(&job_id, tx);
+                self.start_hull(&job_id);
             } else {
                 i += 1;
             }
         }
     }
 
-    fn start_remote(&mut self, job_id: &str, worker: String, tx: &mpsc::Sender<Outcome>) {
+    fn start_remote(&mut self, job_id: &str, worker: String) {
         let Some(job) = self.jobs.get(job_id) else {
             return;
         };
@@ -96,51 +81,21 @@ impl State {
         };
         let stop = self.workers.start(job_id, &robot, &worker);
         self.proxy_in_flight += 1;
-        let session = self.session.clone();
-        let timeout = Duration::from_millis(self.config.worker_timeout_ms);
-        let stall_timeout = Duration::from_millis(self.config.worker_stall_timeout_ms);
-        let limits = self.config.proxy_limits;
-        let (job, tx) = (job_id.to_string(), tx.clone());
-        tracing::info!("{job}: proxy on worker {worker}");
-        let spawned = std::thread::Builder::new()
-            .name(format!("proxy-{job}"))
-            .spawn(move || {
-                let t = Instant::now();
-                let call = ProxyCall {
-                    session: &session,
-                    worker: &worker,
-                    job: &job,
-                    request: bytes,
-                    timeout,
-                    stall_timeout,
-                    stop: &stop,
-                    center: loc.center,
-                    size: loc.size,
-                    limits,
-                };
-                let progress_tx = tx.clone();
-                let progress_job = job.clone();
-                let result = workers::request_proxy(call, &|progress, note| {
-                    let _ = progress_tx.send(Outcome::ProxyProgress {
-                        job: progress_job.clone(),
-                        progress,
-                        note,
-                    });
-                });
-                let _ = tx.send(Outcome::Proxied {
-                    job,
-                    worker: Some(worker),
-                    result,
-                    ms: ms_since(t),
-                });
-            });
-        if let Err(e) = spawned {
-            self.proxy_in_flight -= 1;
-            self.log_error(format!("spawning a proxy request: {e}"));
-        }
+        tracing::info!("{job_id}: proxy on worker {worker}");
+        self.effect(Effect::RequestProxy(Box::new(RemoteProxy {
+            worker,
+            job: job_id.to_string(),
+            request: bytes,
+            stop,
+            center: loc.center,
+            size: loc.size,
+            limits: self.config.proxy_limits,
+            timeout: Duration::from_millis(self.config.worker_timeout_ms),
+            stall_timeout: Duration::from_millis(self.config.worker_stall_timeout_ms),
+        })));
     }
 
-    fn start_hull(&mut self, job_id: &str, tx: &mpsc::Sender<Outcome>) {
+    fn start_hull(&mut self, job_id: &str) {
         let Some(job) = self.jobs.get(job_id) else {
             return;
         };
@@ -149,45 +104,24 @@ impl State {
         };
         self.proxy_in_flight += 1;
         self.hull_in_flight += 1;
-        let carving = job.carving.clone();
-        let references: Result<Vec<PosedImage>, String> =
-            job.references.iter().map(capture_to_posed).collect();
-        let (job, tx) = (job_id.to_string(), tx.clone());
-        rayon::spawn(move || {
-            let t = Instant::now();
-            let result = references
-                .and_then(|references| {
-                    HullProxy::default()
-                        .build(&ProxyInput {
-                            carving: &carving,
-                            reference: &references,
-                            localization: &loc,
-                        })
-                        .map_err(|e| e.to_string())
-                })
-                .map(|mesh| ProxyBuilt { mesh, iou: None })
-                .map_err(|message| ProxyFailure {
-                    kind: FailureKind::Failed,
-                    message,
-                });
-            let _ = tx.send(Outcome::Proxied {
-                job,
-                worker: None,
-                result,
-                ms: ms_since(t),
-            });
-        });
+        let work = Work::Hull {
+            job: job_id.to_string(),
+            carving: job.carving.clone(),
+            references: job.references.clone(),
+            localization: loc,
+        };
+        self.effect(Effect::Work(Box::new(work)));
     }
 
     /// A proxy build ended: returns the mesh to plan on, or `None` after arranging a retry,
     /// a fallback or the job's failure (and dispatching the queue).
-    pub(super) fn on_proxied(
+    pub(crate) fn on_proxied(
         &mut self,
         job: &str,
         worker: Option<String>,
         result: Result<ProxyBuilt, ProxyFailure>,
         ms: f64,
-        tx: &mpsc::Sender<Outcome>,
+        now: Instant,
     ) -> Option<Mesh> {
         self.proxy_in_flight = self.proxy_in_flight.saturating_sub(1);
         match &worker {
@@ -218,7 +152,7 @@ impl State {
             .get(job)
             .is_some_and(|j| j.record().stage == JobStage::Proxy);
         if !in_stage {
-            self.dispatch_proxies(tx);
+            self.dispatch_proxies(now);
             return None;
         }
         let j = self.jobs.get_mut(job)?;
@@ -233,6 +167,7 @@ impl State {
                 j.record_mut().proxy_iou = built.iou.map(f64::from);
                 j.record_mut().times.proxy_ms = ms;
                 self.latencies.record("proxy", ms);
+                j.last_progress = now;
                 Some(built.mesh)
             }
             (Err(e), Some(w)) => {
@@ -245,59 +180,42 @@ impl State {
                 self.log_error(format!("{job}: proxy on {w} failed: {}", e.message));
                 self.persist(job);
                 self.proxy_queue.push_front(job.to_string());
-                self.dispatch_proxies(tx);
+                self.dispatch_proxies(now);
                 None
             }
             (Err(e), None) => {
                 self.fail(job, ErrorKind::Proxy, e.message);
-                self.dispatch_proxies(tx);
+                self.dispatch_proxies(now);
                 None
             }
         }
     }
 
-    /// A worker reported progress on a job.
-    pub(super) fn on_proxy_progress(&mut self, job: &str, progress: f32, note: String) {
-        self.workers.progress(job, progress, note);
-    }
-
     /// A worker's token appeared: it serves with one slot until its info says more.
-    pub(super) fn on_worker_joined(&mut self, worker: &str, tx: &mpsc::Sender<Outcome>) {
+    pub(crate) fn on_worker_joined(&mut self, worker: &str, now: Instant) {
         tracing::info!("generative worker {worker} joined");
         self.workers.joined(worker);
-        let (session, worker, tx2) = (self.session.clone(), worker.to_string(), tx.clone());
-        let spawned = std::thread::Builder::new()
-            .name("worker-info".into())
-            .spawn(move || {
-                if let Some((slots, backend)) = workers::query_info(&session, &worker) {
-                    let _ = tx2.send(Outcome::WorkerInfo {
-                        worker,
-                        slots,
-                        backend,
-                    });
-                }
-            });
-        if let Err(e) = spawned {
-            self.log_error(format!("asking a worker for its slots: {e}"));
-        }
-        self.dispatch_proxies(tx);
+        self.effect(Effect::QueryWorkerInfo {
+            worker: worker.to_string(),
+        });
+        self.dispatch_proxies(now);
     }
 
     /// A worker declared its slots.
-    pub(super) fn on_worker_info(
+    pub(crate) fn on_worker_info(
         &mut self,
         worker: &str,
         slots: usize,
         backend: String,
-        tx: &mpsc::Sender<Outcome>,
+        now: Instant,
     ) {
         tracing::info!("generative worker {worker}: {slots} slot(s), backend {backend}");
         self.workers.set_info(worker, slots, backend);
-        self.dispatch_proxies(tx);
+        self.dispatch_proxies(now);
     }
 
     /// A worker's token disappeared: its requests end now (and are retried elsewhere).
-    pub(super) fn on_worker_left(&mut self, worker: &str) {
+    pub(crate) fn on_worker_left(&mut self, worker: &str) {
         tracing::info!("generative worker {worker} left");
         for job in self.workers.left(worker) {
             tracing::info!("{job}: its worker {worker} is gone; retrying");
@@ -306,7 +224,7 @@ impl State {
 
     /// The job's proxy request (if one runs on a worker) is abandoned and the worker told to
     /// kill its command.
-    pub(super) fn stop_proxy(&mut self, job: &str, reason: &str) {
+    pub(crate) fn stop_proxy(&mut self, job: &str, reason: &str) {
         let Some((worker, stop)) = self.workers.running(job) else {
             return;
         };
@@ -314,23 +232,17 @@ impl State {
         self.tell_worker_to_cancel(&worker, job, reason);
     }
 
-    /// Sends `ProxyCancel` to a worker off the event loop (waiting up to half a minute for a
-    /// busy or briefly frozen worker to confirm).
-    fn tell_worker_to_cancel(&self, worker: &str, job: &str, reason: &str) {
-        let (session, worker) = (self.session.clone(), worker.to_string());
-        let (job, reason) = (job.to_string(), reason.to_string());
-        let _ = std::thread::Builder::new()
-            .name("proxy-cancel".into())
-            .spawn(move || {
-                let patience = Duration::from_secs(30);
-                if !workers::send_cancel(&session, &worker, &job, &reason, patience) {
-                    tracing::warn!("{job}: {worker} did not confirm the cancellation");
-                }
-            });
+    /// Tells a worker to kill its command for a job (the edge waits for its echo).
+    fn tell_worker_to_cancel(&mut self, worker: &str, job: &str, reason: &str) {
+        self.effect(Effect::CancelOnWorker {
+            worker: worker.to_string(),
+            job: job.to_string(),
+            reason: reason.to_string(),
+        });
     }
 
     /// The proxy queue for monitoring.
-    pub(super) fn proxy_queue_entries(&self) -> Vec<QueuedProxy> {
+    pub(crate) fn proxy_queue_entries(&self) -> Vec<QueuedProxy> {
         self.proxy_queue
             .iter()
             .enumerate()

@@ -1,0 +1,330 @@
+//! One job as the server core holds it, and the pure functions that build one: from a new
+//! hello, from the store after a restart, or from a robot's journal after a handover.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Point3};
+use protocol::messages::{self, JobStage, Message, PosedCapture, WirePose};
+use protocol::monitoring::JobRecord;
+use protocol::Camera;
+
+use crate::localization::{localize, CarvingConfig, CarvingRegion, Localization, Silhouette};
+use crate::plan::PlanConfig;
+use crate::proxy::PosedImage;
+use crate::server::store::{self, LoadedJob, StoredCapture, StoredRecord};
+use crate::view_space::ViewSpace;
+
+/// Whether a stage is final.
+pub fn terminal(stage: JobStage) -> bool {
+    matches!(
+        stage,
+        JobStage::Done | JobStage::Failed | JobStage::Cancelled | JobStage::HandedOver
+    )
+}
+
+/// A job's state in the core.
+pub struct Job {
+    pub(crate) stored: StoredRecord,
+    pub(crate) region: CarvingRegion,
+    pub(crate) allowed: Vec<bool>,
+    pub(crate) reference_views: Vec<u32>,
+    pub(crate) carving: Vec<Silhouette>,
+    pub(crate) references: Vec<PosedCapture>,
+    pub(crate) localization: Option<Arc<Localization>>,
+    pub(crate) candidates: Vec<Isometry3<f64>>,
+    /// The plan as sent (path, poses, cost).
+    pub(crate) plan: Option<(Vec<u32>, Vec<WirePose>, f64)>,
+    pub(crate) captures: BTreeMap<u32, StoredCapture>,
+    /// Sequences of the stored captures (kept after `captures` is released).
+    pub(crate) sequences: BTreeSet<u32>,
+    /// When this process started the job (or recovered it).
+    pub(crate) started: Instant,
+    /// The last time the job moved on (a stage change, a stored capture, a worker's progress):
+    /// the stall timeout counts from here.
+    pub(crate) last_progress: Instant,
+    pub(crate) plan_sent: Option<Instant>,
+    pub(crate) proxy_failed_workers: Vec<String>,
+    pub(crate) proxy_note: Option<String>,
+    /// Recovered from the store and not yet rejoined by its robot.
+    pub(crate) awaiting_robot: bool,
+    /// Cancelled because its robot did not come back after a restart (it may have moved the
+    /// job to a server this one had not rejoined yet: a peer that joins is asked).
+    pub(crate) cancelled_on_recovery: bool,
+    /// The archive is being written (the job becomes Done once it is durable).
+    pub(crate) archiving: bool,
+    /// When the sweep first saw the job finished (its retention counts from here).
+    pub(crate) finished_at: Option<Instant>,
+    /// Uploads being decoded and checked (stored once they pass).
+    pub(crate) checking: BTreeSet<u32>,
+    /// An `ExecutionDone` that arrived while uploads were being checked.
+    pub(crate) done_request: Option<(u32, Vec<u32>)>,
+    /// Set when the job ends: work still running for it stops at its next check.
+    pub(crate) abandoned: Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Job {
+    /// What monitoring shows.
+    pub fn record(&self) -> &JobRecord {
+        &self.stored.record
+    }
+    pub(crate) fn record_mut(&mut self) -> &mut JobRecord {
+        &mut self.stored.record
+    }
+
+    /// Drops what only an unfinished job needs (images, localization): a finished job lives on
+    /// in the store and its dataset archive, so a long-running server's memory stays flat.
+    pub(crate) fn release(&mut self) {
+        self.abandoned
+            .store(true, std::sync::atomic::Ordering::SeqCst);
+        self.captures = BTreeMap::new();
+        self.carving = Vec::new();
+        self.references = Vec::new();
+        self.localization = None;
+        self.candidates = Vec::new();
+        self.allowed = Vec::new();
+        self.plan = None;
+    }
+}
+
+/// A fresh job around a stored record.
+pub fn new_job(stored: StoredRecord, region: CarvingRegion, now: Instant) -> Job {
+    Job {
+        stored,
+        region,
+        allowed: Vec::new(),
+        reference_views: Vec::new(),
+        carving: Vec::new(),
+        references: Vec::new(),
+        localization: None,
+        candidates: Vec::new(),
+        plan: None,
+        captures: BTreeMap::new(),
+        sequences: BTreeSet::new(),
+        started: now,
+        last_progress: now,
+        plan_sent: None,
+        proxy_failed_workers: Vec::new(),
+        proxy_note: None,
+        awaiting_robot: false,
+        cancelled_on_recovery: false,
+        archiving: false,
+        finished_at: None,
+        checking: BTreeSet::new(),
+        done_request: None,
+        abandoned: Arc::default(),
+    }
+}
+
+/// A capture as the pipeline takes it (decoded image and mask).
+pub fn capture_to_posed(c: &PosedCapture) -> Result<PosedImage, String> {
+    let world_from_camera = c
+        .world_from_camera
+        .isometry()
+        .ok_or("invalid capture pose")?;
+    let image = c.image.to_rgb()?;
+    let mask = c
+        .mask
+        .as_ref()
+        .ok_or("capture without a mask (segment the image first)")?
+        .to_mask()?;
+    Ok(PosedImage {
+        camera: Camera {
+            intrinsics: c.intrinsics,
+            world_from_camera,
+        },
+        image,
+        mask,
+    })
+}
+
+/// The carving silhouettes of some captures.
+pub fn silhouettes(captures: &[PosedCapture]) -> Result<Vec<Silhouette>, String> {
+    captures
+        .iter()
+        .map(|c| {
+            capture_to_posed(c).map(|p| Silhouette {
+                camera: p.camera,
+                mask: p.mask,
+            })
+        })
+        .collect()
+}
+
+/// Localization and the view space around it.
+pub fn localize_job(
+    carving: &[Silhouette],
+    region: &CarvingRegion,
+    plan: &PlanConfig,
+) -> Result<Box<(Localization, ViewSpace)>, String> {
+    let loc = localize(carving, region, &CarvingConfig::default()).map_err(|e| e.to_string())?;
+    let vs = ViewSpace::hemisphere(loc.center, plan.radius_factor * loc.size, plan.views)
+        .map_err(|e| e.to_string())?;
+    Ok(Box::new((loc, vs)))
+}
+
+/// Rebuilds one stored job: its inputs decoded, localization recomputed where later stages need
+/// it; returns a problem when the stored data cannot be used.
+pub fn recover_job(
+    loaded: LoadedJob,
+    region: Option<CarvingRegion>,
+    plan: &PlanConfig,
+    now: Instant,
+) -> (Job, Option<String>) {
+    let region = region.unwrap_or(CarvingRegion {
+        min: Point3::origin(),
+        max: Point3::new(1.0, 1.0, 1.0),
+    });
+    let mut job = new_job(loaded.record, region, now);
+    job.captures = loaded.captures.into_iter().collect();
+    job.sequences = loaded.sequences.into_iter().collect();
+    job.stored.record.captured = job.sequences.len();
+    if terminal(job.record().stage) {
+        return (job, None);
+    }
+    job.awaiting_robot = true;
+    for (name, bytes) in &loaded.inputs {
+        let message = match messages::decode(bytes) {
+            Ok(m) => m,
+            Err(e) => return (job, Some(format!("stored {name}: {e}"))),
+        };
+        match message {
+            Message::CarvingCapture { captures, .. } => match silhouettes(&captures) {
+                Ok(s) => job.carving = s,
+                Err(e) => return (job, Some(format!("stored carving: {e}"))),
+            },
+            Message::Reachability {
+                reachable,
+                reference_views,
+                captures,
+                ..
+            } => {
+                let mut allowed = reachable;
+                for &v in &reference_views {
+                    if let Some(a) = allowed.get_mut(v as usize) {
+                        *a = true;
+                    }
+                }
+                job.allowed = allowed;
+                job.reference_views = reference_views;
+                job.references = captures;
+            }
+            Message::Plan {
+                path,
+                poses,
+                movement_cost,
+                ..
+            } => job.plan = Some((path, poses, movement_cost)),
+            _ => return (job, Some(format!("stored {name} is not an input"))),
+        }
+    }
+    if job.carving.is_empty() {
+        // Still waiting for the carving captures: the agent re-sends them when it resumes.
+        job.stored.record.stage = JobStage::Localize;
+        return (job, None);
+    }
+    match localize_job(&job.carving, &region, plan) {
+        Ok(boxed) => {
+            let (loc, vs) = *boxed;
+            job.candidates = vs.views.iter().map(|v| v.world_from_camera).collect();
+            job.localization = Some(Arc::new(loc));
+        }
+        Err(e) => return (job, Some(format!("localization: {e}"))),
+    }
+    let stage = job.record().stage;
+    job.stored.record.stage = match stage {
+        JobStage::Localize | JobStage::Reference => JobStage::Reference,
+        JobStage::Executing if job.plan.is_some() => JobStage::Executing,
+        _ if !job.references.is_empty() || !job.reference_views.is_empty() => JobStage::Proxy,
+        _ => JobStage::Reference,
+    };
+    if job.record().stage == JobStage::Executing {
+        job.plan_sent = Some(now);
+    }
+    (job, None)
+}
+
+/// What an agent hands over with a job (see [`Message::Handover`]).
+pub struct Journal {
+    pub(crate) carving: Vec<PosedCapture>,
+    pub(crate) reachability: Option<messages::HandedReachability>,
+    pub(crate) plan: Option<messages::HandedPlan>,
+}
+
+impl Journal {
+    /// The stage the job is in, and its inputs as the store keeps them (encoded messages).
+    pub fn inputs(self, job: &str) -> Result<(JobStage, store::Inputs), String> {
+        let stage = if self.plan.is_some() {
+            JobStage::Executing
+        } else if self.reachability.is_some() {
+            JobStage::Proxy
+        } else {
+            JobStage::Localize
+        };
+        let mut inputs = Vec::new();
+        let mut add = |name: &str, m: Message| -> Result<(), String> {
+            inputs.push((
+                name.to_string(),
+                messages::encode(&m).map_err(|e| e.to_string())?,
+            ));
+            Ok(())
+        };
+        if !self.carving.is_empty() {
+            let captures = self.carving;
+            add(
+                "carving",
+                Message::CarvingCapture {
+                    job: job.into(),
+                    captures,
+                },
+            )?;
+        }
+        if let Some(r) = self.reachability {
+            add(
+                "reachability",
+                Message::Reachability {
+                    job: job.into(),
+                    reachable: r.reachable,
+                    reference_views: r.reference_views,
+                    captures: r.captures,
+                },
+            )?;
+        }
+        if let Some(p) = self.plan {
+            add(
+                "plan",
+                Message::Plan {
+                    job: job.into(),
+                    path: p.path,
+                    poses: p.poses,
+                    movement_cost: p.movement_cost,
+                },
+            )?;
+        }
+        Ok((stage, inputs))
+    }
+}
+
+/// Whether a handed-over plan is a plan of this job's candidates (same localization and view
+/// space as the server that made it).
+pub fn check_handed_plan(job: &Job) -> Option<String> {
+    let (path, poses, _) = job.plan.as_ref()?;
+    for (i, (&view, pose)) in path.iter().zip(poses).enumerate() {
+        let Some(candidate) = job.candidates.get(view as usize) else {
+            return Some(format!("plan view {view} is not a candidate"));
+        };
+        let Some(pose) = pose.isometry() else {
+            return Some(format!("plan pose {i} is invalid"));
+        };
+        let moved = (pose.translation.vector - candidate.translation.vector).norm();
+        let turned = pose.rotation.angle_to(&candidate.rotation);
+        if moved > 1e-6 || turned > 1e-6 {
+            return Some(format!(
+                "plan pose {i} is not candidate {view} here ({moved:.2e} m, {turned:.2e} rad \
+                 off): the servers' planning settings differ"
+            ));
+        }
+    }
+    None
+}

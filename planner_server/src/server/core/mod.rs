@@ -1,0 +1,743 @@
+//! The server's job state machine without a transport (sans-IO): [`Core::handle`] takes an
+//! [`Event`] (an uplink message, a liveliness change, the result of work, a timer tick) and the
+//! time, and returns [`Effect`]s (messages to send, queries to make, work to start). The store
+//! is the only I/O it does itself: a message is acted on only after it is committed, so the core
+//! decides with the commit's result in hand. Everything else — Zenoh, thread pools, the archive's
+//! files — is the edge's ([`super::edge`]); the core is unit-tested by feeding it events.
+//!
+//! Submodules by concern: [`job`] (one job and how it is rebuilt), [`uplink`] (robots' messages),
+//! [`outcome`] (finished work), [`recovery`] (restart, handover, peers), [`proxy_queue`] (the
+//! proxy stage), [`status`] (the monitoring snapshot).
+
+pub mod job;
+mod outcome;
+pub mod proxy_queue;
+mod recovery;
+mod status;
+#[cfg(test)]
+mod tests;
+mod uplink;
+
+use std::collections::{BTreeSet, HashMap, HashSet, VecDeque};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use nalgebra::{Isometry3, Point3};
+use protocol::messages::{ErrorKind, JobStage, Message};
+use protocol::monitoring::ProxyRetries;
+use protocol::Mesh;
+
+use super::stats::Latencies;
+use super::store::{LoadedJob, Store, StoredCapture};
+use super::workers::{ProxyBuilt, ProxyFailure, ReplyLimits, Workers};
+use super::ServerConfig;
+use crate::localization::{CarvingRegion, Localization, Silhouette};
+use crate::plan::{PlanConfig, PlanReport};
+use crate::view_space::ViewSpace;
+pub use job::{terminal, Job};
+
+/// Something that happened, for the core to act on.
+pub enum Event {
+    /// A message on a robot's uplink key.
+    Uplink {
+        /// The key it arrived on (`osvp/robot/{robot}/up/{server}`).
+        key: String,
+        /// Its bytes.
+        payload: Vec<u8>,
+    },
+    /// A robot's liveliness token appeared or disappeared.
+    AgentToken {
+        /// Robot id.
+        robot: String,
+        /// Whether it is present now.
+        present: bool,
+    },
+    /// A generative worker's liveliness token appeared or disappeared.
+    WorkerToken {
+        /// Worker id.
+        worker: String,
+        /// Whether it is present now.
+        present: bool,
+    },
+    /// Another server's liveliness token appeared or disappeared.
+    PeerToken {
+        /// Server id.
+        server: String,
+        /// Whether it is present now.
+        present: bool,
+    },
+    /// The answer to [`Effect::CheckRobot`].
+    RobotChecked {
+        /// Robot id.
+        robot: String,
+        /// Whether a token answered.
+        alive: bool,
+    },
+    /// The answer to [`Effect::FindJobsElsewhere`]: the jobs another server holds, with it.
+    JobsElsewhere {
+        /// Why they were looked for.
+        purpose: Elsewhere,
+        /// The jobs asked about.
+        asked: Vec<String>,
+        /// `(job, server)` for each found on another server, not handed over there.
+        found: Vec<(String, String)>,
+    },
+    /// Work started by an [`Effect::Work`] or [`Effect::RequestProxy`] ended or reported.
+    Done(WorkDone),
+    /// Time passed (timers are checked).
+    Tick,
+}
+
+/// Why the core asks peers about jobs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Elsewhere {
+    /// Recovered jobs whose robot did not come back within the grace: moved ones are marked
+    /// handed over, the rest cancelled.
+    ResumeGrace,
+    /// A peer joined: recovered or recovery-cancelled jobs it holds are marked handed over.
+    PeerJoined,
+}
+
+/// What the core asks the edge to do.
+pub enum Effect {
+    /// Send a message on a robot's downlink (in order per robot; must arrive).
+    Send {
+        /// Robot id.
+        robot: String,
+        /// The message.
+        message: Message,
+    },
+    /// Ask whether a robot holds a liveliness token now; answer with [`Event::RobotChecked`].
+    CheckRobot {
+        /// Robot id.
+        robot: String,
+    },
+    /// Ask the other servers whether they hold these jobs; answer with
+    /// [`Event::JobsElsewhere`].
+    FindJobsElsewhere {
+        /// Why.
+        purpose: Elsewhere,
+        /// Job ids.
+        jobs: Vec<String>,
+    },
+    /// Ask a worker for its slots; answer with [`WorkDone::WorkerInfo`].
+    QueryWorkerInfo {
+        /// Worker id.
+        worker: String,
+    },
+    /// Tell a worker to stop a request (its command is killed).
+    CancelOnWorker {
+        /// Worker id.
+        worker: String,
+        /// Job id.
+        job: String,
+        /// Why.
+        reason: String,
+    },
+    /// Send a proxy request to a worker and wait for its reply (progress as
+    /// [`WorkDone::ProxyProgress`], the end as [`WorkDone::Proxied`]).
+    RequestProxy(Box<RemoteProxy>),
+    /// Run some computation or file work off the event loop; answer with its [`WorkDone`].
+    Work(Box<Work>),
+}
+
+/// A proxy request to a worker.
+pub struct RemoteProxy {
+    /// Worker id.
+    pub worker: String,
+    /// Job id.
+    pub job: String,
+    /// The encoded `ProxyRequest`.
+    pub request: Vec<u8>,
+    /// Set by the core to stop waiting (cancelled, worker lost).
+    pub stop: Arc<std::sync::atomic::AtomicU8>,
+    /// The localized centre (for the reply's checks).
+    pub center: Point3<f64>,
+    /// The localized size.
+    pub size: f64,
+    /// What the server accepts.
+    pub limits: ReplyLimits,
+    /// Longest time for the whole request.
+    pub timeout: Duration,
+    /// Longest time without a progress report.
+    pub stall_timeout: Duration,
+}
+
+/// Work off the event loop (see [`super::work`] for how each runs).
+pub enum Work {
+    /// Localize from carving silhouettes and build the view space.
+    Localize {
+        /// Job id.
+        job: String,
+        /// The silhouettes.
+        carving: Vec<Silhouette>,
+        /// The carving region.
+        region: CarvingRegion,
+        /// Planning settings (view space).
+        plan: PlanConfig,
+    },
+    /// Build the `hull` proxy locally.
+    Hull {
+        /// Job id.
+        job: String,
+        /// The carving silhouettes.
+        carving: Vec<Silhouette>,
+        /// The reference captures.
+        references: Vec<protocol::messages::PosedCapture>,
+        /// The localization.
+        localization: Arc<Localization>,
+    },
+    /// Covering and path on the planning pool.
+    Plan {
+        /// Job id.
+        job: String,
+        /// The proxy mesh.
+        proxy: Mesh,
+        /// The localization (centre and size).
+        localization: Arc<Localization>,
+        /// Planning settings for this job (allowed, fixed and start views set).
+        config: PlanConfig,
+        /// Set when the job ends before its plan starts: the plan is then skipped.
+        abandoned: Arc<std::sync::atomic::AtomicBool>,
+    },
+    /// Rebuild a handed-over job from the robot's journal.
+    Adopt {
+        /// The job as stored.
+        loaded: LoadedJob,
+        /// The carving region.
+        region: CarvingRegion,
+        /// Planning settings.
+        plan: PlanConfig,
+    },
+    /// Decode and check an uploaded capture before it is stored.
+    CheckUpload {
+        /// Job id.
+        job: String,
+        /// Its sequence in the path.
+        sequence: u32,
+        /// The capture.
+        capture: Box<StoredCapture>,
+        /// The image size the robot declared.
+        expected: (u32, u32),
+    },
+    /// Write a finished job's dataset, durably (files and folder synced).
+    Archive(Box<ArchiveJob>),
+}
+
+/// A dataset to write.
+pub struct ArchiveJob {
+    /// Job id.
+    pub job: String,
+    /// The folder.
+    pub dir: std::path::PathBuf,
+    /// The captures by sequence.
+    pub captures: Vec<StoredCapture>,
+    /// What the dataset says about itself.
+    pub info: protocol::dataset::DatasetInfo,
+}
+
+/// The result of work.
+pub enum WorkDone {
+    /// Localization ended.
+    Localized {
+        /// Job id.
+        job: String,
+        /// The localization and view space, or why it failed.
+        result: Result<Box<(Localization, ViewSpace)>, String>,
+        /// Time taken.
+        ms: f64,
+    },
+    /// A proxy build ended (`worker` none: built locally).
+    Proxied {
+        /// Job id.
+        job: String,
+        /// The worker that built it.
+        worker: Option<String>,
+        /// The mesh or the failure.
+        result: Result<ProxyBuilt, ProxyFailure>,
+        /// Time taken.
+        ms: f64,
+    },
+    /// A worker reported progress on a job's proxy.
+    ProxyProgress {
+        /// Job id.
+        job: String,
+        /// In `[0, 1]`.
+        progress: f32,
+        /// The worker's note.
+        note: String,
+    },
+    /// A worker declared its slots.
+    WorkerInfo {
+        /// Worker id.
+        worker: String,
+        /// Requests it runs at once.
+        slots: usize,
+        /// Its backend.
+        backend: String,
+    },
+    /// Covering and path ended.
+    Planned {
+        /// Job id.
+        job: String,
+        /// Path, movement cost and report, or why it failed (none: skipped, job abandoned).
+        result: Option<Result<(Vec<u32>, f64, Box<PlanReport>), String>>,
+        /// Time taken.
+        ms: f64,
+    },
+    /// A handed-over job rebuilt from the robot's journal (or the problem with it).
+    Adopted {
+        /// The job.
+        job: Box<Job>,
+        /// What is wrong with it.
+        problem: Option<String>,
+    },
+    /// An uploaded capture was checked.
+    UploadChecked {
+        /// Job id.
+        job: String,
+        /// Sequence.
+        sequence: u32,
+        /// The capture, if it decodes and has the declared size.
+        result: Result<Box<StoredCapture>, String>,
+    },
+    /// The archive was written (and synced), or why not.
+    Archived {
+        /// Job id.
+        job: String,
+        /// The dataset folder, or the failure.
+        result: Result<std::path::PathBuf, String>,
+    },
+}
+
+/// The job state machine of one server.
+pub struct Core {
+    pub(crate) server_id: String,
+    pub(crate) config: ServerConfig,
+    pub(crate) store: Store,
+    pub(crate) jobs: HashMap<String, Job>,
+    pub(crate) robot_job: HashMap<String, String>,
+    pub(crate) alive_robots: HashSet<String>,
+    /// Image size each robot declared in its hello (captures must match it).
+    pub(crate) robot_camera: HashMap<String, (u32, u32)>,
+    /// When each robot last started a job (new jobs are rate-limited per robot).
+    pub(crate) last_new_job: HashMap<String, Instant>,
+    pub(crate) started: Instant,
+    pub(crate) proxy_in_flight: usize,
+    /// Of those, built locally (at most `gpu_slots`).
+    pub(crate) hull_in_flight: usize,
+    /// Jobs waiting for a proxy slot, first come first served.
+    pub(crate) proxy_queue: VecDeque<String>,
+    pub(crate) proxy_retries: ProxyRetries,
+    pub(crate) localizing: usize,
+    pub(crate) planning: usize,
+    pub(crate) planning_slots: usize,
+    pub(crate) workers: Workers,
+    pub(crate) latencies: Latencies,
+    pub(crate) errors: Vec<String>,
+    pub(crate) recovered: usize,
+    pub(crate) busy_replies: usize,
+    pub(crate) rate_limited: usize,
+    pub(crate) grace_checked: bool,
+    /// Robots whose token disappeared, to confirm (by a liveliness query) at the instant given.
+    pub(crate) pending_losses: HashMap<String, Instant>,
+    /// Handed-over jobs being rebuilt.
+    pub(crate) adopting: HashSet<String>,
+    pub(crate) adopted: usize,
+    pub(crate) handed_over: usize,
+    /// Other live servers of the network.
+    pub(crate) peers: BTreeSet<String>,
+    /// Finished jobs that left memory.
+    pub(crate) finished: FinishedCounts,
+    /// Jobs deleted from the store since it was last compacted.
+    deleted_since_compaction: usize,
+    next_sweep: Instant,
+    next_record_sweep: Instant,
+    out: Vec<Effect>,
+}
+
+/// Counts of the finished jobs that left memory (monitoring adds the ones still held).
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct FinishedCounts {
+    pub(crate) completed: usize,
+    pub(crate) failed: usize,
+    pub(crate) cancelled: usize,
+    pub(crate) unproven: usize,
+}
+
+impl Core {
+    /// A core over an open store, with the jobs found in it recovered (localization runs
+    /// again for unfinished ones, in parallel).
+    pub fn new(
+        server_id: String,
+        config: ServerConfig,
+        store: Store,
+        planning_slots: usize,
+        now: Instant,
+    ) -> Result<Self, super::store::StoreError> {
+        let loaded = store.load()?;
+        let mut core = Self {
+            server_id,
+            config,
+            store,
+            jobs: HashMap::new(),
+            robot_job: HashMap::new(),
+            alive_robots: HashSet::new(),
+            robot_camera: HashMap::new(),
+            last_new_job: HashMap::new(),
+            started: now,
+            proxy_in_flight: 0,
+            hull_in_flight: 0,
+            proxy_queue: VecDeque::new(),
+            proxy_retries: ProxyRetries::default(),
+            localizing: 0,
+            planning: 0,
+            planning_slots,
+            workers: Workers::default(),
+            latencies: Latencies::default(),
+            errors: Vec::new(),
+            recovered: 0,
+            busy_replies: 0,
+            rate_limited: 0,
+            grace_checked: false,
+            pending_losses: HashMap::new(),
+            adopting: HashSet::new(),
+            adopted: 0,
+            handed_over: 0,
+            peers: BTreeSet::new(),
+            finished: FinishedCounts::default(),
+            deleted_since_compaction: 0,
+            next_sweep: now,
+            next_record_sweep: now,
+            out: Vec::new(),
+        };
+        core.recover(loaded, now);
+        Ok(core)
+    }
+
+    /// This server's id.
+    pub fn server_id(&self) -> &str {
+        &self.server_id
+    }
+
+    /// Effects that are due without an event (the proxy queue after recovery).
+    pub fn start(&mut self, now: Instant) -> Vec<Effect> {
+        self.dispatch_proxies(now);
+        std::mem::take(&mut self.out)
+    }
+
+    /// Acts on one event.
+    pub fn handle(&mut self, event: Event, now: Instant) -> Vec<Effect> {
+        match event {
+            Event::Uplink { key, payload } => self.on_uplink(&key, &payload, now),
+            Event::AgentToken { robot, present } => {
+                if present {
+                    self.alive_robots.insert(robot);
+                } else {
+                    self.alive_robots.remove(&robot);
+                    // Confirmed shortly: the robot's next session may already hold a new
+                    // token (a Delete of the old one can arrive after the new job's hello).
+                    let delay = Duration::from_millis(self.config.robot_loss_ms);
+                    self.pending_losses.insert(robot, now + delay);
+                }
+            }
+            Event::WorkerToken { worker, present } => {
+                if present {
+                    self.on_worker_joined(&worker, now);
+                } else {
+                    self.on_worker_left(&worker);
+                }
+            }
+            Event::PeerToken { server, present } => {
+                if server != self.server_id {
+                    if present {
+                        tracing::info!("peer server {server} joined");
+                        self.peers.insert(server);
+                        self.on_peer_joined();
+                    } else {
+                        tracing::info!("peer server {server} left");
+                        self.peers.remove(&server);
+                    }
+                }
+            }
+            Event::RobotChecked { robot, alive } => {
+                if alive {
+                    self.alive_robots.insert(robot);
+                } else if !self.alive_robots.contains(&robot) {
+                    self.on_robot_lost(&robot, now);
+                }
+            }
+            Event::JobsElsewhere {
+                purpose,
+                asked,
+                found,
+            } => self.on_jobs_elsewhere(purpose, asked, found, now),
+            Event::Done(done) => self.on_done(done, now),
+            Event::Tick => {}
+        }
+        self.on_timers(now);
+        std::mem::take(&mut self.out)
+    }
+
+    /// The jobs as monitoring sees them.
+    pub fn records(&self) -> Vec<protocol::monitoring::JobRecord> {
+        self.jobs.values().map(|j| j.record().clone()).collect()
+    }
+
+    /// A job, for tests and the edge's snapshot.
+    pub fn job(&self, job: &str) -> Option<&Job> {
+        self.jobs.get(job)
+    }
+
+    fn on_timers(&mut self, now: Instant) {
+        let due: Vec<String> = self
+            .pending_losses
+            .iter()
+            .filter(|(_, at)| **at <= now)
+            .map(|(r, _)| r.clone())
+            .collect();
+        for robot in due {
+            self.pending_losses.remove(&robot);
+            self.out.push(Effect::CheckRobot { robot });
+        }
+        self.check_resume_grace(now);
+        self.cancel_stalled(now);
+        self.sweep_finished(now);
+    }
+
+    /// Retention: finished jobs leave memory (and their inputs and captures the store) after
+    /// `finished_grace_ms`; their records leave the store after `records_ms`; the store is
+    /// compacted after enough deletions.
+    fn sweep_finished(&mut self, now: Instant) {
+        if now < self.next_sweep {
+            return;
+        }
+        self.next_sweep = now + Duration::from_secs(1);
+        let grace = Duration::from_millis(self.config.retention.finished_grace_ms);
+        let mut leaving = Vec::new();
+        for j in self.jobs.values_mut() {
+            if !terminal(j.record().stage) || j.archiving {
+                continue;
+            }
+            match j.finished_at {
+                None => j.finished_at = Some(now),
+                Some(t) if now.saturating_duration_since(t) >= grace => {
+                    leaving.push(j.record().job.clone());
+                }
+                Some(_) => {}
+            }
+        }
+        for id in leaving {
+            let Some(j) = self.jobs.remove(&id) else {
+                continue;
+            };
+            let record = j.record();
+            match record.stage {
+                JobStage::Done => self.finished.completed += 1,
+                JobStage::Failed => self.finished.failed += 1,
+                JobStage::Cancelled => self.finished.cancelled += 1,
+                _ => {}
+            }
+            if record
+                .plan
+                .as_ref()
+                .is_some_and(|p| p.covering_gap > 0.0 || p.path_gap > 0.0 || !p.beta_certified)
+            {
+                self.finished.unproven += 1;
+            }
+            if self.robot_job.get(&record.robot) == Some(&id) {
+                self.robot_job.remove(&record.robot);
+            }
+            self.forget_inputs(&id);
+            self.deleted_since_compaction += 1;
+        }
+        if now >= self.next_record_sweep {
+            self.next_record_sweep = now + Duration::from_secs(60);
+            let before = unix_ms().saturating_sub(self.config.retention.records_ms);
+            match self.store.finished_before(before) {
+                Ok(old) => {
+                    let old: Vec<String> = old
+                        .into_iter()
+                        .filter(|id| !self.jobs.contains_key(id))
+                        .collect();
+                    for id in old {
+                        if let Err(e) = self.store.delete_job(&id) {
+                            self.log_error(format!("{id}: deleting its record: {e}"));
+                        }
+                        self.deleted_since_compaction += 1;
+                    }
+                }
+                Err(e) => self.log_error(format!("retention: {e}")),
+            }
+        }
+        if self.deleted_since_compaction >= self.config.retention.compact_after_jobs.max(1) {
+            self.deleted_since_compaction = 0;
+            if let Err(e) = self.store.compact() {
+                self.log_error(format!("compacting the store: {e}"));
+            }
+        }
+    }
+
+    /// Cancels unfinished jobs with no progress for `job_stall_ms`.
+    fn cancel_stalled(&mut self, now: Instant) {
+        let Some(limit) =
+            (self.config.job_stall_ms > 0).then(|| Duration::from_millis(self.config.job_stall_ms))
+        else {
+            return;
+        };
+        let stalled: Vec<String> = self
+            .jobs
+            .values()
+            .filter(|j| !terminal(j.record().stage) && !j.archiving)
+            .filter(|j| now.saturating_duration_since(j.last_progress) >= limit)
+            .map(|j| j.record().job.clone())
+            .collect();
+        for job in stalled {
+            let robot = self.jobs.get(&job).map(|j| j.record().robot.clone());
+            let reason = format!("no progress for {} s", limit.as_secs());
+            self.cancel(&job, reason.clone());
+            if let Some(robot) = robot {
+                self.send(&robot, Message::Cancel { job, reason });
+            }
+        }
+    }
+
+    pub(crate) fn send(&mut self, robot: &str, message: Message) {
+        self.out.push(Effect::Send {
+            robot: robot.to_string(),
+            message,
+        });
+    }
+
+    pub(crate) fn effect(&mut self, effect: Effect) {
+        self.out.push(effect);
+    }
+
+    /// An `Error` reply on the robot's downlink.
+    pub(crate) fn reply_error(
+        &mut self,
+        robot: &str,
+        job: Option<String>,
+        kind: ErrorKind,
+        message: String,
+    ) {
+        self.send(robot, Message::Error { job, kind, message });
+    }
+
+    pub(crate) fn log_error(&mut self, message: String) {
+        tracing::warn!("{message}");
+        self.errors.push(message);
+        if self.errors.len() > 20 {
+            self.errors.remove(0);
+        }
+    }
+
+    /// Writes a job's record; a failure is logged (the in-memory state stays authoritative
+    /// until the next successful write).
+    pub(crate) fn persist(&mut self, job_id: &str) {
+        let Some(j) = self.jobs.get(job_id) else {
+            return;
+        };
+        if let Err(e) = self.store.put_record(&j.stored) {
+            self.log_error(format!("{job_id}: {e}"));
+        }
+    }
+
+    /// Stores an input with the job's record; on failure the job fails (nothing is acted on
+    /// that is not stored).
+    pub(crate) fn persist_input(&mut self, job_id: &str, name: &str, bytes: &[u8]) -> bool {
+        let Some(j) = self.jobs.get(job_id) else {
+            return false;
+        };
+        match self.store.put_input(&j.stored, name, bytes) {
+            Ok(()) => true,
+            Err(e) => {
+                self.fail(job_id, ErrorKind::Internal, format!("storing {name}: {e}"));
+                false
+            }
+        }
+    }
+
+    /// Ends a job as failed and tells its robot.
+    pub(crate) fn fail(&mut self, job_id: &str, kind: ErrorKind, message: String) {
+        self.stop_proxy(job_id, &message);
+        let Some(job) = self.jobs.get_mut(job_id) else {
+            return;
+        };
+        job.record_mut().stage = JobStage::Failed;
+        job.record_mut().error = Some(message.clone());
+        job.archiving = false;
+        job.release();
+        let robot = job.record().robot.clone();
+        self.persist(job_id);
+        self.forget_inputs(job_id);
+        self.log_error(format!("{job_id}: {message}"));
+        self.reply_error(&robot, Some(job_id.to_string()), kind, message);
+    }
+
+    /// Ends an unfinished job as cancelled.
+    pub(crate) fn cancel(&mut self, job_id: &str, reason: String) {
+        let Some(j) = self.jobs.get_mut(job_id) else {
+            return;
+        };
+        if terminal(j.record().stage) {
+            return;
+        }
+        self.stop_proxy(job_id, &reason);
+        self.proxy_queue.retain(|j| j != job_id);
+        let Some(j) = self.jobs.get_mut(job_id) else {
+            return;
+        };
+        j.record_mut().stage = JobStage::Cancelled;
+        j.record_mut().error = Some(reason.clone());
+        j.archiving = false;
+        j.release();
+        self.persist(job_id);
+        self.forget_inputs(job_id);
+        self.log_error(format!("{job_id}: cancelled: {reason}"));
+    }
+
+    /// Deletes a job's inputs and captures from the store once nothing needs them (a failed or
+    /// cancelled job is never resumed; a done one is archived).
+    pub(crate) fn forget_inputs(&mut self, job_id: &str) {
+        if let Err(e) = self.store.delete_payloads(job_id) {
+            self.log_error(format!("{job_id}: deleting its stored inputs: {e}"));
+        }
+    }
+
+    fn active_jobs(&self) -> usize {
+        self.jobs
+            .values()
+            .filter(|j| !terminal(j.record().stage))
+            .count()
+    }
+
+    /// The carving region of a robot: the configured box in front of its base.
+    pub(crate) fn region(&self, world_from_base: &Isometry3<f64>) -> CarvingRegion {
+        let c = world_from_base * Point3::from(self.config.region_center_in_base);
+        let (h, z) = (self.config.region_half, self.config.region_height);
+        CarvingRegion {
+            min: Point3::new(c.x - h, c.y - h, c.z),
+            max: Point3::new(c.x + h, c.y + h, c.z + z),
+        }
+    }
+
+    fn on_robot_lost(&mut self, robot: &str, _now: Instant) {
+        let Some(job) = self.robot_job.get(robot).cloned() else {
+            return;
+        };
+        self.cancel(&job, format!("{robot}'s liveliness token disappeared"));
+    }
+}
+
+/// Milliseconds between two instants.
+pub(crate) fn ms_between(from: Instant, to: Instant) -> f64 {
+    to.saturating_duration_since(from).as_secs_f64() * 1e3
+}
+
+/// Milliseconds since the Unix epoch.
+pub(crate) fn unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64)
+}

@@ -1,0 +1,545 @@
+//! The server's Zenoh edge: a tokio task that turns samples, liveliness changes, finished work
+//! and timer ticks into [`Event`]s for the [`Core`], and carries out its [`Effect`]s without
+//! ever waiting on the network in the loop — messages to each robot go through that robot's own
+//! send queue, queries run as tasks of their own, computation on the rayon pools and files on a
+//! blocking thread, each answering through the loop's event channel.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use protocol::keys;
+use protocol::messages::{self, JobStage};
+use protocol::monitoring::{JobRecord, ServerStatus};
+use tokio::sync::{mpsc, watch};
+use zenoh::sample::SampleKind;
+
+use super::config::{router_config, zerr, ServerConfig, ServerError};
+use super::core::{Core, Effect, Event, RemoteProxy, Work, WorkDone};
+use super::store::Store;
+use super::work::Pool;
+use super::workers::{self, ProxyCall};
+
+/// How often the monitoring snapshot (status and job records) is refreshed when idle.
+const STATUS_REFRESH: Duration = Duration::from_millis(250);
+/// How often timers are checked.
+const TICK: Duration = Duration::from_millis(100);
+/// How long to wait for the configured peer routers before checking that no live server has
+/// this server's id.
+const PEER_WAIT: Duration = Duration::from_secs(2);
+
+/// What monitoring reads (refreshed by the loop).
+#[derive(Default)]
+struct Snapshot {
+    status: ServerStatus,
+    jobs: Vec<JobRecord>,
+}
+
+/// A running server.
+pub struct ServerHandle {
+    server_id: String,
+    snapshot: Arc<Mutex<Snapshot>>,
+    stop: watch::Sender<bool>,
+    runtime: Option<tokio::runtime::Runtime>,
+    done: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl ServerHandle {
+    /// This server's id (the last chunk of its keys).
+    pub fn server_id(&self) -> &str {
+        &self.server_id
+    }
+
+    /// Snapshot of the jobs in memory.
+    pub fn jobs(&self) -> Vec<JobRecord> {
+        self.snapshot
+            .lock()
+            .map(|s| s.jobs.clone())
+            .unwrap_or_default()
+    }
+
+    /// Snapshot of the status.
+    pub fn status(&self) -> ServerStatus {
+        self.snapshot
+            .lock()
+            .map(|s| s.status.clone())
+            .unwrap_or_default()
+    }
+
+    /// Stops the server: the loop ends, the store is closed (every commit is already durable),
+    /// the liveliness token is undeclared and the session closed. Dropping the handle does the
+    /// same.
+    pub fn stop(mut self) {
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        let _ = self.stop.send(true);
+        if let (Some(runtime), Some(done)) = (self.runtime.take(), self.done.take()) {
+            let _ = runtime.block_on(done);
+            runtime.shutdown_timeout(Duration::from_secs(2));
+        }
+    }
+}
+
+impl Drop for ServerHandle {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// Starts the server: opens the store, recovers unfinished jobs, opens the router session,
+/// checks that no live server has its id, and subscribes; returns once it serves.
+pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
+    config.validate()?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name("osvp-server")
+        .enable_all()
+        .build()
+        .map_err(|e| ServerError::Config(format!("runtime: {e}")))?;
+    let (stop, stop_rx) = watch::channel(false);
+    let snapshot = Arc::new(Mutex::new(Snapshot::default()));
+    let (server_id, serving) = runtime.block_on(open(config, snapshot.clone(), stop_rx))?;
+    let done = runtime.spawn(serving);
+    Ok(ServerHandle {
+        server_id,
+        snapshot,
+        stop,
+        runtime: Some(runtime),
+        done: Some(done),
+    })
+}
+
+type Serving = std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>;
+
+async fn open(
+    config: ServerConfig,
+    snapshot: Arc<Mutex<Snapshot>>,
+    stop: watch::Receiver<bool>,
+) -> Result<(String, Serving), ServerError> {
+    let planning_pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(config.planning_threads)
+        .thread_name(|i| format!("osvp-plan-{i}"))
+        .build()
+        .map_err(|e| ServerError::Config(format!("planning pool: {e}")))?;
+    let store = Store::open(&config.state_dir)?;
+    let server_id = match &config.server_id {
+        Some(id) => id.clone(),
+        None => store.server_id()?,
+    };
+    let key =
+        |r: Result<String, keys::InvalidId>| r.map_err(|e| ServerError::Config(e.to_string()));
+    let status_key = key(keys::server_status(&server_id))?;
+    let jobs_key = key(keys::server_jobs(&server_id))?;
+    let alive_key = key(keys::server_liveliness(&server_id))?;
+    let session = zenoh::open(router_config(&config)?).await.map_err(zerr)?;
+    // Fencing: two servers with one id would both act on every message of its robots.
+    if !config.connect.is_empty() {
+        let deadline = Instant::now() + PEER_WAIT;
+        while session.info().routers_zid().await.next().is_none() && Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+    let replies = session
+        .liveliness()
+        .get(&alive_key)
+        .timeout(Duration::from_millis(500))
+        .await
+        .map_err(zerr)?;
+    while let Ok(reply) = replies.recv_async().await {
+        if reply.result().is_ok() {
+            let _ = session.close().await;
+            return Err(ServerError::Config(format!(
+                "another live server already has the id {server_id} (a copied state dir or \
+                 config?): give each server its own id"
+            )));
+        }
+    }
+    let planning_slots = planning_pool.current_num_threads();
+    let mut core = Core::new(
+        server_id.clone(),
+        config,
+        store,
+        planning_slots,
+        Instant::now(),
+    )?;
+    let uplinks = session
+        .declare_subscriber(key(keys::uplinks_to(&server_id))?)
+        .await
+        .map_err(zerr)?;
+    let agents = session
+        .liveliness()
+        .declare_subscriber(keys::all_agents_liveliness())
+        .history(true)
+        .await
+        .map_err(zerr)?;
+    let worker_tokens = session
+        .liveliness()
+        .declare_subscriber(keys::all_workers_liveliness())
+        .history(true)
+        .await
+        .map_err(zerr)?;
+    let servers = session
+        .liveliness()
+        .declare_subscriber(keys::all_servers_liveliness())
+        .history(true)
+        .await
+        .map_err(zerr)?;
+    if let Ok(mut s) = snapshot.lock() {
+        s.status = core.status(Instant::now());
+        s.jobs = core.records();
+    }
+    let status_q = snapshot.clone();
+    let reply_key = status_key.clone();
+    let status_queryable = session
+        .declare_queryable(&status_key)
+        .callback(move |query| {
+            let body = status_q
+                .lock()
+                .ok()
+                .and_then(|s| serde_json::to_string(&s.status).ok())
+                .unwrap_or_else(|| "{}".into());
+            json_reply(&query, &reply_key, body);
+        })
+        .await
+        .map_err(zerr)?;
+    let jobs_q = snapshot.clone();
+    let id_q = server_id.clone();
+    let jobs_queryable = session
+        .declare_queryable(&jobs_key)
+        .callback(move |query| {
+            let Ok(s) = jobs_q.lock() else { return };
+            for j in s.jobs.iter() {
+                let Ok(key) = keys::server_job(&id_q, &j.job) else {
+                    continue;
+                };
+                let Ok(ke) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
+                    continue;
+                };
+                if query.key_expr().intersects(&ke) {
+                    if let Ok(body) = serde_json::to_string(j) {
+                        json_reply(&query, &key, body);
+                    }
+                }
+            }
+        })
+        .await
+        .map_err(zerr)?;
+    let token = session
+        .liveliness()
+        .declare_token(alive_key)
+        .await
+        .map_err(zerr)?;
+    let (events, events_rx) = mpsc::unbounded_channel::<Event>();
+    let mut edge = Edge {
+        server_id: server_id.clone(),
+        session: session.clone(),
+        planning_pool: Arc::new(planning_pool),
+        events,
+        senders: HashMap::new(),
+    };
+    let serving = async move {
+        let start = core.start(Instant::now());
+        edge.perform(start);
+        run(
+            &mut core,
+            &mut edge,
+            Subscriptions {
+                uplinks,
+                agents,
+                worker_tokens,
+                servers,
+            },
+            events_rx,
+            snapshot,
+            stop,
+        )
+        .await;
+        drop(status_queryable);
+        drop(jobs_queryable);
+        let _ = token.undeclare().await;
+        drop(edge);
+        let _ = session.close().await;
+        tracing::info!("server {} stopped", core.server_id());
+    };
+    Ok((server_id, Box::pin(serving)))
+}
+
+struct Subscriptions {
+    uplinks: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    agents: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    worker_tokens:
+        zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    servers: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+}
+
+fn token_event(sample: &zenoh::sample::Sample, after: &str) -> Option<(String, bool)> {
+    let id = keys::id_after(sample.key_expr().as_str(), after)?;
+    Some((id.to_string(), sample.kind() != SampleKind::Delete))
+}
+
+async fn run(
+    core: &mut Core,
+    edge: &mut Edge,
+    subs: Subscriptions,
+    mut events_rx: mpsc::UnboundedReceiver<Event>,
+    snapshot: Arc<Mutex<Snapshot>>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut tick = tokio::time::interval(TICK);
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let mut last_publish = Instant::now();
+    loop {
+        let (event, changed) = tokio::select! {
+            _ = stop.changed() => break,
+            sample = subs.uplinks.recv_async() => match sample {
+                Ok(sample) => (Event::Uplink {
+                    key: sample.key_expr().as_str().to_string(),
+                    payload: sample.payload().to_bytes().to_vec(),
+                }, true),
+                Err(_) => break,
+            },
+            sample = subs.agents.recv_async() => match sample.ok().as_ref().and_then(|s| token_event(s, "agent")) {
+                Some((robot, present)) => (Event::AgentToken { robot, present }, true),
+                None => continue,
+            },
+            sample = subs.worker_tokens.recv_async() => match sample.ok().as_ref().and_then(|s| token_event(s, "worker")) {
+                Some((worker, present)) => (Event::WorkerToken { worker, present }, true),
+                None => continue,
+            },
+            sample = subs.servers.recv_async() => match sample.ok().as_ref().and_then(|s| token_event(s, "server")) {
+                Some((server, present)) => (Event::PeerToken { server, present }, true),
+                None => continue,
+            },
+            Some(event) = events_rx.recv() => (event, true),
+            _ = tick.tick() => (Event::Tick, false),
+        };
+        let effects = core.handle(event, Instant::now());
+        let changed = changed || !effects.is_empty();
+        edge.perform(effects);
+        // The snapshot clones the job records in memory: refresh it after messages and
+        // results, and otherwise a few times a second.
+        if changed || last_publish.elapsed() >= STATUS_REFRESH {
+            let now = Instant::now();
+            let (status, jobs) = (core.status(now), core.records());
+            if let Ok(mut s) = snapshot.lock() {
+                s.status = status;
+                s.jobs = jobs;
+            }
+            last_publish = now;
+        }
+    }
+}
+
+fn json_reply(query: &zenoh::query::Query, key: &str, body: String) {
+    use zenoh::Wait;
+    let _ = query
+        .reply(key, body)
+        .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+        .wait();
+}
+
+/// Carries out effects.
+struct Edge {
+    server_id: String,
+    session: zenoh::Session,
+    planning_pool: Arc<rayon::ThreadPool>,
+    events: mpsc::UnboundedSender<Event>,
+    /// One ordered send queue per robot: a slow robot holds up only its own messages.
+    senders: HashMap<String, mpsc::UnboundedSender<Vec<u8>>>,
+}
+
+impl Edge {
+    fn perform(&mut self, effects: Vec<Effect>) {
+        for effect in effects {
+            match effect {
+                Effect::Send { robot, message } => self.send(&robot, &message),
+                Effect::CheckRobot { robot } => self.check_robot(robot),
+                Effect::FindJobsElsewhere { purpose, jobs } => {
+                    let (session, events, me) = (
+                        self.session.clone(),
+                        self.events.clone(),
+                        self.server_id.clone(),
+                    );
+                    tokio::spawn(async move {
+                        let found = find_elsewhere(&session, &me, &jobs).await;
+                        let _ = events.send(Event::JobsElsewhere {
+                            purpose,
+                            asked: jobs,
+                            found,
+                        });
+                    });
+                }
+                Effect::QueryWorkerInfo { worker } => {
+                    let (session, events) = (self.session.clone(), self.events.clone());
+                    tokio::task::spawn_blocking(move || {
+                        if let Some((slots, backend)) = workers::query_info(&session, &worker) {
+                            let done = WorkDone::WorkerInfo {
+                                worker,
+                                slots,
+                                backend,
+                            };
+                            let _ = events.send(Event::Done(done));
+                        }
+                    });
+                }
+                Effect::CancelOnWorker {
+                    worker,
+                    job,
+                    reason,
+                } => {
+                    let session = self.session.clone();
+                    tokio::task::spawn_blocking(move || {
+                        let patience = Duration::from_secs(30);
+                        if !workers::send_cancel(&session, &worker, &job, &reason, patience) {
+                            tracing::warn!("{job}: {worker} did not confirm the cancellation");
+                        }
+                    });
+                }
+                Effect::RequestProxy(remote) => self.request_proxy(*remote),
+                Effect::Work(work) => self.work(*work),
+            }
+        }
+    }
+
+    fn send(&mut self, robot: &str, message: &messages::Message) {
+        let Ok(key) = keys::robot_downlink(robot, &self.server_id) else {
+            return;
+        };
+        let bytes = match messages::encode(message) {
+            Ok(b) => b,
+            Err(e) => return tracing::warn!("encoding for {robot}: {e}"),
+        };
+        let queue = self.senders.entry(robot.to_string()).or_insert_with(|| {
+            let (tx, mut rx) = mpsc::unbounded_channel::<Vec<u8>>();
+            let session = self.session.clone();
+            let robot = robot.to_string();
+            tokio::spawn(async move {
+                while let Some(bytes) = rx.recv().await {
+                    let put = session
+                        .put(&key, bytes)
+                        .congestion_control(zenoh::qos::CongestionControl::Block)
+                        .await;
+                    if let Err(e) = put {
+                        tracing::warn!("sending to {robot}: {e}");
+                    }
+                }
+            });
+            tx
+        });
+        let _ = queue.send(bytes);
+    }
+
+    fn check_robot(&self, robot: String) {
+        let Ok(key) = keys::agent_liveliness(&robot) else {
+            return;
+        };
+        let (session, events) = (self.session.clone(), self.events.clone());
+        tokio::spawn(async move {
+            let mut alive = false;
+            if let Ok(replies) = session
+                .liveliness()
+                .get(key)
+                .timeout(Duration::from_millis(500))
+                .await
+            {
+                while let Ok(reply) = replies.recv_async().await {
+                    alive |= reply.result().is_ok();
+                }
+            }
+            let _ = events.send(Event::RobotChecked { robot, alive });
+        });
+    }
+
+    fn request_proxy(&self, remote: RemoteProxy) {
+        let (session, events) = (self.session.clone(), self.events.clone());
+        // The request waits for minutes on a worker: its own thread, not the runtime's.
+        let spawned = std::thread::Builder::new()
+            .name(format!("proxy-{}", remote.job))
+            .spawn(move || {
+                let t = Instant::now();
+                let call = ProxyCall {
+                    session: &session,
+                    worker: &remote.worker,
+                    job: &remote.job,
+                    request: remote.request,
+                    timeout: remote.timeout,
+                    stall_timeout: remote.stall_timeout,
+                    stop: &remote.stop,
+                    center: remote.center,
+                    size: remote.size,
+                    limits: remote.limits,
+                };
+                let progress = events.clone();
+                let job = remote.job.clone();
+                let result = workers::request_proxy(call, &|p, note| {
+                    let _ = progress.send(Event::Done(WorkDone::ProxyProgress {
+                        job: job.clone(),
+                        progress: p,
+                        note,
+                    }));
+                });
+                let _ = events.send(Event::Done(WorkDone::Proxied {
+                    job: remote.job,
+                    worker: Some(remote.worker),
+                    result,
+                    ms: t.elapsed().as_secs_f64() * 1e3,
+                }));
+            });
+        if let Err(e) = spawned {
+            tracing::warn!("spawning a proxy request: {e}");
+        }
+    }
+
+    fn work(&self, work: Work) {
+        let events = self.events.clone();
+        let pool = work.pool();
+        let run = move || {
+            let _ = events.send(Event::Done(work.run()));
+        };
+        match pool {
+            Pool::Planning => self.planning_pool.spawn(run),
+            Pool::Compute => rayon::spawn(run),
+            Pool::Files => {
+                tokio::task::spawn_blocking(run);
+            }
+        }
+    }
+}
+
+/// Asks every other server for each job; returns the ones found active or finished there
+/// (not handed over), with the server.
+async fn find_elsewhere(
+    session: &zenoh::Session,
+    me: &str,
+    jobs: &[String],
+) -> Vec<(String, String)> {
+    let mut found = Vec::new();
+    for job in jobs {
+        let Ok(key) = keys::job_on_any_server(job) else {
+            continue;
+        };
+        let Ok(replies) = session.get(key).timeout(Duration::from_millis(1_000)).await else {
+            continue;
+        };
+        while let Ok(reply) = replies.recv_async().await {
+            let Ok(sample) = reply.result() else { continue };
+            let Some(server) = keys::id_after(sample.key_expr().as_str(), "server") else {
+                continue;
+            };
+            if server == me {
+                continue;
+            }
+            let Ok(record) = serde_json::from_slice::<JobRecord>(&sample.payload().to_bytes())
+            else {
+                continue;
+            };
+            if record.stage != JobStage::HandedOver {
+                found.push((job.clone(), server.to_string()));
+                break;
+            }
+        }
+    }
+    found
+}
