@@ -133,6 +133,8 @@ pub struct ServerStatus {
     pub rate_limited: usize,
     /// Jobs held in memory (unfinished ones, and finished ones until their retention ends).
     pub jobs_in_memory: usize,
+    /// What the server's store holds.
+    pub store: StoreStats,
     /// Jobs whose plan is not proven optimal (a covering or path gap, or β not certified).
     pub unproven_plans: usize,
     /// Other live planning servers of the network.
@@ -294,4 +296,18 @@ impl JobRecord {
             plan: None,
         }
     }
+}
+
+/// What a server's store holds (entries per table, file size).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StoreStats {
+    /// Job records.
+    pub records: u64,
+    /// Stored inputs (carving, reachability, plan messages).
+    pub inputs: u64,
+    /// Stored captures.
+    pub captures: u64,
+    /// Size of the store's file (bytes).
+    pub file_bytes: u64,
 }

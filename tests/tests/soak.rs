@@ -52,6 +52,11 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
         state_arg.as_str(),
         "--resume-grace-ms",
         "3000",
+        // Short retention, so the run shows the store emptying once jobs are over.
+        "--finished-grace-ms",
+        "5000",
+        "--records-ms",
+        "5000",
     ];
     let worker_args = [
         "worker",
@@ -69,6 +74,32 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
     let mut worker = Node::spawn(NODE, &worker_args, &log("worker1"));
     let watch = client(&endpoint);
     let t = Instant::now();
+    // Finished jobs leave the server after their retention: record every job's last state as
+    // the run goes, and the largest store file seen.
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(SeenJobs::default()));
+    let collecting = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let collector = {
+        let (seen, collecting, session) = (seen.clone(), collecting.clone(), client(&endpoint));
+        std::thread::spawn(move || {
+            while collecting.load(std::sync::atomic::Ordering::SeqCst) {
+                let jobs = query_jobs(&session);
+                let status = osvp_tests::server_statuses(&session).pop();
+                if let Ok(mut s) = seen.lock() {
+                    for j in jobs {
+                        s.jobs.insert(j.job.clone(), j);
+                    }
+                    if let Some(bytes) = status
+                        .as_ref()
+                        .and_then(|v| v["store"]["file_bytes"].as_u64())
+                    {
+                        s.peak_store_bytes = s.peak_store_bytes.max(bytes);
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(300));
+            }
+            let _ = zenoh::Wait::wait(session.close());
+        })
+    };
 
     // The fleet: `robots` in-process agents, `jobs` jobs each, 10 % of uploads dropped.
     let mut fleet = osvp_tests::test_fleet_config(&endpoint, 1, out.path());
@@ -160,7 +191,10 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
     // Every job the server acknowledged ends cleanly (the victim's within the resume grace);
     // done jobs hold exactly their captures.
     let records = wait_until(Duration::from_secs(30), "every job ended", || {
-        let records = query_jobs(&watch);
+        let records: Vec<_> = seen
+            .lock()
+            .map(|s| s.jobs.values().cloned().collect())
+            .unwrap_or_default();
         records
             .iter()
             .all(|j| {
@@ -206,7 +240,37 @@ fn a_fleet_survives_kills_restarts_and_drops_without_losing_a_job() {
         reuploads > 0,
         "the dropped uploads were recovered by re-upload"
     );
+    // Retention: once every job is over and its grace has passed, the store holds nothing of
+    // them (inputs, captures, then records) and its file was compacted.
+    let end = wait_until(Duration::from_secs(60), "the store emptied", || {
+        osvp_tests::server_statuses(&watch).pop().filter(|s| {
+            s["jobs_in_memory"] == 0
+                && s["store"]["records"] == 0
+                && s["store"]["inputs"] == 0
+                && s["store"]["captures"] == 0
+        })
+    });
+    collecting.store(false, std::sync::atomic::Ordering::SeqCst);
+    collector.join().expect("collector");
+    let peak = seen.lock().map(|s| s.peak_store_bytes).unwrap_or_default();
+    let final_bytes = end["store"]["file_bytes"].as_u64().unwrap_or(u64::MAX);
+    eprintln!("store file: peak {peak} bytes, at the end {final_bytes} bytes");
+    assert!(
+        final_bytes < peak,
+        "the store file did not shrink after its jobs left: peak {peak}, end {final_bytes}"
+    );
+    assert_eq!(
+        end["completed"].as_u64(),
+        Some(results.len() as u64),
+        "the counters keep the jobs that left: {end}"
+    );
     drop(worker2);
     let _ = zenoh::Wait::wait(watch.close());
     drop(server);
+}
+
+#[derive(Default)]
+struct SeenJobs {
+    jobs: std::collections::BTreeMap<String, protocol::monitoring::JobRecord>,
+    peak_store_bytes: u64,
 }

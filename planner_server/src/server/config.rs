@@ -304,3 +304,92 @@ impl ServerConfig {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn loopback_endpoints_are_recognised() {
+        for e in [
+            "tcp/127.0.0.1:7447",
+            "tcp/localhost:7447",
+            "tls/[::1]:7447",
+            "tcp/127.0.0.2:1#iface=lo",
+            "unixsock-stream/tmp/osvp.sock",
+        ] {
+            assert!(is_loopback_endpoint(e), "{e}");
+        }
+        for e in ["tcp/0.0.0.0:7447", "tcp/[::]:7447", "tls/10.0.0.5:7447", "tcp/host:1"] {
+            assert!(!is_loopback_endpoint(e), "{e}");
+        }
+    }
+
+    #[test]
+    fn an_exposed_server_needs_access_and_tls_unless_insecure() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let users = dir.path().join("users.txt");
+        std::fs::write(&users, "robot0:a-real-secret\n").expect("write");
+        let access = access::AccessConfig {
+            users_file: users.clone(),
+            robots: vec!["robot0".into()],
+            workers: Vec::new(),
+            monitors: Vec::new(),
+            servers: Vec::new(),
+            credentials: None,
+        };
+        let tls = access::TlsConfig {
+            certificate: dir.path().join("c.pem"),
+            private_key: dir.path().join("k.pem"),
+            root_ca: None,
+        };
+        let open = ServerConfig {
+            listen: vec!["tcp/0.0.0.0:7447".into()],
+            ..ServerConfig::default()
+        };
+        let e = open.validate().expect_err("open network refused");
+        assert!(e.to_string().contains("--insecure"), "{e}");
+        let insecure = ServerConfig {
+            insecure: true,
+            ..open.clone()
+        };
+        assert!(insecure.validate().is_ok());
+        let acl_only = ServerConfig {
+            access: Some(access.clone()),
+            ..open.clone()
+        };
+        assert!(acl_only.validate().is_err(), "access without TLS");
+        let plain_with_tls = ServerConfig {
+            access: Some(access.clone()),
+            tls: Some(tls.clone()),
+            ..open.clone()
+        };
+        assert!(plain_with_tls.validate().is_err(), "a tcp/ endpoint beside TLS");
+        let secured = ServerConfig {
+            listen: vec!["tls/0.0.0.0:7447".into()],
+            ..plain_with_tls
+        };
+        assert!(secured.validate().is_ok());
+        assert!(ServerConfig::default().validate().is_ok(), "loopback stays open");
+    }
+
+    #[test]
+    fn the_example_passwords_are_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let users = dir.path().join("users.txt");
+        std::fs::write(&users, "robot0:fine\nrobot1:change-me-1\n").expect("write");
+        let config = ServerConfig {
+            access: Some(access::AccessConfig {
+                users_file: users,
+                robots: vec!["robot0".into(), "robot1".into()],
+                workers: Vec::new(),
+                monitors: Vec::new(),
+                servers: Vec::new(),
+                credentials: None,
+            }),
+            ..ServerConfig::default()
+        };
+        let e = config.validate().expect_err("example password");
+        assert!(e.to_string().contains("line 2"), "{e}");
+    }
+}

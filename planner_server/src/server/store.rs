@@ -80,20 +80,12 @@ pub struct LoadedJob {
     pub sequences: Vec<u32>,
 }
 
-/// Entries in the store's tables.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct StoreCounts {
-    /// Job records.
-    pub records: u64,
-    /// Stored inputs.
-    pub inputs: u64,
-    /// Stored captures.
-    pub captures: u64,
-}
+pub use protocol::monitoring::StoreStats;
 
 /// The open store.
 pub struct Store {
     db: redb::Database,
+    path: std::path::PathBuf,
 }
 
 fn encode<T: Serialize>(value: &T) -> Vec<u8> {
@@ -137,7 +129,10 @@ impl Store {
         tx.open_table(CAPTURES).map_err(db)?;
         tx.open_table(META).map_err(db)?;
         tx.commit().map_err(db)?;
-        Ok(Self { db: database })
+        Ok(Self {
+            db: database,
+            path: dir.join("osvp.redb"),
+        })
     }
 
     /// Creates a job: takes the next job number and stores the record, in one transaction.
@@ -338,16 +333,17 @@ impl Store {
         Ok(old)
     }
 
-    /// Record count and file size (for monitoring and the soak).
-    pub fn counts(&self) -> Result<StoreCounts, StoreError> {
+    /// Entries per table and file size (for monitoring and the soak).
+    pub fn counts(&self) -> Result<StoreStats, StoreError> {
         let tx = self.db.begin_read().map_err(db)?;
         let len = |t: TableDefinition<&str, &[u8]>| -> Result<u64, StoreError> {
             tx.open_table(t).map_err(db)?.len().map_err(db)
         };
-        Ok(StoreCounts {
+        Ok(StoreStats {
             records: len(RECORDS)?,
             inputs: len(INPUTS)?,
             captures: len(CAPTURES)?,
+            file_bytes: std::fs::metadata(&self.path).map_or(0, |m| m.len()),
         })
     }
 

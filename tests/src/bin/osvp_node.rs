@@ -24,7 +24,7 @@ fn run(args: &[String]) -> Result<(), String> {
     match role.as_str() {
         "server" => {
             // Optional: --server-id (default the tests' `s1`), --connect (other routers, comma
-            // separated), --resume-grace-ms, --robot-loss-ms.
+            // separated), --resume-grace-ms, --robot-loss-ms, --finished-grace-ms, --records-ms.
             let endpoint = required(args, "--listen")?;
             let state = PathBuf::from(required(args, "--state-dir")?);
             let mut config = osvp_tests::test_server_config(&endpoint, &state);
@@ -33,6 +33,13 @@ fn run(args: &[String]) -> Result<(), String> {
             }
             if let Some(ms) = arg(args, "--robot-loss-ms") {
                 config.robot_loss_ms = ms.parse().map_err(|e| format!("{e}"))?;
+            }
+            if let Some(ms) = arg(args, "--finished-grace-ms") {
+                config.retention.finished_grace_ms = ms.parse().map_err(|e| format!("{e}"))?;
+            }
+            if let Some(ms) = arg(args, "--records-ms") {
+                config.retention.records_ms = ms.parse().map_err(|e| format!("{e}"))?;
+                config.retention.compact_after_jobs = 1;
             }
             if let Some(id) = arg(args, "--server-id") {
                 config.server_id = Some(id);

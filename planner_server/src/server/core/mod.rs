@@ -552,7 +552,10 @@ impl Core {
             self.deleted_since_compaction += 1;
         }
         if now >= self.next_record_sweep {
-            self.next_record_sweep = now + Duration::from_secs(60);
+            // Records are old after days: a sweep a minute is often enough (sooner when they
+            // are kept for less).
+            let period = self.config.retention.records_ms.clamp(1_000, 60_000);
+            self.next_record_sweep = now + Duration::from_millis(period);
             let before = unix_ms().saturating_sub(self.config.retention.records_ms);
             match self.store.finished_before(before) {
                 Ok(old) => {

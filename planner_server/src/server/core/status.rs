@@ -110,6 +110,7 @@ impl Core {
                 .filter(|j| j.localization.is_some())
                 .count(),
             jobs_in_memory: self.jobs.len(),
+            store: self.store.counts().unwrap_or_default(),
             latency: self.latencies.summary(),
             recent_errors: self.errors.clone(),
         }

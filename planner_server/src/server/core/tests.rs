@@ -655,9 +655,10 @@ fn finished_jobs_leave_memory_and_the_store_after_their_retention() {
     let status = h.core.status(h.now);
     assert_eq!(status.completed, 1, "the counters keep it");
     assert_eq!(status.jobs_in_memory, 0);
+    let counts = h.core.store.counts().expect("counts");
     assert_eq!(
-        h.core.store.counts().expect("counts"),
-        crate::server::store::StoreCounts::default(),
+        (counts.records, counts.inputs, counts.captures),
+        (0, 0, 0),
         "inputs, captures and (records_ms = 0) the record are deleted"
     );
 }
