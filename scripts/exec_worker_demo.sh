@@ -36,7 +36,7 @@ EOF
   --exec "sh $out/model.sh" >"$out/worker.log" 2>&1 &
 pids+=($!)
 "$bin/sim_agent" fleet --connect "$ep" --robots "$robots" --objects generated --out "$out/fleet"
-"$bin/planner_server" status --connect "$ep" --key 'osvp/server/*/jobs/*' | tee "$out/jobs.txt"
+"$bin/planner_server" status --connect "$ep" --key 'osvp/server/*/jobs/*/*' | tee "$out/jobs.txt"
 done=$(grep -c '"stage":"Done"' "$out/jobs.txt" || true)
 by_worker=$(grep -c '"proxy_backend":"worker:gpu0"' "$out/jobs.txt" || true)
 echo "jobs done: $done of $robots, proxies from the exec worker: $by_worker"

@@ -40,29 +40,37 @@ pub fn all_server_status() -> String {
     format!("{PREFIX}/server/*/status")
 }
 
-/// `osvp/server/{server}/jobs/{job}` — queryable on the server; reply: JSON job record.
-pub fn server_job(server: &str, job: &str) -> Result<String, InvalidId> {
+/// `osvp/server/{server}/jobs/{robot}/{job}` — queryable; reply: JSON job record. The robot is
+/// in the key so that access control can let a robot read its own jobs only.
+pub fn server_job(server: &str, robot: &str, job: &str) -> Result<String, InvalidId> {
     Ok(format!(
-        "{PREFIX}/server/{}/jobs/{}",
+        "{PREFIX}/server/{}/jobs/{}/{}",
         checked(server)?,
+        checked(robot)?,
         checked(job)?
     ))
 }
 
-/// `osvp/server/{server}/jobs/*` — what a server's job queryable is declared on.
+/// `osvp/server/{server}/jobs/*/*` — every job of one server (the queryable's key).
 pub fn server_jobs(server: &str) -> Result<String, InvalidId> {
-    Ok(format!("{PREFIX}/server/{}/jobs/*", checked(server)?))
+    Ok(format!("{PREFIX}/server/{}/jobs/*/*", checked(server)?))
 }
 
-/// `osvp/server/*/jobs/{job}` — a job on whichever server holds it (after a handover, the
+/// `osvp/server/*/jobs/*/{job}` — a job on whichever server holds it (after a handover, the
 /// server it left answers too, with stage `HandedOver`).
 pub fn job_on_any_server(job: &str) -> Result<String, InvalidId> {
-    Ok(format!("{PREFIX}/server/*/jobs/{}", checked(job)?))
+    Ok(format!("{PREFIX}/server/*/jobs/*/{}", checked(job)?))
 }
 
-/// `osvp/server/*/jobs/*` — every job of every server.
+/// `osvp/server/*/jobs/{robot}/*` — a robot's jobs on every server (what access control lets
+/// that robot query).
+pub fn robot_jobs_on_any_server(robot: &str) -> Result<String, InvalidId> {
+    Ok(format!("{PREFIX}/server/*/jobs/{}/*", checked(robot)?))
+}
+
+/// `osvp/server/*/jobs/*/*` — every job of every server.
 pub fn all_server_jobs() -> String {
-    format!("{PREFIX}/server/*/jobs/*")
+    format!("{PREFIX}/server/*/jobs/*/*")
 }
 
 /// `osvp/robot/{robot}/status` — queryable on the agent; reply: JSON agent state, progress and
@@ -204,6 +212,6 @@ mod tests {
             assert!(robot_uplink("r1", bad).is_err(), "{bad}");
             assert!(!valid_id(bad));
         }
-        assert!(server_job("s1", "job-000012.s1").is_ok());
+        assert!(server_job("s1", "r1", "job-000012.s1").is_ok());
     }
 }

@@ -13,9 +13,9 @@ use std::time::Duration;
 
 use nalgebra::{Point3, Vector3};
 use planner_server::localization::CarvingRegion;
-use planner_server::server::{JobRecord, StageTimes};
 use planner_server::view_space::ViewSpace;
 use protocol::dataset::{DatasetFrame, DatasetInfo, DatasetParts, SeedPoints};
+use protocol::monitoring::{JobRecord, StageTimes};
 use rand::SeedableRng;
 use robot_agent::agent::{
     client_config_as, open_client_with, run_job, with_tls_root_ca, AgentConfig, AgentReport,
@@ -223,7 +223,7 @@ fn run_robot_inner(
             return Ok(failed(robot, object, None, e.to_string()));
         }
     };
-    let server = job_record(&session, &report.server, &report.job);
+    let server = job_record(&session, &report.server, robot, &report.job);
     let _ = session.close().wait();
     let (test_views, seed_points) =
         write_robot_dataset(&cell, &intrinsics, &dir, &report, config.test_views)?;
@@ -248,8 +248,8 @@ fn run_robot_inner(
 }
 
 /// The record of a job on the server that finished it (monitoring query), if it answers.
-fn job_record(session: &zenoh::Session, server: &str, job: &str) -> Option<JobRecord> {
-    let key = protocol::keys::server_job(server, job).ok()?;
+fn job_record(session: &zenoh::Session, server: &str, robot: &str, job: &str) -> Option<JobRecord> {
+    let key = protocol::keys::server_job(server, robot, job).ok()?;
     let replies = session
         .get(key)
         .timeout(Duration::from_secs(5))

@@ -254,6 +254,14 @@ enum Command {
         /// Object.
         #[arg(long, default_value = "duck")]
         object: String,
+        /// Finished-job counts at which the server's store size, memory and status-query time
+        /// are recorded (e.g. 100,1000).
+        #[arg(long, value_delimiter = ',')]
+        checkpoints: Vec<usize>,
+        /// How long finished jobs stay in the server's memory and store (ms) [default: the
+        /// server's].
+        #[arg(long)]
+        finished_grace_ms: Option<u64>,
     },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
@@ -503,6 +511,8 @@ fn run() -> Result<()> {
             gpu_slots,
             views,
             object,
+            checkpoints,
+            finished_grace_ms,
         } => {
             let scratch = tempfile_dir()?;
             let object = if protocol::assets::resolve(&object).is_ok() {
@@ -521,11 +531,16 @@ fn run() -> Result<()> {
                 image_size: (640, 480),
                 views,
                 dir: scratch.clone(),
+                checkpoints,
+                finished_grace_ms,
             };
             let result = sim_agent::server_bench::run_server_bench(&config);
             let _ = std::fs::remove_dir_all(&scratch);
             let rows = result.map_err(|e| anyhow::anyhow!(e))?;
             println!("{}", sim_agent::server_bench::table(&rows));
+            if let Some(t) = sim_agent::server_bench::checkpoint_table(&rows) {
+                println!("\n{t}");
+            }
             Ok(())
         }
         Command::GenerateObject { out, radius } => {

@@ -53,6 +53,31 @@ pub struct ServerBenchConfig {
     pub views: usize,
     /// Scratch folder (store, archive, world).
     pub dir: PathBuf,
+    /// Numbers of finished jobs at which the server's store size, the process's memory and
+    /// the time of a status query are recorded (a long-running server should stay flat).
+    pub checkpoints: Vec<usize>,
+    /// How long finished jobs stay in the server's memory and store (ms; none: the server's
+    /// default).
+    pub finished_grace_ms: Option<u64>,
+}
+
+/// The server's footprint after some number of finished jobs.
+#[derive(Clone, Debug, Serialize)]
+pub struct Checkpoint {
+    /// Finished jobs (across the run, warm-up excluded).
+    pub jobs: usize,
+    /// The store file (MiB).
+    pub store_mib: f64,
+    /// Job records in the store.
+    pub store_records: u64,
+    /// Captures in the store.
+    pub store_captures: u64,
+    /// Jobs in the server's memory.
+    pub jobs_in_memory: usize,
+    /// Resident memory of the process (MiB).
+    pub rss_mib: f64,
+    /// Median time of a status query over Zenoh (ms).
+    pub status_query_ms: f64,
 }
 
 /// One fleet size's result.
@@ -76,6 +101,8 @@ pub struct ServerBenchRow {
     pub p99_s: f64,
     /// Resident-memory growth of the process per finished job (MiB).
     pub rss_mib_per_job: f64,
+    /// The footprint at each checkpoint reached.
+    pub checkpoints: Vec<Checkpoint>,
 }
 
 /// The server process's resident memory (MiB), from `/proc/self/status`.
@@ -186,6 +213,9 @@ fn run_fleet_size(
             ..ServerConfig::default()
         };
         server_config.plan.views = config.views;
+        if let Some(ms) = config.finished_grace_ms {
+            server_config.retention.finished_grace_ms = ms;
+        }
         handles.push(start(server_config).map_err(|e| e.to_string())?);
     }
     let mut worker = WorkerConfig::new(
@@ -204,7 +234,13 @@ fn run_fleet_size(
     }
     let rss_before = rss_mib().unwrap_or(0.0);
     let t = Instant::now();
+    let running = std::sync::atomic::AtomicBool::new(true);
+    let mut checkpoints = Vec::new();
     let latencies: Vec<Result<Vec<f64>, String>> = std::thread::scope(|scope| {
+        let monitor = (!config.checkpoints.is_empty()).then(|| {
+            let (endpoint, id, running) = (&endpoints[0], &ids[0], &running);
+            scope.spawn(move || watch_checkpoints(endpoint, id, &config.checkpoints, running))
+        });
         let handles: Vec<_> = (0..robots)
             .map(|r| {
                 let robot = format!("bench{r}");
@@ -219,13 +255,18 @@ fn run_fleet_size(
                 })
             })
             .collect();
-        handles
+        let results = handles
             .into_iter()
             .map(|h| {
                 h.join()
                     .unwrap_or_else(|_| Err("robot thread panicked".into()))
             })
-            .collect()
+            .collect();
+        running.store(false, std::sync::atomic::Ordering::SeqCst);
+        if let Some(m) = monitor {
+            checkpoints = m.join().unwrap_or_default();
+        }
+        results
     });
     let wall_s = t.elapsed().as_secs_f64();
     let statuses: Vec<_> = handles.iter().map(|h| h.status()).collect();
@@ -258,7 +299,102 @@ fn run_fleet_size(
         p50_s: protocol::numeric::percentile_of_sorted(&all, 0.5),
         p99_s: protocol::numeric::percentile_of_sorted(&all, 0.99),
         rss_mib_per_job: (rss_after - rss_before) / done.max(1) as f64,
+        checkpoints,
     })
+}
+
+/// Polls the first server's status; at each checkpoint of finished jobs records its store,
+/// the process's memory and how long a status query takes.
+fn watch_checkpoints(
+    endpoint: &str,
+    server: &str,
+    checkpoints: &[usize],
+    running: &std::sync::atomic::AtomicBool,
+) -> Vec<Checkpoint> {
+    let mut reached = Vec::new();
+    let Ok(session) =
+        robot_agent::agent::open_client(&[endpoint.to_string()], Duration::from_secs(30))
+    else {
+        return reached;
+    };
+    let Ok(key) = keys::server_status(server) else {
+        return reached;
+    };
+    let query = |session: &zenoh::Session| -> Option<(serde_json::Value, f64)> {
+        let t = Instant::now();
+        let replies = session
+            .get(&key)
+            .timeout(Duration::from_secs(5))
+            .wait()
+            .ok()?;
+        let reply = replies.recv().ok()?;
+        let ms = t.elapsed().as_secs_f64() * 1e3;
+        let sample = reply.result().ok()?;
+        Some((
+            serde_json::from_slice(&sample.payload().to_bytes()).ok()?,
+            ms,
+        ))
+    };
+    let mut next = checkpoints.iter().copied().peekable();
+    while running.load(std::sync::atomic::Ordering::SeqCst) && next.peek().is_some() {
+        std::thread::sleep(Duration::from_millis(200));
+        let Some((status, _)) = query(&session) else {
+            continue;
+        };
+        // The warm-up job is not counted.
+        let finished = ["completed", "failed", "cancelled"]
+            .iter()
+            .filter_map(|k| status[k].as_u64())
+            .sum::<u64>()
+            .saturating_sub(1) as usize;
+        while let Some(&at) = next.peek() {
+            if finished < at {
+                break;
+            }
+            next.next();
+            let mut times: Vec<f64> = (0..7)
+                .filter_map(|_| query(&session).map(|q| q.1))
+                .collect();
+            times.sort_by(f64::total_cmp);
+            let store = &status["store"];
+            reached.push(Checkpoint {
+                jobs: at,
+                store_mib: store["file_bytes"].as_f64().unwrap_or(0.0) / (1024.0 * 1024.0),
+                store_records: store["records"].as_u64().unwrap_or(0),
+                store_captures: store["captures"].as_u64().unwrap_or(0),
+                jobs_in_memory: status["jobs_in_memory"].as_u64().unwrap_or(0) as usize,
+                rss_mib: rss_mib().unwrap_or(0.0),
+                status_query_ms: protocol::numeric::percentile_of_sorted(&times, 0.5),
+            });
+        }
+    }
+    let _ = session.close().wait();
+    reached
+}
+
+/// The footprint table of the rows that reached checkpoints.
+pub fn checkpoint_table(rows: &[ServerBenchRow]) -> Option<String> {
+    let mut out = vec![
+        "| servers | robots | jobs finished | store (MiB) | records | captures | jobs in memory | RSS (MiB) | status query (ms) |".to_string(),
+        "|---|---|---|---|---|---|---|---|---|".to_string(),
+    ];
+    for r in rows {
+        for c in &r.checkpoints {
+            out.push(format!(
+                "| {} | {} | {} | {:.1} | {} | {} | {} | {:.0} | {:.2} |",
+                r.servers,
+                r.robots,
+                c.jobs,
+                c.store_mib,
+                c.store_records,
+                c.store_captures,
+                c.jobs_in_memory,
+                c.rss_mib,
+                c.status_query_ms
+            ));
+        }
+    }
+    (out.len() > 2).then(|| out.join("\n"))
 }
 
 type Downlink =

@@ -7,7 +7,8 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix4, Vector4};
-use planner_server::server::{JobRecord, ServerConfig};
+use planner_server::server::ServerConfig;
+use protocol::monitoring::JobRecord;
 use zenoh::Wait;
 
 /// A `tcp/127.0.0.1:PORT` endpoint on a port that was free a moment ago (bound to port 0 and

@@ -198,6 +198,31 @@ fn robot_r2_impersonating_r1_is_refused_and_nothing_of_r1_changes() {
         "robot0 may read its job record"
     );
     worker.stop();
+    // Monitoring tells a robot only about its own jobs: r2 (whose job is open) reads its own
+    // record, nothing of robot0's and no server status; the monitor reads everything.
+    let answered = |session: &zenoh::Session, key: String| -> Vec<String> {
+        let replies = session
+            .get(key)
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .expect("query");
+        std::iter::from_fn(|| replies.recv().ok())
+            .filter_map(|r| r.result().ok().map(|s| s.key_expr().as_str().to_string()))
+            .collect()
+    };
+    let r2_sees = answered(&r2, keys::all_server_jobs());
+    assert!(
+        r2_sees.is_empty(),
+        "a wildcard over every robot's jobs answered r2: {r2_sees:?}"
+    );
+    let r2_own = answered(&r2, keys::robot_jobs_on_any_server("r2").expect("key"));
+    assert_eq!(r2_own.len(), 1, "r2 reads its own job: {r2_own:?}");
+    let robot0 = answered(&r2, keys::robot_jobs_on_any_server("robot0").expect("key"));
+    assert!(robot0.is_empty(), "r2 read robot0's job: {robot0:?}");
+    let status = answered(&r2, keys::server_status(SERVER).expect("key"));
+    assert!(status.is_empty(), "r2 read the server status");
+    let all = answered(&mon, keys::all_server_jobs());
+    assert!(all.len() >= 2, "the monitor reads every job: {all:?}");
 
     drop((r1_down, spy, r2_down));
     for s in [r1, r2, mon] {

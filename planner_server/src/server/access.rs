@@ -5,10 +5,11 @@
 //! - publish only its uplinks `osvp/robot/{robot}/up/*`, subscribe only to its downlinks
 //!   `osvp/robot/{robot}/down/*` (so it reads only its own plans), declare only its own liveliness
 //!   token and status queryable;
-//! - query the monitoring keys (`osvp/server/**`) and watch the servers' liveliness tokens.
+//! - query only its own job records (`osvp/server/*/jobs/{robot}/*`; monitoring tells a robot
+//!   nothing of other robots) and watch the servers' liveliness tokens.
 //!
 //! A worker may only serve its own queryables (proxy, cancel, info) and token; a monitor may
-//! only query. Other planning servers (peer routers) are trusted. Nobody but the server itself
+//! only query (every monitoring key, `osvp/server/**`). Other planning servers (peer routers) are trusted. Nobody but the server itself
 //! can declare the monitoring queryables, so monitoring stays read-only. What the router sends out (egress) is
 //! limited for the puts and queries that carry data; declarations and liveliness tokens flow
 //! freely (they reveal only that a key exists).
@@ -161,10 +162,14 @@ pub fn access_control(access: &AccessConfig) -> Result<Value, String> {
             &["query"],
             &[status],
         ));
+        // Monitoring tells a robot about its own jobs only.
+        let jobs = keys::robot_jobs_on_any_server(robot).map_err(|_| invalid(robot))?;
+        rules.push(rule(&format!("{id}-jobs"), "ingress", &["query"], &[jobs]));
         subjects.push(json!({ "id": id, "usernames": [robot] }));
         policies.push(json!({
             "id": format!("{id}-policy"),
             "rules": [
+                format!("{id}-jobs"),
                 format!("{id}-put"),
                 format!("{id}-subscribe"),
                 format!("{id}-downlink"),
@@ -218,7 +223,7 @@ pub fn access_control(access: &AccessConfig) -> Result<Value, String> {
         subjects.push(json!({ "id": id, "usernames": [monitor] }));
         policies.push(json!({
             "id": format!("{id}-policy"),
-            "rules": [format!("{id}-robot-status")],
+            "rules": [format!("{id}-robot-status"), "in-monitoring".to_string()],
             "subjects": [id],
         }));
         common_subjects.push(id);
@@ -250,7 +255,6 @@ pub fn access_control(access: &AccessConfig) -> Result<Value, String> {
             "rules": [
                 "out-declarations",
                 "out-replies",
-                "in-monitoring",
                 "in-server-liveliness",
             ],
             "subjects": common_subjects,

@@ -320,7 +320,12 @@ mod tests {
         ] {
             assert!(is_loopback_endpoint(e), "{e}");
         }
-        for e in ["tcp/0.0.0.0:7447", "tcp/[::]:7447", "tls/10.0.0.5:7447", "tcp/host:1"] {
+        for e in [
+            "tcp/0.0.0.0:7447",
+            "tcp/[::]:7447",
+            "tls/10.0.0.5:7447",
+            "tcp/host:1",
+        ] {
             assert!(!is_loopback_endpoint(e), "{e}");
         }
     }
@@ -364,13 +369,19 @@ mod tests {
             tls: Some(tls.clone()),
             ..open.clone()
         };
-        assert!(plain_with_tls.validate().is_err(), "a tcp/ endpoint beside TLS");
+        assert!(
+            plain_with_tls.validate().is_err(),
+            "a tcp/ endpoint beside TLS"
+        );
         let secured = ServerConfig {
             listen: vec!["tls/0.0.0.0:7447".into()],
             ..plain_with_tls
         };
         assert!(secured.validate().is_ok());
-        assert!(ServerConfig::default().validate().is_ok(), "loopback stays open");
+        assert!(
+            ServerConfig::default().validate().is_ok(),
+            "loopback stays open"
+        );
     }
 
     #[test]

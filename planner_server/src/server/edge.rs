@@ -211,7 +211,7 @@ async fn open(
         .callback(move |query| {
             let Ok(s) = jobs_q.lock() else { return };
             for j in s.jobs.iter() {
-                let Ok(key) = keys::server_job(&id_q, &j.job) else {
+                let Ok(key) = keys::server_job(&id_q, &j.robot, &j.job) else {
                     continue;
                 };
                 let Ok(ke) = zenoh::key_expr::KeyExpr::try_from(key.as_str()) else {
