@@ -139,6 +139,12 @@ pub struct ServerStatus {
     pub unproven_plans: usize,
     /// Other live planning servers of the network.
     pub peers: Vec<String>,
+    /// Hash of the settings that decide a job's view space and plan (`[plan]`, the carving
+    /// region, the reference views): servers of one site must agree, or a job handed over
+    /// between them cannot keep its plan.
+    pub plan_settings: String,
+    /// Peers whose `plan_settings` differ from this server's.
+    pub mismatched_peers: Vec<String>,
     /// Captures held in memory (only unfinished jobs hold theirs; finished ones live in the
     /// store and the archive).
     pub held_captures: usize,

@@ -371,6 +371,29 @@ impl Edge {
                         });
                     });
                 }
+                Effect::QueryPeerStatus { server } => {
+                    let Ok(key) = keys::server_status(&server) else {
+                        continue;
+                    };
+                    let (session, events) = (self.session.clone(), self.events.clone());
+                    tokio::spawn(async move {
+                        let Ok(replies) = session.get(key).timeout(Duration::from_secs(2)).await
+                        else {
+                            return;
+                        };
+                        while let Ok(reply) = replies.recv_async().await {
+                            let Ok(sample) = reply.result() else { continue };
+                            let bytes = sample.payload().to_bytes();
+                            if let Ok(status) = serde_json::from_slice::<ServerStatus>(&bytes) {
+                                let _ = events.send(Event::PeerSettings {
+                                    server,
+                                    plan_settings: status.plan_settings,
+                                });
+                                return;
+                            }
+                        }
+                    });
+                }
                 Effect::QueryWorkerInfo { worker } => {
                     let (session, events) = (self.session.clone(), self.events.clone());
                     tokio::task::spawn_blocking(move || {

@@ -27,7 +27,6 @@
 //! memory and the store after their retention ([`config::RetentionConfig`]).
 
 pub mod access;
-pub mod background;
 pub mod config;
 pub mod core;
 pub mod edge;

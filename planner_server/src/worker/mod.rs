@@ -16,16 +16,16 @@ pub mod oracle;
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use nalgebra::Point3;
 use protocol::messages::{self, ErrorKind, Message, PosedCapture};
 use protocol::Mesh;
+use tokio::sync::watch;
 use zenoh::Wait;
 
 use crate::registration::{register, silhouette_iou, RefView, RegistrationConfig};
-use crate::server::background::{BackgroundThread, StopFlag};
 
 /// Worker options.
 #[derive(Clone, Debug)]
@@ -190,32 +190,54 @@ pub fn client_config(
 
 /// A running worker; dropping it stops it (running jobs are cancelled and answered).
 pub struct WorkerHandle {
-    thread: BackgroundThread,
+    stop: watch::Sender<bool>,
+    runtime: Option<tokio::runtime::Runtime>,
+    done: Option<tokio::task::JoinHandle<()>>,
 }
 
 impl WorkerHandle {
-    /// Stops the worker (its liveliness token goes with its session).
+    /// Stops the worker: running jobs are cancelled and answered, the token undeclared and the
+    /// session closed.
     pub fn stop(mut self) {
-        self.thread.stop();
+        self.shutdown();
+    }
+
+    fn shutdown(&mut self) {
+        let _ = self.stop.send(true);
+        if let (Some(runtime), Some(done)) = (self.runtime.take(), self.done.take()) {
+            let _ = runtime.block_on(done);
+            runtime.shutdown_timeout(Duration::from_secs(2));
+        }
     }
 }
 
-/// State shared by the request loop, the job threads and the cancel queryable.
+impl Drop for WorkerHandle {
+    fn drop(&mut self) {
+        self.shutdown();
+    }
+}
+
+/// State shared by the request loop, the jobs and the cancel queryable.
 struct Shared {
     config: WorkerConfig,
     /// Cancel flags of the jobs received and not yet answered.
     running: Mutex<HashMap<String, Arc<AtomicBool>>>,
-    /// Which slots are taken.
+    /// One permit per slot, handed out first come first served.
+    permits: Arc<tokio::sync::Semaphore>,
+    /// Which slots are taken (a job takes the first free one with its permit).
     slots: Mutex<Vec<bool>>,
-    slot_freed: Condvar,
 }
 
 impl Shared {
-    fn take_slot(&self) -> Option<u32> {
-        let mut slots = self.slots.lock().ok()?;
-        let free = slots.iter().position(|taken| !taken)?;
-        slots[free] = true;
-        Some(free as u32)
+    fn take_slot(&self) -> u32 {
+        let Ok(mut slots) = self.slots.lock() else {
+            return 0;
+        };
+        let free = slots.iter().position(|taken| !taken).unwrap_or(0);
+        if let Some(s) = slots.get_mut(free) {
+            *s = true;
+        }
+        free as u32
     }
 
     fn release_slot(&self, slot: u32) {
@@ -224,11 +246,11 @@ impl Shared {
                 *s = false;
             }
         }
-        self.slot_freed.notify_all();
     }
 }
 
-/// Starts the worker: opens a client session, declares its queryables and liveliness token.
+/// Starts the worker: opens a client session, declares its queryables and liveliness token,
+/// and serves on its own tokio runtime until stopped.
 pub fn start(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
     if config.slots == 0 || config.slots > messages::MAX_WORKER_SLOTS {
         return Err(WorkerError::Config(format!(
@@ -239,6 +261,25 @@ pub fn start(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
     if let Backend::Exec(e) = &config.backend {
         e.validate().map_err(WorkerError::Config)?;
     }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_name(format!("worker-{}", config.id))
+        .enable_all()
+        .build()
+        .map_err(|e| WorkerError::Config(format!("runtime: {e}")))?;
+    let (stop, stop_rx) = watch::channel(false);
+    let serving = runtime.block_on(open(config, stop_rx))?;
+    let done = runtime.spawn(serving);
+    Ok(WorkerHandle {
+        stop,
+        runtime: Some(runtime),
+        done: Some(done),
+    })
+}
+
+type Serving = std::pin::Pin<Box<dyn std::future::Future<Output = ()> + Send>>;
+
+async fn open(config: WorkerConfig, stop: watch::Receiver<bool>) -> Result<Serving, WorkerError> {
     let key = |r: Result<String, protocol::keys::InvalidId>| {
         r.map_err(|e| WorkerError::Config(e.to_string()))
     };
@@ -248,14 +289,14 @@ pub fn start(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
     let token_key = key(protocol::keys::worker_liveliness(&config.id))?;
     let credentials = config.password.as_deref().map(|p| (config.id.as_str(), p));
     let zconfig = client_config(&config.connect, credentials, config.tls_root_ca.as_deref())?;
-    let session = open_with_patience(zconfig, config.patience)?;
+    let session = open_with_patience(zconfig, config.patience).await?;
     let shared = Arc::new(Shared {
+        permits: Arc::new(tokio::sync::Semaphore::new(config.slots as usize)),
         slots: Mutex::new(vec![false; config.slots as usize]),
         config,
         running: Mutex::new(HashMap::new()),
-        slot_freed: Condvar::new(),
     });
-    let queries = session.declare_queryable(&proxy_key).wait().map_err(zerr)?;
+    let queries = session.declare_queryable(&proxy_key).await.map_err(zerr)?;
     let cancel_shared = shared.clone();
     let cancel_reply_key = cancel_key.clone();
     let cancels = session
@@ -285,7 +326,7 @@ pub fn start(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
                 let _ = query.reply(&cancel_reply_key, bytes).wait();
             }
         })
-        .wait()
+        .await
         .map_err(zerr)?;
     let info = Message::WorkerInfo {
         worker: shared.config.id.clone(),
@@ -299,30 +340,26 @@ pub fn start(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
         .callback(move |query| {
             let _ = query.reply(&info_reply_key, info_bytes.clone()).wait();
         })
-        .wait()
+        .await
         .map_err(zerr)?;
     let token = session
         .liveliness()
         .declare_token(token_key)
-        .wait()
+        .await
         .map_err(zerr)?;
-    let name = format!("worker-{}", shared.config.id);
-    let thread = BackgroundThread::spawn(name, move |stop| {
-        let mut jobs: Vec<std::thread::JoinHandle<()>> = Vec::new();
-        while !stop.is_set() {
-            jobs.retain(|j| !j.is_finished());
-            let query = match queries.recv_timeout(Duration::from_millis(50)) {
-                Ok(Some(q)) => q,
-                Ok(None) => continue,
-                Err(_) => break,
-            };
-            let (shared, stop, key) = (shared.clone(), stop.clone(), proxy_key.clone());
-            match std::thread::Builder::new()
-                .name("worker-job".into())
-                .spawn(move || serve(&shared, &query, &key, &stop))
-            {
-                Ok(j) => jobs.push(j),
-                Err(e) => tracing::warn!("cannot start a job thread: {e}"),
+    Ok(Box::pin(async move {
+        let mut stop_loop = stop.clone();
+        let mut jobs = tokio::task::JoinSet::new();
+        loop {
+            tokio::select! {
+                _ = stop_loop.changed() => break,
+                query = queries.recv_async() => match query {
+                    Ok(query) => {
+                        jobs.spawn(serve(shared.clone(), query, proxy_key.clone(), stop.clone()));
+                    }
+                    Err(_) => break,
+                },
+                Some(_) = jobs.join_next(), if !jobs.is_empty() => {}
             }
         }
         if let Ok(running) = shared.running.lock() {
@@ -330,28 +367,24 @@ pub fn start(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
                 .values()
                 .for_each(|f| f.store(true, Ordering::SeqCst));
         }
-        for j in jobs {
-            let _ = j.join();
-        }
+        while jobs.join_next().await.is_some() {}
         drop(cancels);
         drop(infos);
-        drop(token);
-        let _ = session.close().wait();
-    })
-    .map_err(|e| WorkerError::Config(e.to_string()))?;
-    Ok(WorkerHandle { thread })
+        let _ = token.undeclare().await;
+        let _ = session.close().await;
+    }))
 }
 
-fn open_with_patience(
+async fn open_with_patience(
     config: zenoh::Config,
     patience: Duration,
 ) -> Result<zenoh::Session, WorkerError> {
     let deadline = Instant::now() + patience;
     loop {
-        match zenoh::open(config.clone()).wait() {
+        match zenoh::open(config.clone()).await {
             Ok(session) => return Ok(session),
             Err(e) if Instant::now() >= deadline => return Err(zerr(e)),
-            Err(_) => std::thread::sleep(Duration::from_millis(250)),
+            Err(_) => tokio::time::sleep(Duration::from_millis(250)).await,
         }
     }
 }
@@ -364,10 +397,10 @@ fn error_message(job: Option<String>, message: String) -> Message {
     }
 }
 
-fn reply(query: &zenoh::query::Query, key: &str, message: &Message) {
+async fn reply(query: &zenoh::query::Query, key: &str, message: &Message) {
     match messages::encode(message) {
         Ok(bytes) => {
-            if let Err(e) = query.reply(key, bytes).wait() {
+            if let Err(e) = query.reply(key, bytes).await {
                 tracing::warn!("reply failed: {e}");
             }
         }
@@ -376,7 +409,12 @@ fn reply(query: &zenoh::query::Query, key: &str, message: &Message) {
 }
 
 /// Answers one proxy query: progress while it waits and runs, then the mesh or an error.
-fn serve(shared: &Shared, query: &zenoh::query::Query, key: &str, stop: &StopFlag) {
+async fn serve(
+    shared: Arc<Shared>,
+    query: zenoh::query::Query,
+    key: String,
+    mut stop: watch::Receiver<bool>,
+) {
     let bytes = query
         .payload()
         .map(|p| p.to_bytes().to_vec())
@@ -390,62 +428,93 @@ fn serve(shared: &Shared, query: &zenoh::query::Query, key: &str, stop: &StopFla
             references,
         }) => (job, robot, center, size, references),
         Ok(_) => {
-            return reply(
-                query,
-                key,
-                &error_message(None, "not a proxy request".into()),
-            )
+            let m = error_message(None, "not a proxy request".into());
+            return reply(&query, &key, &m).await;
         }
-        Err(e) => return reply(query, key, &error_message(None, e.to_string())),
+        Err(e) => return reply(&query, &key, &error_message(None, e.to_string())).await,
     };
     let cancel = Arc::new(AtomicBool::new(false));
-    {
-        let Ok(mut running) = shared.running.lock() else {
-            return;
-        };
-        if running.contains_key(&job) {
-            let message = format!("{job} is already running on this worker");
-            return reply(query, key, &error_message(Some(job), message));
+    let fresh = match shared.running.lock() {
+        Ok(mut running) if !running.contains_key(&job) => {
+            running.insert(job.clone(), cancel.clone());
+            true
         }
-        running.insert(job.clone(), cancel.clone());
+        _ => false,
+    };
+    if !fresh {
+        let message = format!("{job} is already running on this worker");
+        return reply(&query, &key, &error_message(Some(job), message)).await;
     }
+    let answer = run_job(
+        &shared,
+        &query,
+        &key,
+        &mut stop,
+        &cancel,
+        (job.clone(), robot, center, size, references),
+    )
+    .await;
+    reply(&query, &key, &answer).await;
+    if let Ok(mut running) = shared.running.lock() {
+        running.remove(&job);
+    }
+}
+
+type Request = (String, String, [f64; 3], f64, Vec<PosedCapture>);
+
+/// Waits for a slot (reporting "queued"), runs the backend on a blocking thread (reporting its
+/// progress), and returns the answer.
+async fn run_job(
+    shared: &Arc<Shared>,
+    query: &zenoh::query::Query,
+    key: &str,
+    stop: &mut watch::Receiver<bool>,
+    cancel: &Arc<AtomicBool>,
+    (job, robot, center, size, references): Request,
+) -> Message {
     let heartbeat = shared.config.heartbeat;
-    let send_progress = |progress: f32, note: String| {
-        let m = Message::ProxyProgress {
-            job: job.clone(),
-            progress,
-            note,
-        };
-        reply(query, key, &m);
+    let progress_of = |progress: f32, note: String| Message::ProxyProgress {
+        job: job.clone(),
+        progress,
+        note,
     };
-    let cancelled = || cancel.load(Ordering::SeqCst) || stop.is_set();
-    // A slot, reporting "queued" meanwhile.
+    let cancelled = |stop: &watch::Receiver<bool>| cancel.load(Ordering::SeqCst) || *stop.borrow();
+    // A slot, first come first served, reporting "queued" meanwhile.
+    reply(query, key, &progress_of(0.0, "queued".into())).await;
+    let acquire = shared.permits.clone().acquire_owned();
+    tokio::pin!(acquire);
+    let mut ticks = tokio::time::interval(Duration::from_millis(100));
     let mut last = Instant::now();
-    send_progress(0.0, "queued".into());
-    let slot = loop {
-        if let Some(s) = shared.take_slot() {
-            break Some(s);
-        }
-        if cancelled() {
-            break None;
-        }
-        if last.elapsed() >= heartbeat {
-            send_progress(0.0, "queued".into());
-            last = Instant::now();
-        }
-        if let Ok(slots) = shared.slots.lock() {
-            let _ = shared
-                .slot_freed
-                .wait_timeout(slots, Duration::from_millis(100));
+    let permit = loop {
+        tokio::select! {
+            permit = &mut acquire => break permit.ok(),
+            _ = ticks.tick() => {
+                if cancelled(stop) {
+                    break None;
+                }
+                if last.elapsed() >= heartbeat {
+                    reply(query, key, &progress_of(0.0, "queued".into())).await;
+                    last = Instant::now();
+                }
+            }
         }
     };
-    let answer = match slot {
-        None => error_message(Some(job.clone()), "cancelled before it started".into()),
-        Some(slot) => {
-            tracing::info!("{job} ({robot}): running in slot {slot}");
-            let progress = Progress::default();
-            progress.note("running");
-            let t = Instant::now();
+    let Some(permit) = permit else {
+        return error_message(Some(job.clone()), "cancelled before it started".into());
+    };
+    let slot = shared.take_slot();
+    tracing::info!("{job} ({robot}): running in slot {slot}");
+    let progress = Arc::new(Progress::default());
+    progress.note("running");
+    let t = Instant::now();
+    let build = {
+        let (shared, job, progress, cancel) = (
+            shared.clone(),
+            job.clone(),
+            progress.clone(),
+            cancel.clone(),
+        );
+        tokio::task::spawn_blocking(move || {
             let ctx = JobContext {
                 job: &job,
                 robot: &robot,
@@ -456,49 +525,45 @@ fn serve(shared: &Shared, query: &zenoh::query::Query, key: &str, stop: &StopFla
                 cancel: &cancel,
                 progress: &progress,
             };
-            let result = std::thread::scope(|scope| {
-                let work = scope.spawn(|| build_proxy(&shared.config, &ctx));
-                let mut last_sent = (f32::NAN, String::new());
-                let mut last = Instant::now()
-                    .checked_sub(heartbeat)
-                    .unwrap_or_else(Instant::now);
-                while !work.is_finished() {
-                    if stop.is_set() {
-                        cancel.store(true, Ordering::SeqCst);
-                    }
-                    let now = progress.get();
-                    // Changes go out at most 4 times a second, the heartbeat regardless.
-                    let changed = now != last_sent && last.elapsed() >= Duration::from_millis(250);
-                    if changed || last.elapsed() >= heartbeat {
-                        send_progress(now.0, now.1.clone());
-                        last_sent = now;
-                        last = Instant::now();
-                    }
-                    std::thread::sleep(Duration::from_millis(20));
-                }
-                work.join()
-                    .unwrap_or_else(|_| Err("the backend panicked".into()))
-            });
-            shared.release_slot(slot);
-            match result {
-                Ok((mesh, iou)) => {
-                    tracing::info!(
-                        "{job}: proxy of {} vertices, IoU {iou:.3}, {:.1} s",
-                        mesh.positions.len(),
-                        t.elapsed().as_secs_f64()
-                    );
-                    messages::proxy_reply(&job, &mesh, Some(iou as f32))
-                }
-                Err(e) => {
-                    tracing::warn!("{job}: {e}");
-                    error_message(Some(job.clone()), e)
+            build_proxy(&shared.config, &ctx)
+        })
+    };
+    tokio::pin!(build);
+    let mut ticks = tokio::time::interval(Duration::from_millis(250));
+    let mut last_sent = (f32::NAN, String::new());
+    let mut last = Instant::now()
+        .checked_sub(heartbeat)
+        .unwrap_or_else(Instant::now);
+    let result = loop {
+        tokio::select! {
+            r = &mut build => break r.unwrap_or_else(|_| Err("the backend panicked".into())),
+            _ = stop.changed() => cancel.store(true, Ordering::SeqCst),
+            _ = ticks.tick() => {
+                let now = progress.get();
+                // Changes go out at most 4 times a second, the heartbeat regardless.
+                if now != last_sent || last.elapsed() >= heartbeat {
+                    reply(query, key, &progress_of(now.0, now.1.clone())).await;
+                    last_sent = now;
+                    last = Instant::now();
                 }
             }
         }
     };
-    reply(query, key, &answer);
-    if let Ok(mut running) = shared.running.lock() {
-        running.remove(&job);
+    shared.release_slot(slot);
+    drop(permit);
+    match result {
+        Ok((mesh, iou)) => {
+            tracing::info!(
+                "{job}: proxy of {} vertices, IoU {iou:.3}, {:.1} s",
+                mesh.positions.len(),
+                t.elapsed().as_secs_f64()
+            );
+            messages::proxy_reply(&job, &mesh, Some(iou as f32))
+        }
+        Err(e) => {
+            tracing::warn!("{job}: {e}");
+            error_message(Some(job.clone()), e)
+        }
     }
 }
 

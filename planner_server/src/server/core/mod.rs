@@ -73,6 +73,13 @@ pub enum Event {
         /// Whether a token answered.
         alive: bool,
     },
+    /// A peer's status answered [`Effect::QueryPeerStatus`].
+    PeerSettings {
+        /// Server id.
+        server: String,
+        /// Its `plan_settings` hash.
+        plan_settings: String,
+    },
     /// The answer to [`Effect::FindJobsElsewhere`]: the jobs another server holds, with it.
     JobsElsewhere {
         /// Why they were looked for.
@@ -119,6 +126,11 @@ pub enum Effect {
         purpose: Elsewhere,
         /// Job ids.
         jobs: Vec<String>,
+    },
+    /// Ask a peer server for its status; answer with [`Event::PeerSettings`].
+    QueryPeerStatus {
+        /// Server id.
+        server: String,
     },
     /// Ask a worker for its slots; answer with [`WorkDone::WorkerInfo`].
     QueryWorkerInfo {
@@ -347,6 +359,9 @@ pub struct Core {
     pub(crate) handed_over: usize,
     /// Other live servers of the network.
     pub(crate) peers: BTreeSet<String>,
+    /// This server's planning-settings hash, and the peers whose hash differs.
+    pub(crate) plan_settings: String,
+    pub(crate) mismatched_peers: BTreeSet<String>,
     /// Finished jobs that left memory.
     pub(crate) finished: FinishedCounts,
     /// Jobs deleted from the store since it was last compacted.
@@ -376,7 +391,10 @@ impl Core {
         now: Instant,
     ) -> Result<Self, super::store::StoreError> {
         let loaded = store.load()?;
+        let plan_settings = plan_settings_hash(&config);
         let mut core = Self {
+            plan_settings,
+            mismatched_peers: BTreeSet::new(),
             server_id,
             config,
             store,
@@ -452,12 +470,31 @@ impl Core {
                 if server != self.server_id {
                     if present {
                         tracing::info!("peer server {server} joined");
+                        self.effect(Effect::QueryPeerStatus {
+                            server: server.clone(),
+                        });
                         self.peers.insert(server);
                         self.on_peer_joined();
                     } else {
                         tracing::info!("peer server {server} left");
                         self.peers.remove(&server);
+                        self.mismatched_peers.remove(&server);
                     }
+                }
+            }
+            Event::PeerSettings {
+                server,
+                plan_settings,
+            } => {
+                if plan_settings != self.plan_settings {
+                    self.log_error(format!(
+                        "peer server {server} plans with other settings ({plan_settings}, this \
+                         one {}): a job handed over between us cannot keep its plan",
+                        self.plan_settings
+                    ));
+                    self.mismatched_peers.insert(server);
+                } else {
+                    self.mismatched_peers.remove(&server);
                 }
             }
             Event::RobotChecked { robot, alive } => {
@@ -731,6 +768,24 @@ impl Core {
         };
         self.cancel(&job, format!("{robot}'s liveliness token disappeared"));
     }
+}
+
+/// The hash servers of one site compare: every setting that decides a job's carving region,
+/// view space or plan (FNV-1a 64 of their JSON).
+pub fn plan_settings_hash(config: &ServerConfig) -> String {
+    let settings = serde_json::json!({
+        "plan": config.plan,
+        "region_center_in_base": config.region_center_in_base,
+        "region_half": config.region_half,
+        "region_height": config.region_height,
+        "carving_distance": config.carving_distance,
+        "carving_views": config.carving_views,
+        "reference_views": config.reference_views,
+    });
+    format!(
+        "{:016x}",
+        protocol::numeric::fnv1a_64(settings.to_string().as_bytes())
+    )
 }
 
 /// Milliseconds between two instants.

@@ -103,6 +103,8 @@ impl Core {
                     .filter(|p| p.covering_gap > 0.0 || p.path_gap > 0.0 || !p.beta_certified)
                     .count(),
             peers: self.peers.iter().cloned().collect(),
+            plan_settings: self.plan_settings.clone(),
+            mismatched_peers: self.mismatched_peers.iter().cloned().collect(),
             held_captures: self.jobs.values().map(|j| j.captures.len()).sum(),
             held_localizations: self
                 .jobs

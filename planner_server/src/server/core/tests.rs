@@ -618,6 +618,37 @@ fn a_cancelled_jobs_pending_plan_is_skipped() {
 }
 
 #[test]
+fn a_peer_with_other_planning_settings_is_reported() {
+    let mut h = Harness::new();
+    h.feed(Event::PeerToken {
+        server: "s2".into(),
+        present: true,
+    });
+    assert!(h
+        .held
+        .iter()
+        .any(|e| matches!(e, Effect::QueryPeerStatus { server } if server == "s2")));
+    let mine = h.core.status(h.now).plan_settings;
+    h.feed(Event::PeerSettings {
+        server: "s2".into(),
+        plan_settings: mine.clone(),
+    });
+    assert!(h.core.status(h.now).mismatched_peers.is_empty());
+    let mut other = h.core.config.clone();
+    other.plan.alpha = 6.0;
+    let theirs = super::plan_settings_hash(&other);
+    assert_ne!(theirs, mine);
+    h.feed(Event::PeerSettings {
+        server: "s2".into(),
+        plan_settings: theirs,
+    });
+    assert_eq!(
+        h.core.status(h.now).mismatched_peers,
+        vec!["s2".to_string()]
+    );
+}
+
+#[test]
 fn job_ids_carry_the_stores_epoch_so_a_lost_disk_never_reuses_one() {
     let mut a = Harness::new();
     let mut b = Harness::new();
