@@ -254,7 +254,7 @@ struct BenchArgs {
     )]
     objects: Vec<String>,
     /// α values.
-    #[arg(long, value_delimiter = ',', default_value = "1,6,10")]
+    #[arg(long, value_delimiter = ',', default_value = "1,6,10,15")]
     alphas: Vec<f64>,
     /// Repetitions per case (the median is reported).
     #[arg(long, default_value_t = 3)]
@@ -429,7 +429,53 @@ fn run_bench(args: BenchArgs) -> Result<()> {
             p.optimality.path_gap,
         );
     }
+    print_spread(&rows);
     Ok(())
+}
+
+/// Per case the p50 / p99 / max over its runs of the whole plan and of covering + path, then
+/// the same over every run of every case, and how many cases are proven optimal in every run.
+fn print_spread(rows: &[(String, f64, Vec<Plan>)]) {
+    use protocol::numeric::percentile;
+    let spread = |v: &[f64]| {
+        format!(
+            "{:.1} / {:.1} / {:.1}",
+            percentile(v, 0.5),
+            percentile(v, 0.99),
+            percentile(v, 1.0)
+        )
+    };
+    let total = |p: &Plan| p.timings_ms.total;
+    let solve = |p: &Plan| p.timings_ms.covering + p.timings_ms.path;
+    let proof = |p: &Plan| p.covering.as_ref().map_or(f64::NAN, |c| c.time_to_proof_ms);
+    println!("\n| object | α | total ms p50 / p99 / max | covering + path ms p50 / p99 / max | covering to proof ms p50 / p99 / max | proven runs |");
+    println!("|---|---|---|---|---|---|");
+    let (mut all_total, mut all_solve, mut all_proof) = (Vec::new(), Vec::new(), Vec::new());
+    let mut proven_cases = 0;
+    for (object, alpha, samples) in rows {
+        let t: Vec<f64> = samples.iter().map(total).collect();
+        let s: Vec<f64> = samples.iter().map(solve).collect();
+        let c: Vec<f64> = samples.iter().map(proof).collect();
+        let proven = samples.iter().filter(|p| p.proven()).count();
+        proven_cases += usize::from(proven == samples.len());
+        println!(
+            "| {object} | {alpha} | {} | {} | {} | {proven} of {} |",
+            spread(&t),
+            spread(&s),
+            spread(&c),
+            samples.len()
+        );
+        all_total.extend(t);
+        all_solve.extend(s);
+        all_proof.extend(c);
+    }
+    println!(
+        "| all {} cases | | {} | {} | {} | {proven_cases} cases proven in every run |",
+        rows.len(),
+        spread(&all_total),
+        spread(&all_solve),
+        spread(&all_proof)
+    );
 }
 
 fn main() -> std::process::ExitCode {
