@@ -34,7 +34,8 @@
 //!    only a safety net, and a hit is reported as a gap.
 //! 6. The points without a row that some allowed candidate sees get coverage-only rows
 //!    ([`coverage`]), met by extra views the distance rule does not apply to, so they cannot
-//!    change β.
+//!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof
+//!    of step 5: the joint minimisation proves the total minimal by itself.
 
 use std::time::Instant;
 
@@ -1150,7 +1151,13 @@ impl CoveringProblem {
             }
             optimal = best.len() <= floor;
         }
-        if !optimal {
+        // Under the joint rule, an incumbent that leaves coverage rows unmet goes on to the
+        // joint minimisation, which counts every view and proves the total minimal by itself:
+        // proving the covering views alone minimal first would only raise that model's floor on
+        // the covering views from the LP bound by a view, and that proof is the slowest solve of
+        // the hard cases (mug at α = 6).
+        let joint_decides = params.coverage == CoverageRule::Joint && !self.holes(&best).is_empty();
+        if !optimal && !joint_decides {
             calls += 1;
             // Measured on the duck, mug and soccer ball: the cap plus the warm start is fastest;
             // without the cap the proof takes 1.7–8× longer.
