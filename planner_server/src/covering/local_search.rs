@@ -11,8 +11,9 @@
 //! configuration-weighting idea of NuMVC-style vertex-cover solvers), with a short tabu tenure.
 //! When every row is met it records the selection and tries `K − 1`. Deterministic per seed.
 //!
-//! Scores are evaluated on demand from row bitsets (short rows, tight rows), which keeps a
-//! move at a few microseconds.
+//! Each view's gain (weight of the short rows it is in) and loss (weight of the tight rows it
+//! is in) are kept up to date as rows change state and weights grow, so choosing a move costs
+//! a lookup per candidate instead of a pass over row bitsets.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -37,6 +38,11 @@ pub(super) struct LocalSearch<'a> {
     /// Rows containing each view, as a list and as a bitset over rows.
     view_rows: Vec<Vec<u32>>,
     view_row_bits: Vec<Vec<u64>>,
+    /// Views of each row.
+    row_views: Vec<Vec<u32>>,
+    /// Per view: total weight of the short rows and of the tight rows that contain it.
+    gain: Vec<u64>,
+    loss: Vec<u64>,
     /// Conflict neighbours of each view at β (bitset over views).
     conflicts: Vec<Vec<u64>>,
     /// Views that must stay selected (fixed, or forced on by propagation).
@@ -74,10 +80,12 @@ impl<'a> LocalSearch<'a> {
         let row_words = n_rows.div_ceil(64).max(1);
         let mut view_rows = vec![Vec::new(); n];
         let mut view_row_bits = vec![vec![0u64; row_words]; n];
+        let mut row_views = vec![Vec::new(); n_rows];
         for (r, row) in problem.rows.iter().enumerate() {
             for v in ones(&row.views) {
                 view_rows[v].push(r as u32);
                 set_bit(&mut view_row_bits[v], r);
+                row_views[r].push(v as u32);
             }
         }
         let conflicts = (0..n)
@@ -95,6 +103,9 @@ impl<'a> LocalSearch<'a> {
             problem,
             view_rows,
             view_row_bits,
+            row_views,
+            gain: vec![0; n],
+            loss: vec![0; n],
             conflicts,
             locked: (0..n).map(|v| bit(on, v) || problem.fixed[v]).collect(),
             banned: (0..n).map(|v| bit(off, v) || !problem.allowed[v]).collect(),
@@ -115,12 +126,51 @@ impl<'a> LocalSearch<'a> {
         for r in 0..n_rows {
             // Every row starts short (nothing selected; rows need at least one view).
             search.set_short(r, true);
-            set_bit(&mut search.tight_bits, r);
+            search.set_tight(r, true);
         }
         search
     }
 
+    /// Adds (`up`) or removes row `r`'s weight to the gain or the loss of each of its views.
+    fn spread_weight(&mut self, r: usize, to_gain: bool, up: bool) {
+        let w = self.weight[r];
+        let scores = if to_gain {
+            &mut self.gain
+        } else {
+            &mut self.loss
+        };
+        for &v in &self.row_views[r] {
+            let s = &mut scores[v as usize];
+            *s = if up { *s + w } else { *s - w };
+        }
+    }
+
+    fn set_tight(&mut self, r: usize, tight: bool) {
+        if tight {
+            set_bit(&mut self.tight_bits, r);
+        } else {
+            clear_bit(&mut self.tight_bits, r);
+        }
+        self.spread_weight(r, false, tight);
+    }
+
+    /// Sets every row weight to `w` and recomputes the gains and losses.
+    fn reset_weights(&mut self, w: u64) {
+        self.weight.iter_mut().for_each(|x| *x = w);
+        self.gain.iter_mut().for_each(|g| *g = 0);
+        self.loss.iter_mut().for_each(|l| *l = 0);
+        for r in 0..self.row_views.len() {
+            if bit(&self.short_bits, r) {
+                self.spread_weight(r, true, true);
+            }
+            if bit(&self.tight_bits, r) {
+                self.spread_weight(r, false, true);
+            }
+        }
+    }
+
     fn set_short(&mut self, r: usize, short: bool) {
+        self.spread_weight(r, true, short);
         if short {
             set_bit(&mut self.short_bits, r);
             self.short_at[r] = self.short.len();
@@ -146,11 +196,7 @@ impl<'a> LocalSearch<'a> {
             self.set_short(r, after < need);
         }
         if (before <= need) != (after <= need) {
-            if after <= need {
-                set_bit(&mut self.tight_bits, r);
-            } else {
-                clear_bit(&mut self.tight_bits, r);
-            }
+            self.set_tight(r, after <= need);
         }
     }
 
@@ -180,11 +226,11 @@ impl<'a> LocalSearch<'a> {
         self.iteration - self.changed_at[v] <= TABU_TENURE
     }
 
-    /// Sum of the weights of the rows in `a ∧ b` (and `c` if given).
-    fn weight_of(&self, a: &[u64], b: &[u64], c: Option<&[u64]>) -> u64 {
+    /// Sum of the weights of the rows in `a ∧ b ∧ c`.
+    fn weight_of(&self, a: &[u64], b: &[u64], c: &[u64]) -> u64 {
         let mut total = 0;
         for w in 0..a.len() {
-            let mut bits = a[w] & b[w] & c.map_or(u64::MAX, |c| c[w]);
+            let mut bits = a[w] & b[w] & c[w];
             while bits != 0 {
                 total += self.weight[w * 64 + bits.trailing_zeros() as usize];
                 bits &= bits - 1;
@@ -193,14 +239,24 @@ impl<'a> LocalSearch<'a> {
         total
     }
 
+    /// Whether the kept gains and losses equal their definitions (a check for debug builds).
+    fn scores_consistent(&self) -> bool {
+        let all = vec![u64::MAX; self.short_bits.len()];
+        (0..self.problem.n_views).all(|v| {
+            let rows = &self.view_row_bits[v];
+            self.gain[v] == self.weight_of(rows, &self.short_bits, &all)
+                && self.loss[v] == self.weight_of(rows, &self.tight_bits, &all)
+        })
+    }
+
     /// Weight of the short rows `v` would help if added.
     fn gain(&self, v: usize) -> u64 {
-        self.weight_of(&self.view_row_bits[v], &self.short_bits, None)
+        self.gain[v]
     }
 
     /// Weight of the rows that dropping `u` would leave short.
     fn loss(&self, u: usize) -> u64 {
-        self.weight_of(&self.view_row_bits[u], &self.tight_bits, None)
+        self.loss[u]
     }
 
     /// The loss of dropping `u` while adding `v` (rows holding both keep their cover).
@@ -209,7 +265,7 @@ impl<'a> LocalSearch<'a> {
             - self.weight_of(
                 &self.view_row_bits[u],
                 &self.tight_bits,
-                Some(&self.view_row_bits[v]),
+                &self.view_row_bits[v],
             )
     }
 
@@ -279,6 +335,7 @@ impl<'a> LocalSearch<'a> {
         let mut displaced = Vec::new();
         for _ in 0..moves {
             if self.short.is_empty() {
+                debug_assert!(self.scores_consistent());
                 return true;
             }
             self.iteration += 1;
@@ -328,15 +385,23 @@ impl<'a> LocalSearch<'a> {
                 }
             }
             for i in 0..self.short.len() {
-                self.weight[self.short[i]] += 1;
+                let r = self.short[i];
+                // A short row is tight too: its views gain and lose one each.
+                debug_assert!(bit(&self.tight_bits, r));
+                self.weight[r] += 1;
+                for &v in &self.row_views[r] {
+                    self.gain[v as usize] += 1;
+                    self.loss[v as usize] += 1;
+                }
             }
         }
+        debug_assert!(self.scores_consistent());
         self.short.is_empty()
     }
 
     /// Drops the unlocked view whose loss (with unit weights) is smallest.
     fn shrink(&mut self) -> bool {
-        self.weight.iter_mut().for_each(|w| *w = 1);
+        self.reset_weights(1);
         let drop = self
             .members
             .iter()
@@ -411,6 +476,26 @@ mod tests {
             );
             assert_eq!(stopped.len(), all.len() - 1);
             assert!(problem.is_feasible(&stopped, 0.0));
+        }
+    }
+
+    #[test]
+    fn kept_gains_and_losses_match_their_definitions_after_every_phase() {
+        for seed in 0..6u64 {
+            let (problem, _) = seeded_problem(seed, 1);
+            let words = problem.words;
+            let mut search =
+                LocalSearch::new(&problem, 1.5, &vec![0; words], &vec![0; words], seed);
+            assert!(search.scores_consistent(), "seed {seed}: fresh");
+            let all: Vec<usize> = (0..problem.n_views).collect();
+            search.load(&all).expect("no locked views");
+            assert!(search.scores_consistent(), "seed {seed}: loaded");
+            let size = search.members.len().saturating_sub(2);
+            while search.members.len() > size && search.shrink() {}
+            assert!(search.scores_consistent(), "seed {seed}: shrunk");
+            search.run(size, 300);
+            assert!(search.scores_consistent(), "seed {seed}: after moves");
+            assert!(search.weight.iter().any(|&w| w > 1) || search.short.is_empty());
         }
     }
 
