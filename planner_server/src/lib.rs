@@ -9,6 +9,7 @@
 
 pub mod complexity;
 pub mod covering;
+pub mod live_view;
 pub mod localization;
 pub mod path;
 pub mod plan;

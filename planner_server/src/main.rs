@@ -7,9 +7,11 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use planner_server::covering::CoverageRule;
+use planner_server::live_view::LiveViewArgs;
 use planner_server::plan::{plan_mesh, Plan, PlanConfig};
 use planner_server::planners::PlannerKind;
 use protocol::assets::{self, UpAxis};
+use protocol::client::args::{ConnectArgs, PasswordArgs};
 
 #[derive(Parser)]
 #[command(
@@ -39,9 +41,8 @@ enum Command {
 
 #[derive(clap::Args)]
 struct WorkerArgs {
-    /// Server endpoints (every router of a multi-server site).
-    #[arg(long, default_value = "tcp/127.0.0.1:7447", value_delimiter = ',')]
-    connect: Vec<String>,
+    #[command(flatten)]
+    connect: ConnectArgs,
     /// The command run per request through `sh -c`, with OSVP_INPUT, OSVP_OUTPUT, OSVP_JOB and
     /// OSVP_SLOT set (see README, "Writing a generative worker").
     #[arg(
@@ -78,13 +79,9 @@ struct WorkerArgs {
     /// Keep the per-request folders (to debug a model's wrapper).
     #[arg(long)]
     keep: bool,
-    /// File holding the worker's password, for a server with access control (else the
-    /// OSVP_PASSWORD environment variable, if set).
-    #[arg(long)]
-    password_file: Option<PathBuf>,
-    /// PEM root CA of the servers' certificates, for `tls/` endpoints.
-    #[arg(long)]
-    tls_root_ca: Option<PathBuf>,
+    /// The worker's password (its username is --id).
+    #[command(flatten)]
+    password: PasswordArgs,
 }
 
 #[derive(clap::Args)]
@@ -92,12 +89,12 @@ struct ServeArgs {
     /// Server configuration file (TOML, the fields of `ServerConfig`); flags override it.
     #[arg(long)]
     config: Option<std::path::PathBuf>,
-    /// Zenoh endpoint to listen on [default: tcp/127.0.0.1:7447].
-    #[arg(long)]
+    /// Zenoh endpoints to listen on, comma-separated or repeated [default: tcp/127.0.0.1:7447].
+    #[arg(long, value_name = "ENDPOINT", value_delimiter = ',')]
     listen: Vec<String>,
-    /// Zenoh endpoint of another server's router to join (servers of one network share the
-    /// robots; give each its own --server-id or state dir).
-    #[arg(long)]
+    /// Zenoh endpoints of other servers' routers to join, comma-separated or repeated (servers
+    /// of one network share the robots; give each its own --server-id or state dir).
+    #[arg(long, value_name = "ENDPOINT", value_delimiter = ',')]
     connect: Vec<String>,
     /// This server's id [default: drawn once per state dir].
     #[arg(long)]
@@ -118,8 +115,8 @@ struct ServeArgs {
     #[arg(long)]
     gpu_slots: Option<usize>,
     /// Threads of the planning pool (covering and path) [default: one per core].
-    #[arg(long)]
-    workers: Option<usize>,
+    #[arg(long, alias = "workers")]
+    planning_threads: Option<usize>,
     /// Unfinished jobs accepted at once; beyond it hellos get "busy" [default: 64].
     #[arg(long)]
     max_active_jobs: Option<usize>,
@@ -136,25 +133,23 @@ struct ServeArgs {
     /// elsewhere [default: 60s].
     #[arg(long, value_parser = planner_server::worker::parse_duration)]
     worker_stall_timeout: Option<std::time::Duration>,
+    #[command(flatten)]
+    live: LiveViewArgs,
 }
 
 #[derive(clap::Args)]
 struct StatusArgs {
-    /// Zenoh endpoint of the server.
-    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
-    connect: Vec<String>,
+    #[command(flatten)]
+    connect: ConnectArgs,
     /// Key expression to query.
     #[arg(long, default_value = "osvp/server/*/status")]
     key: String,
-    /// Username, for a server with access control (a monitor's).
-    #[arg(long, requires = "password")]
-    user: Option<String>,
-    /// Password of `--user`.
-    #[arg(long, requires = "user")]
-    password: Option<String>,
-    /// PEM root CA of the server's certificate, for a `tls/` endpoint.
+    /// Username, for a server with access control (a monitor's); its password comes from
+    /// --password-file or OSVP_PASSWORD.
     #[arg(long)]
-    tls_root_ca: Option<std::path::PathBuf>,
+    user: Option<String>,
+    #[command(flatten)]
+    password: PasswordArgs,
 }
 
 #[derive(Args)]
@@ -162,8 +157,8 @@ struct PlannerFlags {
     /// Multi-view constraint α.
     #[arg(long, default_value_t = 6.0)]
     alpha: f64,
-    /// Planner variant: setraw, setraw-uni, setraw-uni-com, uni-com, uniform, random.
-    #[arg(long, default_value = "setraw-uni-com")]
+    /// Planner variant.
+    #[arg(long, value_enum, ignore_case = true, default_value_t = PlannerKind::default())]
     planner: PlannerKind,
     /// Candidate views on the hemisphere.
     #[arg(long, default_value_t = 144)]
@@ -192,8 +187,8 @@ struct PlannerFlags {
     /// Back-face test angle in degrees; 0 turns the test off.
     #[arg(long, default_value_t = 90.0)]
     max_incidence: f64,
-    /// How points without a covering row are seen: joint, sequential, or off (the paper's model).
-    #[arg(long, default_value_t = CoverageRule::default())]
+    /// How points without a covering row are seen (off: the paper's model).
+    #[arg(long, value_enum, default_value_t = CoverageRule::default())]
     coverage: CoverageRule,
 }
 
@@ -231,8 +226,8 @@ struct PlanArgs {
     #[arg(long, value_delimiter = ',')]
     fixed_views: Vec<usize>,
     /// Up axis of the mesh file (asset names know theirs).
-    #[arg(long, value_parser = ["z", "y"])]
-    up: Option<String>,
+    #[arg(long, value_enum)]
+    up: Option<UpFlag>,
     /// Keep the mesh's own coordinates instead of normalising (centroid to origin, radius 1).
     #[arg(long)]
     no_normalize: bool,
@@ -242,6 +237,17 @@ struct PlanArgs {
     /// Also write the plan's scene as GLB: mesh, candidate markers, selected frusta, path.
     #[arg(long)]
     glb: Option<PathBuf>,
+    #[command(flatten)]
+    live: LiveViewArgs,
+}
+
+/// The up axis of a mesh file.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum UpFlag {
+    /// z up (the world's).
+    Z,
+    /// y up (glTF, many OBJ exporters).
+    Y,
 }
 
 #[derive(Args)]
@@ -259,18 +265,18 @@ struct BenchArgs {
     /// Repetitions per case (the median is reported).
     #[arg(long, default_value_t = 3)]
     runs: usize,
-    /// Worker threads (1 = the one-core figure).
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
+    /// Threads of the planning pool (1 = the one-core figure).
+    #[arg(long, alias = "threads", default_value_t = 1)]
+    planning_threads: usize,
     #[command(flatten)]
     flags: PlannerFlags,
 }
 
-fn load(name: &str, up: Option<&str>) -> Result<(protocol::Mesh, UpAxis)> {
+fn load(name: &str, up: Option<UpFlag>) -> Result<(protocol::Mesh, UpAxis)> {
     let (path, default_up) = assets::resolve(name).map_err(anyhow::Error::msg)?;
     let up = match up {
-        Some("y") => UpAxis::Y,
-        Some(_) => UpAxis::Z,
+        Some(UpFlag::Y) => UpAxis::Y,
+        Some(UpFlag::Z) => UpAxis::Z,
         None => default_up,
     };
     let mesh = protocol::mesh_io::load_mesh(&path)?;
@@ -278,14 +284,15 @@ fn load(name: &str, up: Option<&str>) -> Result<(protocol::Mesh, UpAxis)> {
 }
 
 fn run_plan(args: PlanArgs) -> Result<()> {
-    let (mesh, up) = load(&args.mesh, args.up.as_deref())?;
+    let view = args.live.open("osvp-plan")?;
+    let (mesh, up) = load(&args.mesh, args.up)?;
     let mut cfg = args.flags.config();
     cfg.start_view = args.start_view;
     cfg.fixed_views = args.fixed_views;
     let plan = plan_mesh(&mesh, up.z_up_from_model(), !args.no_normalize, &cfg)?;
     let json = serde_json::to_string_pretty(&plan)?;
     write_atomically(&args.out, json.as_bytes())?;
-    if let Some(glb) = &args.glb {
+    if args.glb.is_some() || view.is_some() {
         // The same transform plan_mesh applied (it is also in plan.json).
         let world_from_mesh = if args.no_normalize {
             nalgebra::Similarity3::from_parts(
@@ -296,14 +303,25 @@ fn run_plan(args: PlanArgs) -> Result<()> {
         } else {
             planner_server::plan::normalization(&mesh, up.z_up_from_model())?
         };
-        let scene = planner_server::scene_export::PlanScene::new(
-            &plan,
-            &mesh.transformed(&world_from_mesh),
-        )?;
-        write_atomically(glb, &scene.to_glb()?)?;
+        let mesh_in_world = mesh.transformed(&world_from_mesh);
+        if let Some(glb) = &args.glb {
+            let scene = planner_server::scene_export::PlanScene::new(&plan, &mesh_in_world)?;
+            write_atomically(glb, &scene.to_glb()?)?;
+        }
+        if let Some(view) = &view {
+            view.log_plan(&mesh_label(&args.mesh), &plan, Some(&mesh_in_world));
+            view.flush();
+        }
     }
     print_summary(&plan);
     Ok(())
+}
+
+/// The live view's name for a planned mesh: its file stem (an asset name is its own).
+fn mesh_label(mesh: &str) -> String {
+    std::path::Path::new(mesh)
+        .file_stem()
+        .map_or_else(|| "plan".to_string(), |s| s.to_string_lossy().to_string())
 }
 
 /// Writes `bytes` to a temporary file beside `path` and renames it over `path`, so a reader
@@ -371,7 +389,7 @@ fn run_bench(args: BenchArgs) -> Result<()> {
         bail!("--runs must be at least 1");
     }
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads.max(1))
+        .num_threads(args.planning_threads.max(1))
         .build()?;
     let cases = args.objects.len() * args.alphas.len();
     let bar = indicatif::ProgressBar::new((cases * args.runs) as u64);
@@ -400,7 +418,7 @@ fn run_bench(args: BenchArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    println!("Stage medians over {} runs, {} thread(s), planner {}, coverage rule {}, {} views, grid {}³ (view space solved once per process: {:.0} ms)\n", args.runs, args.threads, args.flags.planner, args.flags.coverage, args.flags.views, args.flags.grid, view_space_ms);
+    println!("Stage medians over {} runs, {} thread(s), planner {}, coverage rule {}, {} views, grid {}³ (view space solved once per process: {:.0} ms)\n", args.runs, args.planning_threads, args.flags.planner, args.flags.coverage, args.flags.views, args.flags.grid, view_space_ms);
     println!("| object | α | points | constrained | coverage-only | views (coverage) | β | move cost | surface ms | visibility ms | complexity ms | covering ms | incumbent ms | proof ms | path ms | total ms | cov gap | path gap |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for (object, alpha, samples) in &rows {
@@ -501,7 +519,7 @@ fn run_serve(args: ServeArgs) -> Result<()> {
     if let Some(v) = args.views {
         config.plan.views = v;
     }
-    if let Some(n) = args.workers {
+    if let Some(n) = args.planning_threads {
         config.planning_threads = n;
     }
     if let Some(d) = args.worker_timeout {
@@ -511,12 +529,22 @@ fn run_serve(args: ServeArgs) -> Result<()> {
         config.worker_stall_timeout_ms = d.as_millis() as u64;
     }
     let listen = config.listen.clone();
+    let view_space = (config.plan.views, config.plan.radius_factor);
+    let view = args.live.open("osvp-serve")?;
     let server = planner_server::server::start(config)?;
     tracing::info!("planning server listening on {listen:?}");
     // Serve until the process is stopped (SIGINT/SIGTERM end it; the store makes that safe).
+    // With a live view, this thread watches the jobs from outside the server.
+    let mut observer =
+        view.map(|v| planner_server::live_view::JobObserver::new(v, Some(view_space), true));
     loop {
-        std::thread::sleep(std::time::Duration::from_secs(3600));
-        let _ = &server;
+        match observer.as_mut() {
+            Some(o) => {
+                o.observe(&server.jobs());
+                std::thread::sleep(std::time::Duration::from_millis(250));
+            }
+            None => std::thread::sleep(std::time::Duration::from_secs(3600)),
+        }
     }
 }
 
@@ -539,22 +567,14 @@ fn run_worker(args: WorkerArgs) -> Result<()> {
         }
         (None, None) => bail!("give --exec COMMAND (or --oracle-world DIR in simulation)"),
     };
-    let mut config = worker::WorkerConfig::new(args.connect, &args.id, backend);
+    let mut config = worker::WorkerConfig::new(args.connect.connect, &args.id, backend);
     config.slots = args.slots;
     config.heartbeat = args.heartbeat;
-    config.tls_root_ca = args.tls_root_ca;
+    config.tls_root_ca = args.connect.tls_root_ca;
     if let Some(v) = args.min_iou {
         config.registration.min_iou = v;
     }
-    config.password = match &args.password_file {
-        Some(file) => Some(
-            std::fs::read_to_string(file)
-                .with_context(|| format!("reading {}", file.display()))?
-                .trim_end_matches(['\n', '\r'])
-                .to_string(),
-        ),
-        None => std::env::var("OSVP_PASSWORD").ok(),
-    };
+    config.password = args.password.password()?;
     let id = config.id.clone();
     let backend = config.backend.name();
     let slots = config.slots;
@@ -569,11 +589,14 @@ fn run_worker(args: WorkerArgs) -> Result<()> {
 
 fn run_status(args: StatusArgs) -> Result<()> {
     use zenoh::Wait;
-    let credentials = args.user.as_deref().zip(args.password.as_deref());
-    let mut entries = protocol::client::client_entries(&args.connect, credentials)?;
-    if let Some(ca) = &args.tls_root_ca {
-        entries.push(protocol::client::tls_root_ca_entry(ca)?);
-    }
+    let password = match &args.user {
+        Some(user) => Some(args.password.password()?.with_context(|| {
+            format!("--user {user} needs a password: --password-file FILE or OSVP_PASSWORD")
+        })?),
+        None => None,
+    };
+    let credentials = args.user.as_deref().zip(password.as_deref());
+    let entries = args.connect.entries(credentials)?;
     let mut config = zenoh::Config::default();
     for (key, value) in entries {
         config
@@ -594,9 +617,8 @@ fn run_status(args: StatusArgs) -> Result<()> {
             Ok(sample) => {
                 any = true;
                 println!(
-                    "{}: {}",
-                    sample.key_expr(),
-                    String::from_utf8_lossy(&sample.payload().to_bytes())
+                    "{}",
+                    status_line(sample.key_expr().as_str(), &sample.payload().to_bytes())
                 );
             }
             Err(e) => eprintln!(
@@ -607,7 +629,83 @@ fn run_status(args: StatusArgs) -> Result<()> {
     }
     let _ = session.close().wait();
     if !any {
-        anyhow::bail!("no reply on {} from {:?}", args.key, args.connect);
+        anyhow::bail!("no reply on {} from {:?}", args.key, args.connect.connect);
     }
     Ok(())
+}
+
+/// One reply as one JSON line: `{"key": KEY, "value": VALUE}`, VALUE the reply's JSON (a
+/// payload that is not JSON becomes a string), so `jq` reads the output line by line.
+fn status_line(key: &str, payload: &[u8]) -> String {
+    let value = serde_json::from_slice::<serde_json::Value>(payload)
+        .unwrap_or_else(|_| serde_json::Value::String(String::from_utf8_lossy(payload).into()));
+    serde_json::json!({ "key": key, "value": value }).to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_lines_are_json_objects_with_key_and_value() {
+        let line = status_line("osvp/server/s1/status", br#"{"jobs": 2}"#);
+        let v: serde_json::Value = serde_json::from_str(&line).expect("json line");
+        assert_eq!(v["key"], "osvp/server/s1/status");
+        assert_eq!(v["value"]["jobs"], 2);
+        assert!(!line.contains('\n'));
+        let text = status_line("k", b"not json");
+        let v: serde_json::Value = serde_json::from_str(&text).expect("json line");
+        assert_eq!(v["value"], "not json");
+    }
+
+    #[test]
+    fn closed_choices_reject_typos_listing_the_choices() {
+        let err = match Cli::try_parse_from([
+            "planner_server",
+            "plan",
+            "--mesh",
+            "m",
+            "--out",
+            "o",
+            "--planner",
+            "setrw",
+        ]) {
+            Ok(_) => panic!("a typo parsed"),
+            Err(e) => e.to_string(),
+        };
+        assert!(err.contains("setraw-uni-com"), "{err}");
+        assert!(Cli::try_parse_from([
+            "planner_server",
+            "plan",
+            "--mesh",
+            "m",
+            "--out",
+            "o",
+            "--up",
+            "x"
+        ])
+        .is_err());
+        assert!(Cli::try_parse_from(["planner_server", "status", "--password", "p"]).is_err());
+    }
+
+    #[test]
+    fn serve_takes_comma_lists_and_the_old_thread_flag() {
+        let Ok(cli) = Cli::try_parse_from([
+            "planner_server",
+            "serve",
+            "--connect",
+            "tcp/a:1,tcp/b:2",
+            "--connect",
+            "tcp/c:3",
+            "--workers",
+            "2",
+        ]) else {
+            panic!("serve flags");
+        };
+        let Command::Serve(args) = cli.command else {
+            panic!("not serve");
+        };
+        assert_eq!(args.connect, ["tcp/a:1", "tcp/b:2", "tcp/c:3"]);
+        assert_eq!(args.planning_threads, Some(2));
+    }
 }

@@ -36,16 +36,23 @@ use crate::covering::{
 use crate::view_space::{hemisphere_directions, ViewSpace, ViewSpaceError};
 use crate::visibility::Visibility;
 
-/// A planner variant.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+/// A planner variant (the same names on the command line, in TOML and in JSON; serde still reads
+/// the older `set-raw…` spellings).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum PlannerKind {
     /// Multi-view constraints only.
+    #[value(name = "setraw")]
+    #[serde(rename = "setraw", alias = "set-raw")]
     SetRaw,
     /// Multi-view and distance constraints.
+    #[value(name = "setraw-uni")]
+    #[serde(rename = "setraw-uni", alias = "set-raw-uni")]
     SetRawUni,
     /// Multi-view (complexity-weighted) and distance constraints: DM-OSVP++.
     #[default]
+    #[value(name = "setraw-uni-com")]
+    #[serde(rename = "setraw-uni-com", alias = "set-raw-uni-com")]
     SetRawUniCom,
     /// Maximally spread N views, N grown until 95 % of points are covered enough.
     UniCom,
@@ -419,4 +426,21 @@ fn uni_com(
         }
     }
     (0..n).filter(|&v| input.allowed[v]).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn serde_and_the_command_line_use_one_name_per_planner() {
+        for kind in PlannerKind::ALL {
+            let json = serde_json::to_string(&kind).expect("json");
+            assert_eq!(json, format!("\"{}\"", kind.name()));
+            let value = <PlannerKind as clap::ValueEnum>::to_possible_value(&kind).expect("value");
+            assert_eq!(value.get_name(), kind.name());
+        }
+        let old: PlannerKind = serde_json::from_str("\"set-raw-uni-com\"").expect("old name");
+        assert_eq!(old, PlannerKind::SetRawUniCom);
+    }
 }

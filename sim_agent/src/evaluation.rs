@@ -28,7 +28,7 @@ use crate::reconstruct::{reconstruct_and_score, ReconstructionScores};
 use crate::scene::Scene;
 
 /// Which mesh the planner sees.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
 pub enum Prior {
     /// The true mesh.
     Oracle,

@@ -8,6 +8,7 @@ pub mod evaluation;
 pub mod fleet;
 pub mod free_camera;
 pub mod localization_eval;
+pub mod montage;
 pub mod reconstruct;
 /// The renderer lives in `protocol` (the generative worker registers meshes by their
 /// silhouettes with it); re-exported under its old path.

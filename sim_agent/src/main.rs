@@ -6,6 +6,8 @@ use std::time::Instant;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use nalgebra::Point3;
+use planner_server::live_view::{LiveView, LiveViewArgs};
+use protocol::client::args::{ConnectArgs, PasswordArgs};
 use protocol::numeric::median;
 use protocol::{Camera, Intrinsics};
 use robot_agent::agent::ProgressHook;
@@ -67,9 +69,9 @@ enum Command {
         /// Repetitions for each figure.
         #[arg(long, default_value_t = 5)]
         repeats: usize,
-        /// Only these parts (render, ik, reachability, motion); all by default.
-        #[arg(long, value_delimiter = ',')]
-        only: Vec<String>,
+        /// Only these parts; all by default.
+        #[arg(long, value_enum, value_delimiter = ',')]
+        only: Vec<BenchPart>,
     },
     /// Localization with 1–4 carving views on random placements of the objects (the paper's
     /// carving table), as Markdown.
@@ -103,9 +105,8 @@ enum Command {
     },
     /// Simulated arms that each run one job against a planning server.
     Fleet {
-        /// Server endpoints (every router of a multi-server site, in order of preference).
-        #[arg(long, default_value = "tcp/127.0.0.1:7447", value_delimiter = ',')]
-        connect: Vec<String>,
+        #[command(flatten)]
+        connect: ConnectArgs,
         /// Number of robots.
         #[arg(long, default_value_t = 3)]
         robots: usize,
@@ -121,19 +122,18 @@ enum Command {
         /// Held-out test views rendered per robot.
         #[arg(long, default_value_t = 100)]
         test_views: usize,
-        /// `robot:password` lines, for a server with access control.
-        #[arg(long)]
+        /// `robot:password` lines, for a server with access control (each robot
+        /// authenticates as its own id).
+        #[arg(long, value_name = "FILE")]
         passwords: Option<PathBuf>,
-        /// PEM root CA of the servers' certificates, for `tls/` endpoints.
-        #[arg(long)]
-        tls_root_ca: Option<PathBuf>,
+        #[command(flatten)]
+        live: LiveViewArgs,
     },
     /// A simulated generative worker: answers proxy requests with the degraded true object of
     /// each simulated robot (read from the fleet's `{world}/{robot}/object.obj`).
     DiffusionWorker {
-        /// Server endpoints (every router of a multi-server site).
-        #[arg(long, default_value = "tcp/127.0.0.1:7447", value_delimiter = ',')]
-        connect: Vec<String>,
+        #[command(flatten)]
+        connect: ConnectArgs,
         /// Worker id.
         #[arg(long, default_value = "sim-worker")]
         id: String,
@@ -143,12 +143,9 @@ enum Command {
         /// Simulated inference time per request (ms).
         #[arg(long, default_value_t = 200)]
         delay_ms: u64,
-        /// Password of the worker's id, for a server with access control.
-        #[arg(long)]
-        password: Option<String>,
-        /// PEM root CA of the servers' certificates, for `tls/` endpoints.
-        #[arg(long)]
-        tls_root_ca: Option<PathBuf>,
+        /// The password of the worker's id.
+        #[command(flatten)]
+        password: PasswordArgs,
     },
     /// Server + simulated generative worker + simulated fleet in one process (each its own
     /// Zenoh session on loopback), progress bars, a final summary table.
@@ -168,6 +165,8 @@ enum Command {
         /// Concurrent proxy builds on the server.
         #[arg(long, default_value_t = 1)]
         gpu_slots: usize,
+        #[command(flatten)]
+        live: LiveViewArgs,
     },
     /// The planner evaluation (README, "Evaluation"): α table, planner ablation, uniform vs ours, the
     /// paper side by side; writes `report.md` and `results.csv`.
@@ -181,18 +180,20 @@ enum Command {
         /// Planners (uniform/random get setraw-uni-com's number of views).
         #[arg(
             long,
+            value_enum,
+            ignore_case = true,
             value_delimiter = ',',
             default_value = "setraw,setraw-uni,setraw-uni-com,uni-com,uniform,random"
         )]
-        planners: Vec<String>,
-        /// Prior mesh the planner sees: oracle (true mesh) or hull (proxy from images).
-        #[arg(long, default_value = "oracle")]
-        prior: String,
+        planners: Vec<planner_server::planners::PlannerKind>,
+        /// Prior mesh the planner sees.
+        #[arg(long, value_enum, default_value = "oracle")]
+        prior: sim_agent::evaluation::Prior,
         /// Candidate views.
         #[arg(long, default_value_t = 144)]
         views: usize,
-        /// How points without a covering row are seen: joint, sequential, off (the paper's model).
-        #[arg(long, default_value_t = planner_server::covering::CoverageRule::default())]
+        /// How points without a covering row are seen (off: the paper's model).
+        #[arg(long, value_enum, default_value_t = planner_server::covering::CoverageRule::default())]
         coverage: planner_server::covering::CoverageRule,
         /// Output folder.
         #[arg(long, default_value = "out/eval")]
@@ -255,6 +256,25 @@ enum Command {
         #[arg(long, default_value = "duck")]
         object: String,
     },
+    /// A contact sheet: images, or a dataset folder's captured frames, scaled and laid out in
+    /// a grid as one PNG (the README's pictures, `scripts/figures.sh`).
+    Montage {
+        /// Image files and dataset folders (a folder gives its training frames).
+        #[arg(required = true)]
+        inputs: Vec<PathBuf>,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Tiles per row.
+        #[arg(long, default_value_t = 4)]
+        columns: usize,
+        /// Width of each tile (px; the aspect ratio is kept).
+        #[arg(long, default_value_t = 200)]
+        tile_width: u32,
+        /// Frames taken from each dataset folder (evenly along the capture order).
+        #[arg(long, default_value_t = 8)]
+        per_dataset: usize,
+    },
     /// Writes a procedurally generated textured test object (OBJ + MTL + PNG).
     GenerateObject {
         /// Output OBJ path.
@@ -266,7 +286,30 @@ enum Command {
     },
 }
 
+/// A part of `sim_agent bench`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum BenchPart {
+    /// The rasteriser.
+    Render,
+    /// Inverse kinematics.
+    Ik,
+    /// Reachability of the view space.
+    Reachability,
+    /// View-to-view motion planning.
+    Motion,
+}
+
 fn main() -> std::process::ExitCode {
+    // The in-process server's, workers' and agents' logs (RUST_LOG, e.g. RUST_LOG=info; by
+    // default warnings only, which do not break up the progress bars; the highs crate's
+    // per-solve time-limit warnings are reported by the planner itself).
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,highs=error".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     match run() {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(err) => {
@@ -398,16 +441,26 @@ fn run() -> Result<()> {
             out,
             test_views,
             passwords,
-            tls_root_ca,
+            live,
         } => {
-            let mut config = FleetConfig::new(connect, robots, default_objects(objects), out);
+            let mut config =
+                FleetConfig::new(connect.connect, robots, default_objects(objects), out);
             config.seed = seed;
             config.test_views = test_views;
             if let Some(file) = passwords {
                 config.passwords = read_passwords(&file)?;
             }
-            config.tls_root_ca = tls_root_ca;
-            fleet(config, None).map(drop)
+            config.tls_root_ca = connect.tls_root_ca;
+            let view = live.open("osvp-fleet")?;
+            let events = interrupts()?;
+            let done = events.0.clone();
+            let out = config.out.clone();
+            let fleet_view = view.clone();
+            std::thread::spawn(move || {
+                let result = fleet(config, None, fleet_view.as_ref());
+                let _ = done.send(Event::Done(result.map(drop)));
+            });
+            finish_or_interrupt(&events.1, view.as_ref(), &out, || {})
         }
         Command::DiffusionWorker {
             connect,
@@ -415,18 +468,20 @@ fn run() -> Result<()> {
             world,
             delay_ms,
             password,
-            tls_root_ca,
         } => {
-            let mut config = WorkerConfig::new(connect, &id, world);
+            let mut config = WorkerConfig::new(connect.connect, &id, world);
             config.delay = std::time::Duration::from_millis(delay_ms);
-            config.password = password;
-            config.tls_root_ca = tls_root_ca;
+            config.password = password.password()?;
+            config.tls_root_ca = connect.tls_root_ca;
+            let events = interrupts()?;
             let worker = start_worker(config)?;
             eprintln!("generative worker {id} serving (oracle, degraded); stop with Ctrl-C");
-            loop {
-                std::thread::sleep(std::time::Duration::from_secs(3600));
-                let _ = &worker;
-            }
+            // Serve until SIGINT/SIGTERM, then leave the network cleanly (its requests in
+            // flight are retried elsewhere).
+            let _ = events.1.recv();
+            eprintln!("generative worker {id}: interrupted, stopping");
+            worker.stop();
+            Ok(())
         }
         Command::Demo {
             robots,
@@ -434,12 +489,14 @@ fn run() -> Result<()> {
             out,
             test_views,
             gpu_slots,
+            live,
         } => demo(
             robots,
             default_objects(objects),
             &out,
             test_views,
             gpu_slots,
+            live.open("osvp-demo")?,
         ),
         Command::Eval {
             objects,
@@ -454,16 +511,11 @@ fn run() -> Result<()> {
             no_scenes,
             reconstruct,
         } => {
-            let planners = planners
-                .iter()
-                .map(|p| p.parse::<planner_server::planners::PlannerKind>())
-                .collect::<Result<Vec<_>, _>>()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
             let config = sim_agent::evaluation::EvalConfig {
                 objects: default_objects(objects),
                 alphas,
                 planners,
-                prior: prior.parse().map_err(|e: String| anyhow::anyhow!(e))?,
+                prior,
                 base: planner_server::plan::PlanConfig {
                     views,
                     coverage,
@@ -528,6 +580,25 @@ fn run() -> Result<()> {
             println!("{}", sim_agent::server_bench::table(&rows));
             Ok(())
         }
+        Command::Montage {
+            inputs,
+            out,
+            columns,
+            tile_width,
+            per_dataset,
+        } => {
+            let images = sim_agent::montage::collect_images(&inputs, per_dataset)?;
+            let sheet = sim_agent::montage::contact_sheet(&images, columns, tile_width)?;
+            sim_agent::montage::write_png(&sheet, &out)?;
+            println!(
+                "wrote {} ({} × {} px, {} images)",
+                out.display(),
+                sheet.width(),
+                sheet.height(),
+                images.len()
+            );
+            Ok(())
+        }
         Command::GenerateObject { out, radius } => {
             if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(dir)
@@ -541,10 +612,72 @@ fn run() -> Result<()> {
     }
 }
 
+/// What ends a long-running command: its work, or a signal.
+enum Event {
+    /// The work is over.
+    Done(Result<()>),
+    /// SIGINT (Ctrl-C) or SIGTERM.
+    Interrupted,
+}
+
+/// A channel that gets [`Event::Interrupted`] on every SIGINT / SIGTERM (and its sender, for
+/// the work's [`Event::Done`]).
+fn interrupts() -> Result<(
+    std::sync::mpsc::Sender<Event>,
+    std::sync::mpsc::Receiver<Event>,
+)> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let (tx, rx) = std::sync::mpsc::channel();
+    let signal = tx.clone();
+    let mut signals = signal_hook::iterator::Signals::new([SIGINT, SIGTERM])
+        .context("installing the SIGINT/SIGTERM handler")?;
+    std::thread::spawn(move || {
+        for _ in signals.forever() {
+            if signal.send(Event::Interrupted).is_err() {
+                break;
+            }
+        }
+    });
+    Ok((tx, rx))
+}
+
+/// Waits for the work or a signal. On a signal: `stop` (the in-process parties), the live
+/// view flushed, a note on what is on disk, exit status 130 (the robots' jobs in flight are
+/// not finished; a server's store keeps them for a resume).
+fn finish_or_interrupt(
+    events: &std::sync::mpsc::Receiver<Event>,
+    view: Option<&LiveView>,
+    out: &std::path::Path,
+    stop: impl FnOnce(),
+) -> Result<()> {
+    match events.recv() {
+        Ok(Event::Done(result)) => {
+            if let Some(v) = view {
+                v.flush();
+            }
+            result
+        }
+        Ok(Event::Interrupted) | Err(_) => {
+            eprintln!(
+                "interrupted: stopping; datasets finished so far are in {}",
+                out.display()
+            );
+            stop();
+            if let Some(v) = view {
+                v.flush();
+            }
+            std::process::exit(130);
+        }
+    }
+}
+
 /// Runs the fleet with one progress bar per robot; writes `summary.json` and prints the table.
+/// With a live view: each robot's phase over time, then its dataset (views with their images,
+/// path, carved points, object).
 fn fleet(
     mut config: FleetConfig,
     server: Option<&planner_server::server::ServerHandle>,
+    view: Option<&LiveView>,
 ) -> Result<Vec<RobotSummary>> {
     if config.robots == 0 {
         anyhow::bail!("--robots must be at least 1");
@@ -564,13 +697,27 @@ fn fleet(
         .collect();
     let robot_bars = std::sync::Arc::new(robot_bars);
     let hook_bars = robot_bars.clone();
+    let hook_view = view.cloned();
+    let last_phase = std::sync::Mutex::new(std::collections::HashMap::new());
     config.on_progress = Some(ProgressHook(std::sync::Arc::new(
         move |s: &robot_agent::agent::AgentStatus| {
+            let job = s.job.as_deref().unwrap_or("-");
             if let Some(bar) = hook_bars.get(&s.robot) {
                 bar.set_length(s.total.max(1) as u64);
                 bar.set_position(s.captured as u64);
-                let job = s.job.as_deref().unwrap_or("-");
                 bar.set_message(format!("{job} {}", s.phase));
+            }
+            if let Some(v) = &hook_view {
+                // Only changes: the hook runs on every progress report.
+                let now = (s.phase.clone(), s.captured);
+                let changed = last_phase
+                    .lock()
+                    .map(|mut m| m.insert(s.robot.clone(), now.clone()) != Some(now))
+                    .unwrap_or(true);
+                if changed {
+                    let captured = (s.total > 0).then_some((s.captured, s.total));
+                    v.log_stage(&s.robot, job, &s.phase, None, captured);
+                }
             }
         },
     )));
@@ -583,6 +730,18 @@ fn fleet(
     let _ = bars.clear();
     let out = &config.out;
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    if let Some(v) = view {
+        let defaults = planner_server::plan::PlanConfig::default();
+        for r in results.iter().filter(|r| r.error.is_none()) {
+            if let Err(e) = v.log_dataset(
+                &r.robot,
+                &out.join(&r.robot),
+                Some((defaults.views, defaults.radius_factor)),
+            ) {
+                tracing::warn!("live view: {}: {e}", r.robot);
+            }
+        }
+    }
     let status = server.map(|s| s.status());
     let summary = serde_json::json!({
         "robots": results,
@@ -662,6 +821,7 @@ fn demo(
     out: &std::path::Path,
     test_views: usize,
     gpu_slots: usize,
+    view: Option<LiveView>,
 ) -> Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
@@ -679,7 +839,9 @@ fn demo(
         gpu_slots,
         ..Default::default()
     };
-    let server = planner_server::server::start(config)?;
+    let view_space = (config.plan.views, config.plan.radius_factor);
+    let events = interrupts()?;
+    let server = std::sync::Arc::new(planner_server::server::start(config)?);
     let worker = start_worker(WorkerConfig::new(
         vec![endpoint.clone()],
         "sim-worker",
@@ -687,10 +849,49 @@ fn demo(
     ))?;
     let mut config = FleetConfig::new(vec![endpoint], robots, objects, out.to_path_buf());
     config.test_views = test_views;
-    let result = fleet(config, Some(&server));
+    let fleet_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    // The server's stages over time, watched from outside (the fleet logs the datasets).
+    let observer = view.clone().map(|v| {
+        let server = server.clone();
+        let done = fleet_done.clone();
+        std::thread::spawn(move || {
+            let mut observer =
+                planner_server::live_view::JobObserver::new(v, Some(view_space), false);
+            while !done.load(std::sync::atomic::Ordering::Relaxed) {
+                observer.observe(&server.jobs());
+                std::thread::sleep(std::time::Duration::from_millis(250));
+            }
+            observer.observe(&server.jobs());
+        })
+    });
+    let fleet_server = server.clone();
+    let fleet_view = view.clone();
+    let done = events.0.clone();
+    let finished = fleet_done.clone();
+    std::thread::spawn(move || {
+        let result = fleet(config, Some(fleet_server.as_ref()), fleet_view.as_ref());
+        drop(fleet_server);
+        finished.store(true, std::sync::atomic::Ordering::Relaxed);
+        let _ = done.send(Event::Done(result.map(drop)));
+    });
+    let result = finish_or_interrupt(&events.1, None, out, || {
+        fleet_done.store(true, std::sync::atomic::Ordering::Relaxed);
+        if let Some(v) = &view {
+            v.flush();
+        }
+    });
+    // Only after the work: a signal exits in finish_or_interrupt.
+    if let Some(o) = observer {
+        let _ = o.join();
+    }
+    if let Some(v) = &view {
+        v.flush();
+    }
     worker.stop();
-    server.stop();
-    result.map(drop)
+    if let Ok(server) = std::sync::Arc::try_unwrap(server) {
+        server.stop();
+    }
+    result
 }
 
 /// Runs the evaluation with a progress bar and writes the report.
@@ -821,15 +1022,15 @@ fn benchmark_object() -> protocol::Mesh {
     mesh
 }
 
-fn bench(repeats: usize, only: &[String]) -> Result<()> {
-    let wanted = |part: &str| only.is_empty() || only.iter().any(|o| o == part);
-    if wanted("render") {
+fn bench(repeats: usize, only: &[BenchPart]) -> Result<()> {
+    let wanted = |part: BenchPart| only.is_empty() || only.contains(&part);
+    if wanted(BenchPart::Render) {
         bench_render(repeats);
     }
-    if wanted("ik") {
+    if wanted(BenchPart::Ik) {
         bench_ik(repeats)?;
     }
-    if wanted("reachability") || wanted("motion") {
+    if wanted(BenchPart::Reachability) || wanted(BenchPart::Motion) {
         bench_reachability_and_motion(repeats)?;
     }
     Ok(())
@@ -994,4 +1195,59 @@ fn bench_reachability_and_motion(repeats: usize) -> Result<()> {
         median(&plan_ms)
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn error_of(args: &[&str]) -> String {
+        match Cli::try_parse_from(args) {
+            Ok(_) => panic!("{args:?} parsed"),
+            Err(e) => e.to_string(),
+        }
+    }
+
+    #[test]
+    fn closed_choices_reject_typos_listing_the_choices() {
+        let err = error_of(&["sim_agent", "bench", "--only", "render,rendr"]);
+        assert!(err.contains("reachability"), "{err}");
+        let err = error_of(&["sim_agent", "eval", "--planners", "setraw,unifrom"]);
+        assert!(err.contains("setraw-uni-com"), "{err}");
+        let err = error_of(&["sim_agent", "eval", "--prior", "hul"]);
+        assert!(err.contains("oracle") && err.contains("hull"), "{err}");
+    }
+
+    #[test]
+    fn secrets_never_come_from_argv() {
+        let err = error_of(&[
+            "sim_agent",
+            "diffusion-worker",
+            "--world",
+            "w",
+            "--password",
+            "secret",
+        ]);
+        assert!(err.contains("--password"), "{err}");
+    }
+
+    #[test]
+    fn connect_takes_comma_lists_and_repeats() {
+        let Ok(cli) = Cli::try_parse_from([
+            "sim_agent",
+            "fleet",
+            "--out",
+            "o",
+            "--connect",
+            "tcp/a:1,tcp/b:2",
+            "--connect",
+            "tcp/c:3",
+        ]) else {
+            panic!("fleet flags");
+        };
+        let Command::Fleet { connect, .. } = cli.command else {
+            panic!("not fleet");
+        };
+        assert_eq!(connect.connect, ["tcp/a:1", "tcp/b:2", "tcp/c:3"]);
+    }
 }

@@ -26,7 +26,7 @@ use super::{
 };
 
 /// How the coverage-only rows are met.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum CoverageRule {
     /// The paper's model: points without a ⌈αC(p)⌉ row may stay unseen.

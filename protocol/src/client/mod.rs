@@ -5,6 +5,9 @@
 
 use std::path::{Path, PathBuf};
 
+#[cfg(feature = "cli")]
+pub mod args;
+
 /// Why the client entries could not be made.
 #[derive(Debug, thiserror::Error)]
 pub enum ClientConfigError {
@@ -14,6 +17,17 @@ pub enum ClientConfigError {
     /// Zenoh takes the CA's path as a string.
     #[error("TLS root CA path {0} is not UTF-8")]
     NonUtf8RootCa(PathBuf),
+    /// A password file could not be read.
+    #[error("reading the password file {path}: {reason}")]
+    PasswordFile {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        reason: std::io::Error,
+    },
+    /// A password file holds no password.
+    #[error("the password file {0} is empty")]
+    EmptyPassword(PathBuf),
     /// A value does not serialise to JSON.
     #[error("configuration value: {0}")]
     Json(#[from] serde_json::Error),

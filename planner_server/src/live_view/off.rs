@@ -1,0 +1,66 @@
+//! A build without the `rerun` feature: the live view cannot be opened (its flags answer
+//! [`LiveViewError::NotBuilt`]), so these types have no values and their methods never run.
+
+use std::path::Path;
+
+use super::{LiveTarget, LiveViewError};
+use crate::plan::Plan;
+use crate::server::JobRecord;
+
+/// A live view (none can exist in this build).
+#[derive(Clone)]
+pub enum LiveView {}
+
+impl LiveView {
+    /// Always [`LiveViewError::NotBuilt`].
+    pub fn open(_target: &LiveTarget, _application: &str) -> Result<Self, LiveViewError> {
+        Err(LiveViewError::NotBuilt)
+    }
+
+    /// See the `rerun` build.
+    pub fn log_plan(&self, _robot: &str, _plan: &Plan, _mesh: Option<&protocol::Mesh>) {
+        match *self {}
+    }
+
+    /// See the `rerun` build.
+    pub fn log_stage(
+        &self,
+        _robot: &str,
+        _job: &str,
+        _stage: &str,
+        _stage_index: Option<u8>,
+        _captured: Option<(usize, usize)>,
+    ) {
+        match *self {}
+    }
+
+    /// See the `rerun` build.
+    pub fn log_dataset(
+        &self,
+        _robot: &str,
+        _dir: &Path,
+        _view_space: Option<(usize, f64)>,
+    ) -> Result<usize, LiveViewError> {
+        match *self {}
+    }
+
+    /// See the `rerun` build.
+    pub fn flush(&self) {
+        match *self {}
+    }
+}
+
+/// Watches a server's jobs (none can exist in this build).
+pub struct JobObserver(LiveView);
+
+impl JobObserver {
+    /// See the `rerun` build.
+    pub fn new(view: LiveView, _view_space: Option<(usize, f64)>, _datasets: bool) -> Self {
+        match view {}
+    }
+
+    /// See the `rerun` build.
+    pub fn observe(&mut self, _jobs: &[JobRecord]) {
+        match self.0 {}
+    }
+}
