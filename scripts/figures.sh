@@ -25,7 +25,7 @@ trap 'rm -rf "$work"' EXIT
   --planners setraw-uni-com,uniform,random --datasets --test-views 4 --out "$work/eval" >/dev/null
 mkdir -p "$out"
 "$bin/sim_agent" montage "$work/eval/scenes/${object}_setraw-uni-com_a6.png" \
-  --columns 1 --tile-width 640 --out "$out/plan-overview.png"
+  --columns 1 --tile-width 560 --out "$out/plan-overview.png"
 "$bin/sim_agent" montage "$work/eval/datasets/$object/setraw-uni-com_a6" \
   --columns 6 --tile-width 160 --per-dataset 12 --out "$out/captured-frames.png"
 "$bin/sim_agent" montage "$work/eval/plots/coverage_at_3.png" \
