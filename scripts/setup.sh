@@ -127,7 +127,7 @@ osvp_setup() {
   if v="$(osvp_first_line cargo --version)" && [ -n "$v" ]; then
     found+=("$v")
   else
-    missing+=("Rust 1.95 or newer (cargo, rustc; https://rustup.rs; 1.85 without the rerun live view)")
+    missing+=("Rust 1.85 or newer (cargo, rustc; https://rustup.rs)")
   fi
   if [ ${#missing[@]} -gt 0 ]; then
     [ "$apt" -eq 0 ] && echo "setup: no apt-get/dpkg-query here, so nothing was installed" >&2

@@ -21,7 +21,5 @@ for profile in checked debug; do
   find "$dir/incremental" -mindepth 1 -maxdepth 1 -mtime +7 -exec rm -rf {} + 2>/dev/null || true
 done
 cargo fmt --all -- --check
-# With the `rerun` feature (the live view and its tests), as the demo builds, so both share one
-# build; the build without it differs only by that module (live_view/off.rs).
-cargo clippy --profile checked --workspace --all-targets --locked --features rerun -- -D warnings
-cargo test --profile checked --workspace --locked --features rerun -- --test-threads 2
+cargo clippy --profile checked --workspace --all-targets --locked -- -D warnings
+cargo test --profile checked --workspace --locked -- --test-threads 2

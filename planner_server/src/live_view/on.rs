@@ -1,7 +1,7 @@
 //! The live view with the rerun SDK (the `rerun` feature).
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use nalgebra::{Isometry3, Point3};
