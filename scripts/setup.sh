@@ -6,6 +6,9 @@
 #                         stock image's libclang-cpp14 is the C++ interface and does not do)
 #   fonts-dejavu-core     the evaluation's plots label their axes with DejaVu Sans
 #   python3 + pip         scripts/fetch_assets.sh downloads the assets with pip
+#   rosbags (pip)         the ROS 2 driver's CDR test compares its bytes with this independent
+#                         serialiser (robot_agent/tests/cdr_rosbags.rs); installed with pip at
+#                         a pinned version only when `import rosbags` fails
 # Missing packages are installed with one `apt-get install`. Where there is no apt, nothing is
 # installed: if a check fails it says what to install and stops.
 #
@@ -18,6 +21,7 @@
 #   LIBCLANG_PATH       honoured first if set, as bindgen does
 
 osvp_setup_packages=(cmake make g++ libclang-dev fonts-dejavu-core)
+osvp_rosbags_version=0.11.9
 
 osvp_pkg_installed() {
   [ "$(dpkg-query -W -f='${Status}' "$1" 2>/dev/null)" = "install ok installed" ]
@@ -121,6 +125,19 @@ osvp_setup() {
   if font="$(osvp_font_path)"; then found+=("font $font"); else missing+=("DejaVu Sans (fonts-dejavu-core, or set OSVP_FONT to a .ttf)"); fi
   if v="$(osvp_first_line python3 -m pip --version)" && [ -n "$v" ]; then
     found+=("python3 $(osvp_first_line python3 -c 'import platform; print(platform.python_version())') with pip")
+    if ! python3 -c 'import rosbags' >/dev/null 2>&1; then
+      echo "setup: installing rosbags==$osvp_rosbags_version (pip)"
+      # A Debian python3 refuses system-wide pip installs unless told it may.
+      if python3 -m pip install --quiet "rosbags==$osvp_rosbags_version" >/dev/null 2>&1 ||
+        python3 -m pip install --quiet --break-system-packages "rosbags==$osvp_rosbags_version"; then
+        if [ "$installed" = nothing ]; then installed="rosbags"; else installed="$installed rosbags"; fi
+      fi
+    fi
+    if python3 -c 'import rosbags' >/dev/null 2>&1; then
+      found+=("rosbags")
+    else
+      missing+=("the Python package rosbags (python3 -m pip install rosbags==$osvp_rosbags_version)")
+    fi
   else
     missing+=("python3 with pip (python3 python3-pip)")
   fi

@@ -177,6 +177,7 @@ fn visibility_agrees_with_octomap_on_the_large_majority_of_voxels() {
         fy: f64::from(608.884_46_f32),
         cx: f64::from(324.763_55_f32),
         cy: f64::from(248.343_54_f32),
+        distortion: Default::default(),
     };
     // castRay semantics: no back-face test (the golden points carry no outward normals anyway).
     let vis = compute(

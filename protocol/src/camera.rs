@@ -3,6 +3,49 @@
 use nalgebra::{Isometry3, Point2, Point3};
 use serde::{Deserialize, Serialize};
 
+/// OpenCV lens distortion (Brown–Conrady) of normalised image coordinates: radial `k1`, `k2`,
+/// `k3` and tangential `p1`, `p2`, dimensionless, in OpenCV's `(k1, k2, p1, p2, k3)` order. All
+/// zero is an ideal pinhole. osvp projects without it (views are planned on the pinhole model);
+/// it travels with the captures so that datasets tell NeRF tools how to undistort.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Distortion {
+    /// Radial, r².
+    pub k1: f64,
+    /// Radial, r⁴.
+    pub k2: f64,
+    /// Tangential.
+    pub p1: f64,
+    /// Tangential.
+    pub p2: f64,
+    /// Radial, r⁶.
+    pub k3: f64,
+}
+
+impl Distortion {
+    /// Whether every coefficient is zero (a pinhole).
+    pub fn is_zero(&self) -> bool {
+        self.coefficients().iter().all(|&c| c == 0.0)
+    }
+
+    /// `[k1, k2, p1, p2, k3]`, OpenCV's order (and `sensor_msgs/CameraInfo`'s `plumb_bob` `d`).
+    pub fn coefficients(&self) -> [f64; 5] {
+        [self.k1, self.k2, self.p1, self.p2, self.k3]
+    }
+
+    /// From OpenCV's order `[k1, k2, p1, p2, k3]`; missing trailing values are zero.
+    pub fn from_coefficients(d: &[f64]) -> Self {
+        let at = |i: usize| d.get(i).copied().unwrap_or(0.0);
+        Self {
+            k1: at(0),
+            k2: at(1),
+            p1: at(2),
+            p2: at(3),
+            k3: at(4),
+        }
+    }
+}
+
 /// Pinhole intrinsics in pixels. Pixel `(u, v)` has its centre at `(u + 0.5, v + 0.5)` in
 /// continuous image coordinates; a point is inside the image when `0 ≤ u < width`, `0 ≤ v < height`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -19,6 +62,9 @@ pub struct Intrinsics {
     pub cx: f64,
     /// Principal point y, pixels.
     pub cy: f64,
+    /// Lens distortion (zero: none; absent in a file = zero).
+    #[serde(default)]
+    pub distortion: Distortion,
 }
 
 impl Default for Intrinsics {
@@ -31,6 +77,7 @@ impl Default for Intrinsics {
             fy: 608.884,
             cx: 324.764,
             cy: 248.344,
+            distortion: Distortion::default(),
         }
     }
 }
@@ -48,6 +95,8 @@ impl Intrinsics {
             fy: self.fy * sy,
             cx: self.cx * sx,
             cy: self.cy * sy,
+            // Coefficients of normalised coordinates do not change with the resolution.
+            distortion: self.distortion,
         }
     }
 
@@ -61,6 +110,7 @@ impl Intrinsics {
             fy: f,
             cx: 0.5 * f64::from(width),
             cy: 0.5 * f64::from(height),
+            distortion: Distortion::default(),
         }
     }
 
@@ -80,6 +130,9 @@ impl Intrinsics {
         }
         if !(self.cx.is_finite() && self.cy.is_finite()) {
             return Err("principal point is not finite".into());
+        }
+        if !self.distortion.coefficients().iter().all(|c| c.is_finite()) {
+            return Err("distortion coefficients must be finite".into());
         }
         Ok(())
     }

@@ -28,7 +28,7 @@ use std::path::{Path, PathBuf};
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use crate::camera::Intrinsics;
+use crate::camera::{Distortion, Intrinsics};
 use crate::geometry::{opengl_c2w, to_row_major, Matrix4RowMajor};
 use crate::image::{Mask, RgbImage};
 use crate::point_cloud::{write_ply_points, ColoredPoint, PointCloudError};
@@ -73,7 +73,7 @@ pub struct DatasetInfo {
 /// per-frame intrinsics or only `camera_angle_x`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Transforms {
-    /// Camera model name (`OPENCV`, no distortion).
+    /// Camera model name (`OPENCV`: pinhole with the OpenCV distortion `k1 k2 p1 p2 k3`).
     pub camera_model: String,
     /// Focal length x (px).
     pub fl_x: f64,
@@ -87,6 +87,22 @@ pub struct Transforms {
     pub w: u32,
     /// Height (px).
     pub h: u32,
+    /// OpenCV radial distortion k1 (nerfstudio and Instant-NGP read `k1 k2 k3 p1 p2` at the
+    /// top level; absent = 0, and osvp writes only those that are not 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k1: Option<f64>,
+    /// Radial distortion k2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k2: Option<f64>,
+    /// Tangential distortion p1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p1: Option<f64>,
+    /// Tangential distortion p2.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub p2: Option<f64>,
+    /// Radial distortion k3.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub k3: Option<f64>,
     /// Frames.
     pub frames: Vec<FrameEntry>,
     /// nerfstudio: the training frames' `file_path`s.
@@ -167,8 +183,20 @@ impl Transforms {
             fy: self.fl_y,
             cx: self.cx,
             cy: self.cy,
+            distortion: Distortion {
+                k1: self.k1.unwrap_or(0.0),
+                k2: self.k2.unwrap_or(0.0),
+                p1: self.p1.unwrap_or(0.0),
+                p2: self.p2.unwrap_or(0.0),
+                k3: self.k3.unwrap_or(0.0),
+            },
         }
     }
+}
+
+/// A coefficient as `transforms.json` carries it: absent when zero.
+fn nonzero(c: f64) -> Option<f64> {
+    (c != 0.0).then_some(c)
 }
 
 /// A relative path as nerfstudio compares them (`pathlib`): `.` components and repeated
@@ -291,6 +319,11 @@ fn shell(intrinsics: &Intrinsics, frames: Vec<FrameEntry>, info: DatasetInfo) ->
         cy: intrinsics.cy,
         w: intrinsics.width,
         h: intrinsics.height,
+        k1: nonzero(intrinsics.distortion.k1),
+        k2: nonzero(intrinsics.distortion.k2),
+        p1: nonzero(intrinsics.distortion.p1),
+        p2: nonzero(intrinsics.distortion.p2),
+        k3: nonzero(intrinsics.distortion.k3),
         frames,
         train_filenames: None,
         val_filenames: None,
@@ -549,6 +582,50 @@ mod tests {
             object_radius: None,
             source: "test".into(),
         }
+    }
+
+    #[test]
+    fn distortion_goes_into_transforms_json_as_nerf_tools_read_it() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let out = dir.path().join("ds");
+        let mut intr = Intrinsics::default().scaled_to(8, 6);
+        intr.distortion = Distortion {
+            k1: -0.21,
+            k2: 0.05,
+            p1: 0.001,
+            p2: 0.0,
+            k3: -0.003,
+        };
+        let frames = vec![DatasetFrame {
+            image: RgbImage::new(8, 6),
+            mask: None,
+            world_from_camera: Isometry3::identity(),
+        }];
+        write_dataset(&out, &intr, &frames, info(), &|_| Ok(())).expect("writes");
+        let json: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("transforms.json")).expect("reads"))
+                .expect("json");
+        // nerfstudio's nerfstudio-data parser and Instant-NGP both read these top-level keys
+        // with camera_model OPENCV; a zero coefficient is left out (both default it to 0).
+        assert_eq!(json["camera_model"], "OPENCV");
+        assert_eq!(json["k1"], -0.21);
+        assert_eq!(json["k2"], 0.05);
+        assert_eq!(json["p1"], 0.001);
+        assert!(json.get("p2").is_none());
+        assert_eq!(json["k3"], -0.003);
+        let t = read_transforms(&out).expect("reads back");
+        assert_eq!(t.intrinsics(), intr);
+        // A pinhole camera writes no distortion keys at all.
+        write_dataset(
+            &out,
+            &Intrinsics::default().scaled_to(8, 6),
+            &frames,
+            info(),
+            &|_| Ok(()),
+        )
+        .expect("writes");
+        let text = std::fs::read_to_string(out.join("transforms.json")).expect("reads");
+        assert!(!text.contains("\"k1\""), "{text}");
     }
 
     #[test]

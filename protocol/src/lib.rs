@@ -25,8 +25,9 @@ pub mod placement;
 pub mod point_cloud;
 pub mod render;
 pub mod shapes;
+pub mod view_space;
 
-pub use camera::{Camera, Intrinsics};
+pub use camera::{Camera, Distortion, Intrinsics};
 pub use geometry::{look_at, Matrix4RowMajor};
 pub use image::{Mask, RgbImage};
 pub use mesh::{Material, Mesh, Texture};

@@ -14,9 +14,10 @@ use crate::camera::Intrinsics;
 use crate::image::{Mask, RgbImage};
 use crate::keys::valid_id;
 
-/// The protocol version spoken by this build (3: the worker messages `ProxyProgress`,
+/// The protocol version spoken by this build (4: the camera's lens distortion in
+/// [`Intrinsics`]; 3: the worker messages `ProxyProgress`,
 /// `ProxyCancel`, `WorkerInfo` and the registration IoU of `ProxyReply`).
-pub const PROTOCOL_VERSION: u16 = 3;
+pub const PROTOCOL_VERSION: u16 = 4;
 
 /// Largest accepted encoded message (64 MiB: a few dozen PNG captures).
 pub const MAX_MESSAGE_BYTES: usize = 64 << 20;

@@ -11,7 +11,7 @@ use protocol::image::{Mask, RgbImage};
 use protocol::messages::{
     decode, encode, worker_wire, ErrorKind, Message, PosedCapture, WireImage, WirePose,
 };
-use protocol::Intrinsics;
+use protocol::{Distortion, Intrinsics};
 
 fn golden() -> Vec<(&'static str, Message)> {
     let mut image = RgbImage::new(2, 2);
@@ -26,6 +26,13 @@ fn golden() -> Vec<(&'static str, Message)> {
             fy: 2.5,
             cx: 1.0,
             cy: 1.0,
+            distortion: Distortion {
+                k1: -0.25,
+                k2: 0.125,
+                p1: 0.001,
+                p2: -0.002,
+                k3: 0.0,
+            },
         },
         world_from_camera: WirePose::from(&Isometry3::from_parts(
             Translation3::new(0.5, -0.25, 0.75),
@@ -129,7 +136,7 @@ fn the_documented_examples_are_exact() {
                 progress: 0.35,
                 note: "running".into(),
             },
-            "03 10 02 6a 31 33 33 b3 3e 07 72 75 6e 6e 69 6e 67",
+            "04 10 02 6a 31 33 33 b3 3e 07 72 75 6e 6e 69 6e 67",
         ),
         (
             Message::WorkerInfo {
@@ -137,7 +144,7 @@ fn the_documented_examples_are_exact() {
                 slots: 2,
                 backend: "exec".into(),
             },
-            "03 12 02 77 31 02 04 65 78 65 63",
+            "04 12 02 77 31 02 04 65 78 65 63",
         ),
         (
             Message::Error {
@@ -145,14 +152,14 @@ fn the_documented_examples_are_exact() {
                 kind: ErrorKind::Proxy,
                 message: "oom".into(),
             },
-            "03 09 01 02 6a 31 05 03 6f 6f 6d",
+            "04 09 01 02 6a 31 05 03 6f 6f 6d",
         ),
         (
             Message::ProxyCancel {
                 job: "j1".into(),
                 reason: "timeout".into(),
             },
-            "03 11 02 6a 31 07 74 69 6d 65 6f 75 74",
+            "04 11 02 6a 31 07 74 69 6d 65 6f 75 74",
         ),
     ];
     for (message, hex) in cases {
@@ -170,7 +177,7 @@ fn the_documented_examples_are_exact() {
         colors: vec![[0.5; 3]; 3],
         iou: Some(1.0),
     };
-    let mut expected = vec![0x03, 0x0f, 0x02, 0x6a, 0x31, 0x03];
+    let mut expected = vec![0x04, 0x0f, 0x02, 0x6a, 0x31, 0x03];
     for p in [[0.0f32; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]] {
         p.iter().for_each(|v| expected.extend(v.to_le_bytes()));
     }

@@ -34,7 +34,7 @@ use crate::collision::{CollisionChecker, Environment, SafetyVolume};
 use crate::motion::{MotionConfig, MotionPlanner};
 use crate::reachability::reachability;
 use crate::reference_views::reference_views;
-use crate::robot::{Capture, Robot};
+use crate::robot::{Capture, Robot, StopSignal};
 
 /// Called on every change of the agent's state (progress bars, logs).
 #[derive(Clone)]
@@ -72,6 +72,9 @@ pub struct AgentConfig {
     pub upload_drop_rate: f64,
     /// The work cell: its table and fixtures are avoided by every motion.
     pub cell: Cell,
+    /// Stops the agent: after the step in progress the job ends (the server is told); the
+    /// agent sets its motion cancel when the server cancels the job (shared with the driver).
+    pub stop: StopSignal,
 }
 
 impl AgentConfig {
@@ -88,6 +91,7 @@ impl AgentConfig {
             on_progress: None,
             upload_drop_rate: 0.0,
             cell: Cell::default(),
+            stop: StopSignal::default(),
         }
     }
 }
@@ -279,9 +283,19 @@ struct Link<'a> {
     last_heard: Instant,
     status: Arc<Mutex<AgentStatus>>,
     hook: Option<ProgressHook>,
+    stop: StopSignal,
+    /// Every view is captured: a stop waits for the server's acknowledgement.
+    finishing: bool,
 }
 
 impl Link<'_> {
+    fn check_stop(&self) -> Result<(), AgentError> {
+        if self.stop.stop_requested() && !self.finishing {
+            return Err(AgentError::Cancelled("the agent is stopping".into()));
+        }
+        Ok(())
+    }
+
     fn send(&self, message: &Message) -> Result<(), AgentError> {
         let server = self
             .server
@@ -456,6 +470,7 @@ impl Link<'_> {
     fn wait_for_server(&mut self) -> Result<(), AgentError> {
         let deadline = Instant::now() + self.timeout;
         while self.live.is_empty() && Instant::now() < deadline {
+            self.check_stop()?;
             if let Some(sample) = self
                 .servers_alive
                 .recv_timeout(Duration::from_millis(200))
@@ -512,6 +527,7 @@ impl Link<'_> {
         // A server that keeps answering resumes but never sends what is awaited is a fault too.
         let hard_deadline = Instant::now() + 4 * self.timeout;
         loop {
+            self.check_stop()?;
             self.poll_server()?;
             let now = Instant::now();
             if now >= deadline.min(hard_deadline) {
@@ -629,6 +645,8 @@ pub fn run_job(
         .wait()
         .map_err(zerr)?;
     let result = run_job_inner(session, config, robot, status.clone());
+    // A cancelled job's motion cancel must not reach the next job.
+    config.stop.clear_cancel();
     if let Ok(mut s) = status.lock() {
         match &result {
             Ok(_) => s.phase = "done".into(),
@@ -708,6 +726,8 @@ fn run_job_inner(
         last_heard: Instant::now(),
         status,
         hook: config.on_progress.clone(),
+        stop: config.stop.clone(),
+        finishing: false,
     };
     link.update(|s| s.phase = "waiting for the server".into());
     link.wait_for_server()?;
@@ -724,6 +744,22 @@ fn run_job_inner(
         s.job = Some(job.clone());
         s.phase = "carving".into();
     });
+    // The agent reads the downlink between steps; a cancel during a motion must reach the
+    // driver at once (it cancels the goal in flight).
+    let watched_job = job.clone();
+    let stop = config.stop.clone();
+    let _cancel_watch = session
+        .declare_subscriber(keys::robot_downlinks(&config.robot).map_err(cfg_err)?)
+        .callback(move |sample| {
+            if let Ok(Message::Cancel { job, .. }) = messages::decode(&sample.payload().to_bytes())
+            {
+                if job == watched_job {
+                    stop.cancel_motion();
+                }
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
     let fail = |link: &Link<'_>, e: AgentError| -> AgentError {
         let _ = link.send(&Message::Error {
             job: Some(job.clone()),
@@ -749,7 +785,7 @@ fn run_job_inner(
         let target = pose
             .isometry()
             .ok_or_else(|| fail(&link, AgentError::Config("bad carving pose".into())))?;
-        let capture = move_and_capture(robot, &planner, &target)
+        let capture = move_and_capture(robot, &planner, &target, &config.stop)
             .map_err(|e| fail(&link, e))?
             .ok_or_else(|| {
                 fail(
@@ -803,8 +839,8 @@ fn run_job_inner(
     let mut refs = Vec::new();
     let mut ref_views = Vec::new();
     for index in reference_views(&directions, &mask, &axes, reference_count as usize) {
-        if let Some(capture) =
-            move_and_capture(robot, &planner, &candidates[index]).map_err(|e| fail(&link, e))?
+        if let Some(capture) = move_and_capture(robot, &planner, &candidates[index], &config.stop)
+            .map_err(|e| fail(&link, e))?
         {
             refs.push(posed(&capture));
             ref_views.push(index as u32);
@@ -846,7 +882,9 @@ fn run_job_inner(
             unreachable.push(*view);
             continue;
         };
-        match move_and_capture(robot, &planner, &target).map_err(|e| fail(&link, e))? {
+        match move_and_capture(robot, &planner, &target, &config.stop)
+            .map_err(|e| fail(&link, e))?
+        {
             Some(capture) => {
                 let upload = Message::CaptureUpload {
                     job: job.clone(),
@@ -876,6 +914,7 @@ fn run_job_inner(
         // Execution is local; a server restart meanwhile is rejoined here.
         link.poll_server()?;
     }
+    link.finishing = true;
     link.update(|s| s.phase = "confirming uploads".into());
     // Until the server has stored every capture: it lists what it holds, the rest goes again.
     let mut reuploads = 0;
@@ -1030,7 +1069,13 @@ fn move_and_capture(
     robot: &mut dyn Robot,
     planner: &MotionPlanner<'_>,
     world_from_camera: &Isometry3<f64>,
+    stop: &StopSignal,
 ) -> Result<Option<Capture>, AgentError> {
+    if stop.stop_requested() {
+        return Err(AgentError::Cancelled(
+            "the agent is stopping (the step in progress was finished)".into(),
+        ));
+    }
     let current = robot
         .joints()
         .map_err(|e| AgentError::Robot(e.to_string()))?;

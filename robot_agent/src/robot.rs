@@ -1,6 +1,9 @@
 //! The hardware boundary: what an agent needs from an arm with an eye-in-hand camera. The
 //! simulated arm is one implementation; a real arm's driver is another, chosen by config.
 
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
+
 use protocol::{Camera, Mask, RgbImage};
 
 use crate::arm::Arm;
@@ -21,6 +24,54 @@ pub enum RobotError {
     /// The driver failed.
     #[error("hardware fault: {0}")]
     Fault(String),
+    /// The motion was cancelled (the job was cancelled or the agent is stopping at once).
+    #[error("motion cancelled: {0}")]
+    Cancelled(String),
+}
+
+/// Stopping, shared by the agent, its driver and whoever stops them (a signal handler):
+/// [`StopSignal::request_stop`] lets the step in progress finish and ends the job after it;
+/// [`StopSignal::abort`] also cancels a motion in flight; [`StopSignal::cancel_motion`] cancels
+/// the motion in flight of a job the server cancelled, and the agent clears it when that job
+/// has ended. A driver polls [`StopSignal::aborted`] while it waits for the arm. Clones share
+/// the state.
+#[derive(Clone, Debug, Default)]
+pub struct StopSignal(Arc<AtomicU8>);
+
+impl StopSignal {
+    const STOP: u8 = 1;
+    const ABORT: u8 = 2;
+    const CANCEL: u8 = 4;
+
+    /// Finish the step in progress, then end the job.
+    pub fn request_stop(&self) {
+        self.0.fetch_or(Self::STOP, Ordering::SeqCst);
+    }
+
+    /// End the job and cancel the motion in flight.
+    pub fn abort(&self) {
+        self.0.fetch_or(Self::STOP | Self::ABORT, Ordering::SeqCst);
+    }
+
+    /// Cancel the motion in flight (the job was cancelled); the agent goes on.
+    pub fn cancel_motion(&self) {
+        self.0.fetch_or(Self::CANCEL, Ordering::SeqCst);
+    }
+
+    /// Clears [`StopSignal::cancel_motion`] (the cancelled job has ended).
+    pub fn clear_cancel(&self) {
+        self.0.fetch_and(!Self::CANCEL, Ordering::SeqCst);
+    }
+
+    /// Whether a stop was requested (or an abort).
+    pub fn stop_requested(&self) -> bool {
+        self.0.load(Ordering::SeqCst) & Self::STOP != 0
+    }
+
+    /// Whether the motion in flight must be cancelled.
+    pub fn aborted(&self) -> bool {
+        self.0.load(Ordering::SeqCst) & (Self::ABORT | Self::CANCEL) != 0
+    }
 }
 
 /// One posed RGB capture.

@@ -17,17 +17,18 @@ use planner_server::server::{JobRecord, StageTimes};
 use planner_server::view_space::ViewSpace;
 use protocol::dataset::{DatasetFrame, DatasetInfo, DatasetParts, SeedPoints};
 use rand::SeedableRng;
-use robot_agent::agent::{
-    client_config_as, open_client_with, run_job, with_tls_root_ca, AgentConfig, AgentReport,
-    ProgressHook,
-};
+use robot_agent::agent::{open_client_with, run_job, AgentReport, ProgressHook};
+use robot_agent::arm::PoseConfig;
+use robot_agent::config::{RobotConfig, SimDriverConfig};
+use robot_agent::StopSignal;
 use serde::Serialize;
 use zenoh::Wait;
 
 use crate::free_camera::render_frames;
 use crate::scene::Placement;
 use crate::seed_points::{PosedView, SEED_POINT_COUNT};
-use crate::workcell::{Workcell, WorkcellConfig};
+use crate::sim_driver::{sim_arm, sim_workcell};
+use crate::workcell::Workcell;
 
 /// Fleet options.
 #[derive(Clone, Debug)]
@@ -183,36 +184,63 @@ pub fn run_robot(
     }
 }
 
+/// The `robot.toml` of one simulated fleet robot: the same config types a real arm's file
+/// fills (sim and real differ by `driver` only).
+pub fn robot_config(
+    config: &FleetConfig,
+    robot: &str,
+    object: &str,
+    placement: &Placement,
+) -> RobotConfig {
+    let intrinsics =
+        protocol::Intrinsics::default().scaled_to(config.image_size.0, config.image_size.1);
+    let mut robot_config = RobotConfig::sim(robot, PoseConfig::identity(), &intrinsics);
+    robot_config.server.connect = config.connect.clone();
+    robot_config.server.tls_root_ca = config.tls_root_ca.clone();
+    robot_config.server.reply_timeout_s = config.reply_timeout.as_secs_f64();
+    robot_config.agent.dataset_dir = Some(config.out.join(robot));
+    robot_config.agent.jobs = 1;
+    robot_config.sim = Some(SimDriverConfig {
+        object: object.into(),
+        object_xy: placement.xy,
+        object_rpy: placement.rpy,
+        object_radius: placement.radius,
+        world_dir: Some(config.out.join("world").join(robot)),
+    });
+    robot_config
+}
+
 fn run_robot_inner(
     config: &FleetConfig,
     robot: &str,
     object: &str,
     placement: Placement,
 ) -> Result<RobotSummary, String> {
-    let mut cell_config = WorkcellConfig::ur5_default(object);
-    cell_config.placement = placement;
-    let cell = Workcell::new(cell_config).map_err(|e| e.to_string())?;
-    let world = config.out.join("world").join(robot);
-    std::fs::create_dir_all(&world).map_err(|e| format!("{}: {e}", world.display()))?;
-    write_object(&world, &cell.scene.object)?;
-    let intrinsics =
-        protocol::Intrinsics::default().scaled_to(config.image_size.0, config.image_size.1);
-    let mut arm = cell.sim_arm(intrinsics);
+    let loaded = robot_config(config, robot, object, &placement)
+        .build(&config.out)
+        .map_err(|e| e.to_string())?;
+    let cell = sim_workcell(&loaded).map_err(|e| e.to_string())?;
+    if let Some(world) = loaded
+        .config
+        .sim
+        .as_ref()
+        .and_then(|s| s.world_dir.as_ref())
+    {
+        std::fs::create_dir_all(world).map_err(|e| format!("{}: {e}", world.display()))?;
+        write_object(world, &cell.scene.object)?;
+    }
+    let intrinsics = loaded.intrinsics;
+    let mut arm = sim_arm(&cell, &loaded);
     let credentials = config
         .passwords
         .get(robot)
-        .map(|password| (robot, password.as_str()));
-    let session = client_config_as(&config.connect, credentials)
-        .and_then(|c| match &config.tls_root_ca {
-            Some(ca) => with_tls_root_ca(c, ca),
-            None => Ok(c),
-        })
+        .map(|password| (robot.to_string(), password.clone()));
+    let session = loaded
+        .server_client_config(&[], credentials)
         .and_then(|c| open_client_with(c, config.reply_timeout))
         .map_err(|e| e.to_string())?;
     let dir = config.out.join(robot);
-    let mut agent = AgentConfig::new(robot);
-    agent.out = Some(dir.clone());
-    agent.reply_timeout = config.reply_timeout;
+    let mut agent = loaded.agent_config(StopSignal::default());
     agent.on_progress = config.on_progress.clone();
     agent.upload_drop_rate = config.upload_drop_rate;
     let result = run_job(&session, &agent, &mut arm);

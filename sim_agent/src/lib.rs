@@ -17,4 +17,5 @@ pub mod scoring;
 pub mod seed_points;
 pub mod server_bench;
 pub mod sim_arm;
+pub mod sim_driver;
 pub mod workcell;

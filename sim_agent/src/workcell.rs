@@ -6,7 +6,8 @@ use std::sync::Arc;
 
 use planner_server::view_space::ViewSpace;
 use protocol::Intrinsics;
-use robot_agent::collision::{CollisionChecker, Environment, SafetyVolume, Table};
+use robot_agent::cell::Cell;
+use robot_agent::collision::{CollisionChecker, Environment, SafetyVolume};
 use robot_agent::reachability::{reachability, Reachability};
 use robot_agent::{Arm, ArmConfig};
 
@@ -31,6 +32,8 @@ pub struct WorkcellConfig {
     pub safety_margin: f64,
     /// Clearance required for reachable configurations (m).
     pub clearance: f64,
+    /// The table and fixtures around the arm (the simulated table top is z = 0).
+    pub cell: Cell,
 }
 
 impl WorkcellConfig {
@@ -49,6 +52,7 @@ impl WorkcellConfig {
             radius_factor: 3.0,
             safety_margin: 1.2,
             clearance: 0.01,
+            cell: Cell::default(),
         }
     }
 }
@@ -68,6 +72,9 @@ pub enum WorkcellError {
     /// View space problem.
     #[error(transparent)]
     ViewSpace(#[from] planner_server::view_space::ViewSpaceError),
+    /// The simulated scene stands on z = 0.
+    #[error("the simulated table top is at z = 0, the cell says top_z = {0}")]
+    Table(f64),
 }
 
 /// A built work cell.
@@ -94,6 +101,9 @@ pub struct Workcell {
 impl Workcell {
     /// Builds the cell.
     pub fn new(config: WorkcellConfig) -> Result<Self, WorkcellError> {
+        if config.cell.table.top_z != 0.0 {
+            return Err(WorkcellError::Table(config.cell.table.top_z));
+        }
         let (model, up) = load_object(&config.object)?;
         let scene = Scene::on_table(&model, up, &config.placement)?;
         let arm = Arm::from_config(&config.arm)?;
@@ -102,20 +112,20 @@ impl Workcell {
         let checker = CollisionChecker::new(
             arm.clone(),
             &Environment {
-                table: Some(Table::default()),
+                table: Some(config.cell.table),
                 object: Some(SafetyVolume::Sphere {
                     center,
                     radius: safety_radius,
                 }),
-                fixtures: Vec::new(),
+                fixtures: config.cell.fixtures.clone(),
             },
         )?;
         let physical = CollisionChecker::new(
             arm.clone(),
             &Environment {
-                table: Some(Table::default()),
+                table: Some(config.cell.table),
                 object: Some(SafetyVolume::ConvexHull(scene.object.positions.clone())),
-                fixtures: Vec::new(),
+                fixtures: config.cell.fixtures.clone(),
             },
         )?;
         let view_space = ViewSpace::hemisphere(center, config.radius_factor * size, config.views)?;

@@ -10,6 +10,8 @@ use nalgebra::{Matrix4, Vector4};
 use planner_server::server::{JobRecord, ServerConfig};
 use zenoh::Wait;
 
+pub mod ros2_standin;
+
 /// A `tcp/127.0.0.1:PORT` endpoint on a port that was free a moment ago (bound to port 0 and
 /// released), so parallel tests never share a router.
 pub fn free_loopback_endpoint() -> String {

@@ -37,6 +37,22 @@ fi
 exit 0
 "#;
 
+/// `import rosbags` answers from a package list, `pip install` logs and "installs" it;
+/// anything else goes to the real python3.
+const PYTHON3: &str = r#"#!/bin/sh
+if [ "$1" = -c ] && [ "$2" = "import rosbags" ]; then
+  grep -qx rosbags "$FAKE/python-packages"
+  exit $?
+fi
+if [ "$1" = -m ] && [ "$2" = pip ] && [ "$3" = install ]; then
+  echo "$*" >> "$FAKE/pip.log"
+  [ -n "${FAKE_PIP_FAIL:-}" ] && exit 1
+  echo rosbags >> "$FAKE/python-packages"
+  exit 0
+fi
+exec "$REAL_PYTHON3" "$@"
+"#;
+
 const LLVM_CONFIG: &str = r#"#!/bin/sh
 [ "$1" = --libdir ] && echo "$FAKE/llvm/lib"
 "#;
@@ -59,6 +75,15 @@ fn repo_root() -> PathBuf {
         .to_path_buf()
 }
 
+/// The python3 the fakes hand every other call to.
+fn real_python3() -> String {
+    let out = Command::new("sh")
+        .args(["-c", "command -v python3"])
+        .output()
+        .expect("sh runs");
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
 fn write_executable(path: &Path, text: &str) {
     std::fs::write(path, text).expect("write fake");
     std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o755)).expect("chmod fake");
@@ -77,10 +102,26 @@ impl Fake {
         write_executable(&bin.join("dpkg-query"), DPKG_QUERY);
         write_executable(&bin.join("apt-get"), APT_GET);
         write_executable(&bin.join("llvm-config"), LLVM_CONFIG);
+        write_executable(&bin.join("python3"), PYTHON3);
         let mut list = installed.join("\n");
         list.push('\n');
         std::fs::write(dir.path().join("installed"), list).expect("package list");
+        std::fs::write(dir.path().join("python-packages"), "rosbags\n").expect("pip list");
         Fake { dir }
+    }
+
+    /// The Python packages start without rosbags.
+    fn without_rosbags(self) -> Fake {
+        std::fs::write(self.path().join("python-packages"), "").expect("pip list");
+        self
+    }
+
+    fn pip_calls(&self) -> Vec<String> {
+        std::fs::read_to_string(self.path().join("pip.log"))
+            .unwrap_or_default()
+            .lines()
+            .map(str::to_string)
+            .collect()
     }
 
     fn path(&self) -> &Path {
@@ -110,6 +151,7 @@ impl Fake {
             .current_dir(repo_root())
             .env("PATH", path)
             .env("FAKE", self.path())
+            .env("REAL_PYTHON3", real_python3())
             .env_remove("LIBCLANG_PATH")
             .env_remove("OSVP_LIBCLANG_DIRS")
             .env_remove("OSVP_FONT");
@@ -253,6 +295,7 @@ fn without_apt_it_names_what_to_install_and_stops() {
     // Every command of PATH but the package tools, linked into one folder.
     let tools = fake.path().join("tools");
     std::fs::create_dir_all(&tools).expect("tools dir");
+    write_executable(&tools.join("python3"), PYTHON3);
     let real_path = std::env::var("PATH").unwrap_or_default();
     for dir in real_path.split(':') {
         let Ok(entries) = std::fs::read_dir(dir) else {
@@ -280,4 +323,42 @@ fn without_apt_it_names_what_to_install_and_stops() {
     assert!(stderr.contains("no apt-get"), "{stderr}");
     assert!(stderr.contains("missing: libclang"), "{stderr}");
     assert!(fake.apt_calls().is_empty());
+}
+
+/// rosbags is installed with pip, pinned, only when `import rosbags` fails; a failed install
+/// is a missing need.
+#[test]
+fn rosbags_is_pip_installed_only_when_missing() {
+    let (fake, _) = all_installed_with("llvm/lib", &["libclang.so.1"]);
+    let out = fake.run("bash scripts/setup.sh", &fake.search_path(), &[]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(fake.pip_calls().is_empty(), "{:?}", fake.pip_calls());
+    assert!(text(&out.stdout).contains("rosbags"), "found rosbags");
+
+    let (fake, _) = all_installed_with("llvm/lib", &["libclang.so.1"]);
+    let fake = fake.without_rosbags();
+    let out = fake.run("bash scripts/setup.sh", &fake.search_path(), &[]);
+    let stdout = text(&out.stdout);
+    assert!(out.status.success(), "{stdout}\n{}", text(&out.stderr));
+    let calls = fake.pip_calls();
+    assert_eq!(calls.len(), 1, "{calls:?}");
+    assert!(calls[0].contains("rosbags==0.11.9"), "{calls:?}");
+    assert!(stdout.contains("setup: installed rosbags;"), "{stdout}");
+    assert!(fake.apt_calls().is_empty(), "{:?}", fake.apt_calls());
+
+    let (fake, _) = all_installed_with("llvm/lib", &["libclang.so.1"]);
+    let fake = fake.without_rosbags();
+    let out = fake.run(
+        "bash scripts/setup.sh",
+        &fake.search_path(),
+        &[("FAKE_PIP_FAIL", "1")],
+    );
+    let stderr = text(&out.stderr);
+    assert!(!out.status.success(), "{}", text(&out.stdout));
+    assert!(
+        stderr.contains("missing: the Python package rosbags"),
+        "{stderr}"
+    );
+    // Once plainly, once allowed past Debian's externally-managed guard.
+    assert_eq!(fake.pip_calls().len(), 2, "{:?}", fake.pip_calls());
 }

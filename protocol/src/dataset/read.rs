@@ -4,8 +4,10 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use super::{io_error, normalized_path, DatasetError, DatasetInfo, FrameEntry, Transforms};
-use crate::camera::Intrinsics;
+use super::{
+    io_error, nonzero, normalized_path, DatasetError, DatasetInfo, FrameEntry, Transforms,
+};
+use crate::camera::{Distortion, Intrinsics};
 use crate::geometry::Matrix4RowMajor;
 
 /// Reads `transforms.json` from a dataset folder.
@@ -66,6 +68,16 @@ struct RawCamera {
     camera_angle_x: Option<f64>,
     #[serde(default)]
     camera_angle_y: Option<f64>,
+    #[serde(default)]
+    k1: Option<f64>,
+    #[serde(default)]
+    k2: Option<f64>,
+    #[serde(default)]
+    p1: Option<f64>,
+    #[serde(default)]
+    p2: Option<f64>,
+    #[serde(default)]
+    k3: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -184,6 +196,13 @@ pub fn parse_transforms(bytes: &[u8], dir: &Path) -> Result<Transforms, DatasetE
         fy: fl_y,
         cx,
         cy,
+        distortion: Distortion {
+            k1: key(|c| c.k1).unwrap_or(0.0),
+            k2: key(|c| c.k2).unwrap_or(0.0),
+            p1: key(|c| c.p1).unwrap_or(0.0),
+            p2: key(|c| c.p2).unwrap_or(0.0),
+            k3: key(|c| c.k3).unwrap_or(0.0),
+        },
     };
     intrinsics.validate().map_err(DatasetError::Invalid)?;
     let frames = raw
@@ -225,6 +244,11 @@ pub fn parse_transforms(bytes: &[u8], dir: &Path) -> Result<Transforms, DatasetE
         cy,
         w,
         h,
+        k1: nonzero(intrinsics.distortion.k1),
+        k2: nonzero(intrinsics.distortion.k2),
+        p1: nonzero(intrinsics.distortion.p1),
+        p2: nonzero(intrinsics.distortion.p2),
+        k3: nonzero(intrinsics.distortion.k3),
         frames,
         train_filenames: raw.train_filenames,
         val_filenames: raw.val_filenames,

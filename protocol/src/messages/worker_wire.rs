@@ -22,7 +22,7 @@
 //!   no names, no padding.
 //!
 //! # Envelope
-//! `varint(u16 version)` = [`PROTOCOL_VERSION`] (3: one byte `03`), then `varint(variant)` of
+//! `varint(u16 version)` = [`PROTOCOL_VERSION`] (4: one byte `04`), then `varint(variant)` of
 //! [`Message`] (the indices below), then the fields. Nothing may follow (trailing bytes are
 //! refused); the whole payload is at most [`MAX_MESSAGE_BYTES`].
 //!
@@ -39,7 +39,8 @@
 //! `PosedCapture` = `intrinsics`, `world_from_camera`, `image: WireImage`,
 //! `mask: Option<WireImage>`, where
 //! - `intrinsics` = `width: varint u32`, `height: varint u32`, `fx, fy, cx, cy: f64` (pixels,
-//!   pixel centres at +0.5);
+//!   pixel centres at +0.5), then `distortion` = `k1, k2, p1, p2, k3: f64` (OpenCV's lens
+//!   distortion of normalised coordinates, all zero for a pinhole; since version 4);
 //! - `world_from_camera` = `translation: [f64; 3]`, `rotation: [f64; 4]` (unit quaternion
 //!   x, y, z, w), OpenCV camera axes (x right, y down, z forward), metres, world z up;
 //! - `WireImage` = `width: varint u32`, `height: varint u32`, `encoding: varint` (0 PNG,
@@ -49,15 +50,15 @@
 //! # Examples
 //! `ProxyProgress { job: "j1", progress: 0.35, note: "running" }`:
 //! ```text
-//! 03 10 02 6a 31 33 33 b3 3e 07 72 75 6e 6e 69 6e 67
+//! 04 10 02 6a 31 33 33 b3 3e 07 72 75 6e 6e 69 6e 67
 //! │  │  └ "j1"    └ 0.35f32   └ "running"
 //! │  └ variant 16
-//! └ version 3
+//! └ version 4
 //! ```
-//! `WorkerInfo { worker: "w1", slots: 2, backend: "exec" }`: `03 12 02 77 31 02 04 65 78 65 63`.
-//! `Error { job: Some("j1"), kind: Proxy, message: "oom" }`: `03 09 01 02 6a 31 05 03 6f 6f 6d`.
+//! `WorkerInfo { worker: "w1", slots: 2, backend: "exec" }`: `04 12 02 77 31 02 04 65 78 65 63`.
+//! `Error { job: Some("j1"), kind: Proxy, message: "oom" }`: `04 09 01 02 6a 31 05 03 6f 6f 6d`.
 //! A reply with one triangle `[0, 1, 2]` over positions (0,0,0), (1,0,0), (0,1,0), grey
-//! colours and IoU 1.0: `03 0f 02 6a 31 03` + 36 bytes of positions + `01 00 01 02` + `03` +
+//! colours and IoU 1.0: `04 0f 02 6a 31 03` + 36 bytes of positions + `01 00 01 02` + `03` +
 //! 36 bytes of colours (`00 00 00 3f` each) + `01 00 00 80 3f`.
 //!
 //! # Conversation

@@ -1,0 +1,402 @@
+//! `robot_agent`: one arm's agent as a program, configured by a `robot.toml`
+//! ([`robot_agent::config`]).
+//!
+//! - `robot_agent run --config robot.toml [--connect EP,..]` runs jobs until stopped: the
+//!   first Ctrl-C / SIGTERM lets the step in progress finish and ends the job (the session's
+//!   liveliness token goes, so the server cancels or re-queues it), the second also cancels the
+//!   motion in flight.
+//! - `robot_agent check --config robot.toml [--object X,Y,Z] [--size R] [--views N]` checks a
+//!   config without a server: the arm and its FK at home, the cell's collision model, the
+//!   camera, the driver's keys, and which views of a view space around the object the arm
+//!   reaches.
+//!
+//! The program lives in the `sim_agent` package because `driver = "sim"` needs the simulator;
+//! `driver = "ros2"` uses only `robot_agent`.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use nalgebra::{Isometry3, Point3};
+use protocol::view_space::ViewSpace;
+use robot_agent::agent::{client_config, open_client_with, run_job};
+use robot_agent::collision::{CollisionChecker, Environment, FixtureShape, SafetyVolume};
+use robot_agent::config::{DriverKind, LoadedRobot, RobotConfig};
+use robot_agent::reachability::reachability;
+use robot_agent::ros2::Ros2Arm;
+use robot_agent::{Robot, StopSignal};
+use zenoh::Wait;
+
+#[derive(Parser)]
+#[command(name = "robot_agent", version, about = "One arm's osvp agent")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the agent until stopped (Ctrl-C / SIGTERM) or `agent.jobs` jobs are done.
+    Run(RunArgs),
+    /// Check a config without a server: arm, FK at home, cell, camera, reachability.
+    Check(CheckArgs),
+}
+
+/// The connection flags (kept to these so that a shared connection group can replace them).
+#[derive(Args)]
+struct ConnectArgs {
+    /// Server endpoints, replacing the config's `server.connect` (comma lists and repeats).
+    #[arg(long, value_delimiter = ',')]
+    connect: Vec<String>,
+}
+
+#[derive(Args)]
+struct RunArgs {
+    /// The robot.toml.
+    #[arg(long)]
+    config: PathBuf,
+    #[command(flatten)]
+    connect: ConnectArgs,
+}
+
+#[derive(Args)]
+struct CheckArgs {
+    /// The robot.toml.
+    #[arg(long)]
+    config: PathBuf,
+    /// Object centre in the world (m; default: the sim object's, else 0.5, 0, 0.1).
+    #[arg(long, value_delimiter = ',', num_args = 3)]
+    object: Option<Vec<f64>>,
+    /// Object radius (m; default: the sim object's, else 0.1).
+    #[arg(long)]
+    size: Option<f64>,
+    /// Views in the view space.
+    #[arg(long, default_value_t = 144)]
+    views: usize,
+    /// View sphere radius as a multiple of the object radius.
+    #[arg(long, default_value_t = 3.0)]
+    radius_factor: f64,
+}
+
+fn main() -> ExitCode {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(args) => run(args),
+        Command::Check(args) => check(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn load(path: &std::path::Path) -> Result<LoadedRobot> {
+    RobotConfig::load(path).with_context(|| format!("loading {}", path.display()))
+}
+
+/// The driver the config names, with what must live as long as it.
+fn driver(
+    loaded: &LoadedRobot,
+    server_session: &zenoh::Session,
+    stop: &StopSignal,
+) -> Result<(Box<dyn Robot>, Option<zenoh::Session>)> {
+    match loaded.config.driver {
+        DriverKind::Sim => {
+            let cell = sim_agent::sim_driver::sim_workcell(loaded).context("the sim driver")?;
+            if let Some(dir) = loaded
+                .config
+                .sim
+                .as_ref()
+                .and_then(|s| s.world_dir.as_ref())
+            {
+                std::fs::create_dir_all(dir).with_context(|| dir.display().to_string())?;
+                protocol::mesh_io::write_obj(&cell.scene.object, &dir.join("object.obj"))
+                    .context("writing the simulated object")?;
+            }
+            Ok((
+                Box::new(sim_agent::sim_driver::sim_arm(&cell, loaded)),
+                None,
+            ))
+        }
+        DriverKind::Ros2 => {
+            let Some(ros2) = loaded.config.ros2.clone() else {
+                bail!("driver = \"ros2\" needs a [ros2] table");
+            };
+            // The bridge's own Zenoh network, or the server's when the bridge joins that.
+            let bridge = if ros2.bridge_connect.is_empty() {
+                None
+            } else {
+                let config = client_config(&ros2.bridge_connect)?;
+                Some(
+                    open_client_with(config, loaded.config.server.reply_timeout())
+                        .context("connecting to the ROS 2 bridge")?,
+                )
+            };
+            let session = bridge.clone().unwrap_or_else(|| server_session.clone());
+            let arm = Ros2Arm::new(
+                loaded.arm.clone(),
+                loaded.intrinsics,
+                ros2,
+                session,
+                stop.clone(),
+            )?;
+            Ok((Box::new(arm), bridge))
+        }
+    }
+}
+
+fn run(args: RunArgs) -> Result<()> {
+    let loaded = load(&args.config)?;
+    let stop = StopSignal::default();
+    let signals = Arc::new(AtomicU32::new(0));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || {
+            if signals.fetch_add(1, Ordering::SeqCst) == 0 {
+                tracing::warn!("stopping after the step in progress (again to cancel the motion)");
+                stop.request_stop();
+            } else {
+                tracing::warn!("cancelling the motion in flight");
+                stop.abort();
+            }
+        })
+        .context("installing the signal handler")?;
+    }
+    let config = loaded.server_client_config(&args.connect.connect, None)?;
+    let session = open_client_with(config, loaded.config.server.reply_timeout())
+        .context("connecting to the planning servers")?;
+    let (mut robot, bridge) = driver(&loaded, &session, &stop)?;
+    let agent = loaded.agent_config(stop.clone());
+    let jobs = loaded.config.agent.jobs;
+    tracing::info!(
+        "{}: {} driver, {} joints; jobs: {}",
+        loaded.config.robot,
+        match loaded.config.driver {
+            DriverKind::Sim => "sim",
+            DriverKind::Ros2 => "ros2",
+        },
+        loaded.arm.dof(),
+        if jobs == 0 {
+            "until stopped".to_string()
+        } else {
+            jobs.to_string()
+        }
+    );
+    let mut done = 0u32;
+    let mut failed = 0u32;
+    while !stop.stop_requested() && (jobs == 0 || done + failed < jobs) {
+        match run_job(&session, &agent, robot.as_mut()) {
+            Ok(report) => {
+                done += 1;
+                tracing::info!(
+                    "job {} done: {}/{} views captured, {} unreachable, server {}",
+                    report.job,
+                    report.captured,
+                    report.planned,
+                    report.unreachable.len(),
+                    report.server
+                );
+            }
+            Err(e) if stop.stop_requested() => {
+                tracing::warn!("job ended: {e}");
+            }
+            Err(e) => {
+                failed += 1;
+                tracing::error!("job failed: {e}");
+                // A persistent fault must not spin.
+                std::thread::sleep(Duration::from_secs(1));
+            }
+        }
+    }
+    drop(robot);
+    if let Some(bridge) = bridge {
+        let _ = bridge.close().wait();
+    }
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    tracing::info!("{done} jobs done, {failed} failed");
+    if jobs > 0 && failed > 0 && !stop.stop_requested() {
+        bail!("{failed} of {jobs} jobs failed");
+    }
+    Ok(())
+}
+
+fn fmt_pose(p: &Isometry3<f64>) -> String {
+    let t = p.translation.vector;
+    let (r, pi, y) = p.rotation.euler_angles();
+    format!(
+        "xyz [{:.4}, {:.4}, {:.4}] m, rpy [{:.4}, {:.4}, {:.4}] rad",
+        t.x, t.y, t.z, r, pi, y
+    )
+}
+
+fn check(args: CheckArgs) -> Result<()> {
+    let loaded = load(&args.config)?;
+    let config = &loaded.config;
+    let arm = &loaded.arm;
+    println!("robot {} ({})", config.robot, args.config.display());
+    println!("arm: {} with {} joints", arm.chain.name, arm.dof());
+    for (i, j) in arm.chain.joints.iter().enumerate() {
+        println!(
+            "  joint {i}: [{:.3}, {:.3}] rad, {:.2} rad/s, {:.2} rad/s²",
+            j.lower, j.upper, j.max_velocity, j.max_acceleration
+        );
+    }
+    println!("  base:   {}", fmt_pose(&arm.world_from_base));
+    println!(
+        "  home:   {:?}",
+        arm.home
+            .iter()
+            .map(|q| (q * 1e4).round() / 1e4)
+            .collect::<Vec<_>>()
+    );
+    let flange = arm.world_from_base * arm.chain.fk(&arm.home);
+    println!("  FK at home, flange: {}", fmt_pose(&flange));
+    println!(
+        "  FK at home, camera: {}",
+        fmt_pose(&arm.world_from_camera(&arm.home))
+    );
+    let t = &loaded.cell.table;
+    println!(
+        "cell: table top z = {:.3} m, centre [{:.3}, {:.3}], size {:.3} × {:.3} m",
+        t.top_z,
+        t.center_xy[0],
+        t.center_xy[1],
+        2.0 * t.half_extents_xy[0],
+        2.0 * t.half_extents_xy[1]
+    );
+    for f in &loaded.cell.fixtures {
+        let shape = match &f.shape {
+            FixtureShape::Box { half_extents: h } => {
+                format!(
+                    "box {:.3} × {:.3} × {:.3} m",
+                    2.0 * h[0],
+                    2.0 * h[1],
+                    2.0 * h[2]
+                )
+            }
+            FixtureShape::Cylinder {
+                radius,
+                half_height,
+            } => format!("cylinder r {radius:.3} m, h {:.3} m", 2.0 * half_height),
+            FixtureShape::Hull(points) => format!("mesh hull of {} points", points.len()),
+        };
+        println!(
+            "  fixture {:?}: {shape} at {}",
+            f.name,
+            fmt_pose(&f.world_from_fixture)
+        );
+    }
+    let c = &loaded.intrinsics;
+    let (h, v) = c.fov();
+    let d = c.distortion;
+    println!(
+        "camera: {}×{} px, fx {:.2} fy {:.2} cx {:.2} cy {:.2}, fov {:.1}° × {:.1}°, distortion k1 {} k2 {} p1 {} p2 {} k3 {}",
+        c.width, c.height, c.fx, c.fy, c.cx, c.cy, h.to_degrees(), v.to_degrees(), d.k1, d.k2, d.p1, d.p2, d.k3
+    );
+    match (&config.driver, &config.sim, &config.ros2) {
+        (DriverKind::Sim, Some(sim), _) => println!(
+            "driver: sim, object {:?} at [{:.3}, {:.3}], radius {:.3} m",
+            sim.object, sim.object_xy[0], sim.object_xy[1], sim.object_radius
+        ),
+        (DriverKind::Ros2, _, Some(r)) => {
+            println!(
+                "driver: ros2 ({:?}), bridge {}",
+                r.distribution,
+                if r.bridge_connect.is_empty() {
+                    "through the server connection".to_string()
+                } else {
+                    r.bridge_connect.join(", ")
+                }
+            );
+            println!("  Zenoh keys:");
+            for part in ["send_goal", "get_result", "cancel_goal"] {
+                println!("    {} (query)", r.action_key(part));
+            }
+            for part in ["feedback", "status"] {
+                println!("    {} (subscribed)", r.action_key(part));
+            }
+            for topic in [&r.joint_states_topic, &r.image_topic, &r.camera_info_topic] {
+                println!("    {} (subscribed)", r.key(topic));
+            }
+            println!("  joints: {}", r.joint_names.join(", "));
+        }
+        _ => println!("driver: {:?}", config.driver),
+    }
+    let sim = config.sim.as_ref();
+    let size = args.size.or(sim.map(|s| s.object_radius)).unwrap_or(0.1);
+    let center = match &args.object {
+        Some(v) if v.len() == 3 => Point3::new(v[0], v[1], v[2]),
+        Some(v) => bail!("--object takes x,y,z, got {} values", v.len()),
+        None => match sim {
+            Some(s) => Point3::new(s.object_xy[0], s.object_xy[1], t.top_z + s.object_radius),
+            None => Point3::new(0.5, 0.0, t.top_z + size),
+        },
+    };
+    if !(size.is_finite() && size > 0.0) {
+        bail!("--size must be > 0");
+    }
+    let space = ViewSpace::hemisphere(center, args.radius_factor * size, args.views)?;
+    let env = Environment {
+        table: Some(loaded.cell.table),
+        object: Some(SafetyVolume::Sphere {
+            center,
+            radius: size * config.agent.safety_margin,
+        }),
+        fixtures: loaded.cell.fixtures.clone(),
+    };
+    let checker = CollisionChecker::new(arm.clone(), &env)?;
+    let poses: Vec<_> = space.views.iter().map(|v| v.world_from_camera).collect();
+    let margin = robot_agent::motion::MotionConfig::default().margin;
+    let reach = reachability(&checker, &poses, &arm.home, margin);
+    println!(
+        "reachability: {} views on a {:.3} m sphere around [{:.3}, {:.3}, {:.3}] (object radius {:.3} m)",
+        space.len(),
+        space.radius,
+        center.x,
+        center.y,
+        center.z,
+        size
+    );
+    println!("  elevation   views  IK ok  reachable");
+    let bands = 6;
+    for b in 0..bands {
+        let lo = 90.0 * b as f64 / bands as f64;
+        let hi = 90.0 * (b + 1) as f64 / bands as f64;
+        let (mut n, mut ik, mut ok) = (0, 0, 0);
+        for (view, r) in space.views.iter().zip(&reach.views) {
+            let d = (view.position - center).normalize();
+            let elevation = d.z.clamp(-1.0, 1.0).asin().to_degrees();
+            if elevation >= lo && (elevation < hi || b + 1 == bands) {
+                n += 1;
+                ik += usize::from(r.ik_solutions > 0);
+                ok += usize::from(r.joints.is_some());
+            }
+        }
+        println!("  {lo:>4.0}–{hi:<3.0}°  {n:>6}  {ik:>5}  {ok:>9}");
+    }
+    println!(
+        "  total       {:>5}  {:>5}  {:>9}  ({:.0} %, {:.2} s)",
+        space.len(),
+        reach.views.iter().filter(|r| r.ik_solutions > 0).count(),
+        reach.count(),
+        100.0 * reach.count() as f64 / space.len().max(1) as f64,
+        reach.elapsed.as_secs_f64()
+    );
+    Ok(())
+}
