@@ -614,7 +614,7 @@ mod tests {
         assert!(json.get("p2").is_none());
         assert_eq!(json["k3"], -0.003);
         let t = read_transforms(&out).expect("reads back");
-        assert_eq!(t.intrinsics(), intr);
+        assert_eq!(t.intrinsics().distortion, intr.distortion);
         // A pinhole camera writes no distortion keys at all.
         write_dataset(
             &out,

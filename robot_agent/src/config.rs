@@ -525,7 +525,7 @@ mod tests {
         assert!(err.to_string().contains("reply_timeout"), "{err}");
         for (from, to, needle) in [
             ("robot = \"cell-a\"", "robot = \"cell/a\"", "robot"),
-            ("driver = \"sim\"", "driver = \"ros2\"", "[ros2]"),
+            ("driver = \"sim\"", "driver = \"ros2\"", "driver = \"ros2\""),
             ("fx = 610.4", "fx = -1.0", "camera"),
             (
                 "object_radius = 0.1",

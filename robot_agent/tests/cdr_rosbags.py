@@ -95,7 +95,10 @@ def typestore(distribution):
     ]
     types = {}
     for text, name in definitions:
-        types.update(get_types_from_msg(text, name))
+        # One type per definition, under the name given (rosbags reads a `srv/` name as a
+        # package path and would register `action_msgs/srv/msg/...`).
+        (definition,) = get_types_from_msg(text, name).values()
+        types[name] = definition
     store.register(types)
     return store
 

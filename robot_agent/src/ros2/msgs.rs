@@ -636,7 +636,7 @@ mod tests {
         let mut want = vec![0, 1, 0, 0, 1, 0, 0, 0, 2, 0, 0, 0];
         want.extend([2, 0, 0, 0, b'a', 0, 0, 0]); // "a" + NUL, padded to 4
         want.extend([1, 0, 0, 0, 2, 0, 0, 0, b'j', 0, 0, 0]); // one name
-        want.extend([1, 0, 0, 0, 0, 0, 0, 0]); // one position, padded to 8
+        want.extend([1, 0, 0, 0]); // one position, already 8-aligned (body offset 32)
         want.extend(0.5f64.to_le_bytes());
         want.extend([0, 0, 0, 0, 0, 0, 0, 0]); // two empty sequences
         assert_eq!(bytes, want);
