@@ -15,13 +15,15 @@ use serde::Serialize;
 
 const A: &str = "control_msgs/action/FollowJointTrajectory";
 
+/// Decodes bytes and says whether they are the case's value.
+type Check = Box<dyn Fn(&[u8]) -> Result<bool, CdrError>>;
+
 struct Case {
     distribution: &'static str,
     typename: String,
     value: serde_json::Value,
     ours: Vec<u8>,
-    /// Decodes bytes and says whether they are the value.
-    check: Box<dyn Fn(&[u8]) -> Result<bool, CdrError>>,
+    check: Check,
 }
 
 fn case<T>(distribution: &'static str, typename: &str, value: T) -> Case

@@ -82,10 +82,11 @@ impl Ros2StandIn {
             }),
             Condvar::new(),
         ));
-        let mut threads = Vec::new();
-        threads.push(Self::serve_actions(&session, config, &state, &stop));
-        threads.push(Self::publish_joint_states(&session, config, &state, &stop));
-        threads.push(Self::publish_camera(&session, config, &state, &stop));
+        let threads = vec![
+            Self::serve_actions(&session, config, &state, &stop),
+            Self::publish_joint_states(&session, config, &state, &stop),
+            Self::publish_camera(&session, config, &state, &stop),
+        ];
         Ros2StandIn {
             session,
             stop,

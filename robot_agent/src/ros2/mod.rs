@@ -274,6 +274,6 @@ mod tests {
         }
         c.joint_states_topic = "/joint_states".into();
         c.joint_names[1] = c.joint_names[0].clone();
-        assert!(c.check().unwrap_err().contains("twice"));
+        assert!(c.check().expect_err("a joint twice").contains("twice"));
     }
 }
