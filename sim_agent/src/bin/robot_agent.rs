@@ -329,9 +329,13 @@ fn check(args: CheckArgs) -> Result<()> {
                 println!("    {} (query)", r.action_key(part));
             }
             for part in ["feedback", "status"] {
-                println!("    {} (subscribed)", r.action_key(part));
+                println!(
+                    "    {} (the controller publishes it; not read)",
+                    r.action_key(part)
+                );
             }
-            for topic in [&r.joint_states_topic, &r.image_topic, &r.camera_info_topic] {
+            let topics = [&r.joint_states_topic, &r.image_topic, &r.camera_info_topic];
+            for topic in topics.into_iter().chain(r.mask_topic.as_ref()) {
                 println!("    {} (subscribed)", r.key(topic));
             }
             println!("  joints: {}", r.joint_names.join(", "));
