@@ -176,8 +176,18 @@ fn run(args: RunArgs) -> Result<()> {
         .context("installing the signal handler")?;
     }
     let config = loaded.server_client_config(&args.connect.connect, None)?;
-    let session = open_client_with(config, loaded.config.server.reply_timeout())
-        .context("connecting to the planning servers")?;
+    // Retried in short rounds so that a signal ends the wait for a router too.
+    let deadline = std::time::Instant::now() + loaded.config.server.reply_timeout();
+    let session = loop {
+        match open_client_with(config.clone(), Duration::from_secs(1)) {
+            Ok(session) => break session,
+            Err(_) if stop.stop_requested() => return Ok(()),
+            Err(e) if std::time::Instant::now() >= deadline => {
+                return Err(e).context("connecting to the planning servers")
+            }
+            Err(_) => {}
+        }
+    };
     let (mut robot, bridge) = driver(&loaded, &session, &stop)?;
     let agent = loaded.agent_config(stop.clone());
     let jobs = loaded.config.agent.jobs;
