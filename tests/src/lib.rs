@@ -11,6 +11,8 @@ use planner_server::server::ServerConfig;
 use protocol::monitoring::JobRecord;
 use zenoh::Wait;
 
+pub mod ros2_standin;
+
 /// A `tcp/127.0.0.1:PORT` endpoint on a port that was free a moment ago (bound to port 0 and
 /// released), so parallel tests never share a router.
 pub fn free_loopback_endpoint() -> String {
