@@ -33,7 +33,7 @@ use crate::cell::Cell;
 use crate::collision::{CollisionChecker, Environment, SafetyVolume};
 use crate::motion::{MotionConfig, MotionPlanner};
 use crate::reachability::reachability;
-use crate::reference_views::reference_views;
+use crate::reference_views::{carved_footprint, object_axes, reference_views};
 use crate::robot::{Capture, Robot};
 
 /// Called on every change of the agent's state (progress bars, logs).
@@ -181,9 +181,59 @@ pub struct AgentReport {
     pub handovers: u32,
     /// Capture uploads the server did not acknowledge the first time and got again.
     pub reuploads: usize,
+    /// Every executed motion of the job, in order (carving, references, plan, home).
+    pub motions: Vec<MotionRecord>,
+    /// Object axes the reference views were chosen along (x: the carved footprint's principal
+    /// axis, z up).
+    pub reference_axes: [[f64; 3]; 3],
     /// Poses of the captured plan views, in order (for the caller's dataset checks).
     #[serde(skip)]
     pub captures: Vec<Capture>,
+}
+
+/// One executed motion's timing figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct MotionRecord {
+    /// Its duration as executed (s).
+    pub duration_s: f64,
+    /// The same path's rest-to-rest trapezoid duration (s), the timing before the cone program.
+    pub rest_to_rest_s: f64,
+    /// Timed by the cone program.
+    pub time_optimal: bool,
+    /// The cone program's set-up and solve time (s), when it ran.
+    pub solve_s: Option<f64>,
+}
+
+impl MotionRecord {
+    fn of(motion: &crate::motion::Motion) -> Self {
+        Self {
+            duration_s: motion.duration,
+            rest_to_rest_s: motion.timing.rest_to_rest_s,
+            time_optimal: motion.timing.time_optimal,
+            solve_s: motion.timing.solve.map(|s| s.solve_s),
+        }
+    }
+}
+
+/// The object's axes for the reference views: x along the principal axis of the footprint that
+/// the carving silhouettes (with masks) leave around `center` (z up); world axes when the
+/// footprint is too small to have one.
+pub fn reference_axes(
+    carving: &[Capture],
+    center: &Point3<f64>,
+    size: f64,
+    floor: f64,
+) -> [Vector3<f64>; 3] {
+    let silhouettes: Vec<(protocol::Camera, &protocol::Mask)> = carving
+        .iter()
+        .filter_map(|c| c.mask.as_ref().map(|m| (c.camera, m)))
+        .collect();
+    let footprint = carved_footprint(&silhouettes, center, size, floor);
+    if silhouettes.is_empty() || footprint.len() < 3 {
+        tracing::info!("no carved footprint: reference views along the world axes");
+        return [Vector3::x(), Vector3::y(), Vector3::z()];
+    }
+    object_axes(&footprint)
 }
 
 fn posed(capture: &Capture) -> PosedCapture {
@@ -745,11 +795,13 @@ fn run_job_inner(
         .map_err(|e| fail(&link, AgentError::Robot(e.to_string())))?;
     let planner = MotionPlanner::new(&checker, config.motion.clone(), None);
     let mut carving = Vec::new();
+    let mut carving_captures = Vec::new();
+    let mut motions = Vec::new();
     for pose in &carving_poses {
         let target = pose
             .isometry()
             .ok_or_else(|| fail(&link, AgentError::Config("bad carving pose".into())))?;
-        let capture = move_and_capture(robot, &planner, &target)
+        let capture = move_and_capture(robot, &planner, &target, &mut motions)
             .map_err(|e| fail(&link, e))?
             .ok_or_else(|| {
                 fail(
@@ -758,6 +810,7 @@ fn run_job_inner(
                 )
             })?;
         carving.push(posed(&capture));
+        carving_captures.push(capture);
     }
     link.send_journaled(Message::CarvingCapture {
         job: job.clone(),
@@ -799,12 +852,12 @@ fn run_job_inner(
         .iter()
         .map(|p| Point3::from(p.translation.vector) - center)
         .collect();
-    let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
+    let axes = reference_axes(&carving_captures, &center, size, config.cell.table.top_z);
     let mut refs = Vec::new();
     let mut ref_views = Vec::new();
     for index in reference_views(&directions, &mask, &axes, reference_count as usize) {
-        if let Some(capture) =
-            move_and_capture(robot, &planner, &candidates[index]).map_err(|e| fail(&link, e))?
+        if let Some(capture) = move_and_capture(robot, &planner, &candidates[index], &mut motions)
+            .map_err(|e| fail(&link, e))?
         {
             refs.push(posed(&capture));
             ref_views.push(index as u32);
@@ -846,7 +899,9 @@ fn run_job_inner(
             unreachable.push(*view);
             continue;
         };
-        match move_and_capture(robot, &planner, &target).map_err(|e| fail(&link, e))? {
+        match move_and_capture(robot, &planner, &target, &mut motions)
+            .map_err(|e| fail(&link, e))?
+        {
             Some(capture) => {
                 let upload = Message::CaptureUpload {
                     job: job.clone(),
@@ -933,7 +988,9 @@ fn run_job_inner(
     // Park at home (best effort) so the next job starts from a known configuration.
     if let Ok(current) = robot.joints() {
         if let Ok(motion) = planner.plan(&current, &home) {
-            let _ = robot.execute(&motion.trajectory);
+            if robot.execute(&motion.trajectory).is_ok() {
+                motions.push(MotionRecord::of(&motion));
+            }
         }
     }
     if let (Some(out), Some(first)) = (&config.out, captures.first()) {
@@ -974,6 +1031,8 @@ fn run_job_inner(
         server,
         handovers,
         reuploads,
+        motions,
+        reference_axes: axes.map(|a| [a.x, a.y, a.z]),
         captures,
     })
 }
@@ -1030,6 +1089,7 @@ fn move_and_capture(
     robot: &mut dyn Robot,
     planner: &MotionPlanner<'_>,
     world_from_camera: &Isometry3<f64>,
+    motions: &mut Vec<MotionRecord>,
 ) -> Result<Option<Capture>, AgentError> {
     let current = robot
         .joints()
@@ -1044,6 +1104,7 @@ fn move_and_capture(
     robot
         .execute(&motion.trajectory)
         .map_err(|e| AgentError::Robot(e.to_string()))?;
+    motions.push(MotionRecord::of(&motion));
     robot
         .capture()
         .map(Some)

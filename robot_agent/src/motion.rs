@@ -13,8 +13,12 @@
 //! clearance > `margin` required at each. Any configuration in between is then within
 //! `margin / 2` of a checked one, so the whole segment is free (clearance > `margin / 2`).
 //!
-//! Timing: each straight segment runs rest-to-rest with the time-optimal trapezoidal profile
-//! synchronised over all joints, so the executed path is exactly the checked polyline.
+//! Timing: the checked polyline's corners are blended (each blend checked again, see
+//! [`crate::timing`]) and the whole motion is timed time-optimally under the joints' velocity
+//! and acceleration limits, at rest only at its two ends (the views, for the capture). A single
+//! straight segment needs no cone program: its synchronised trapezoid is already the exact
+//! optimum. When the cone program fails, or its grid makes it no faster than stopping at every
+//! corner, the motion falls back to rest-to-rest trapezoids per segment (logged).
 
 use nalgebra::{Isometry3, Point3};
 use rand::{Rng, SeedableRng};
@@ -23,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use crate::arm::{interpolate, joint_distance};
 use crate::collision::CollisionChecker;
 use crate::ik::IkOptions;
+use crate::timing::{BlendedPath, PathTiming, SolveStats, TimingConfig};
 
 /// Motion planning options.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -41,6 +46,9 @@ pub struct MotionConfig {
     pub shortcut_attempts: usize,
     /// Seed of the sampler.
     pub seed: u64,
+    /// Time-optimal timing of the path.
+    #[serde(default)]
+    pub timing: TimingConfig,
 }
 
 impl Default for MotionConfig {
@@ -53,6 +61,7 @@ impl Default for MotionConfig {
             rrt_iterations: 4000,
             shortcut_attempts: 150,
             seed: 11,
+            timing: TimingConfig::default(),
         }
     }
 }
@@ -96,22 +105,39 @@ pub enum MotionError {
     NotFound(usize),
 }
 
-/// A time-parameterised joint path: straight segments, each rest-to-rest.
+/// A time-parameterised joint path through collision-checked waypoints.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Trajectory {
-    /// Joint waypoints (the first is the start).
+    /// Joint waypoints (the first is the start, the last the goal): the checked polyline. A
+    /// time-optimal trajectory cuts its corners with checked blends.
     pub waypoints: Vec<Vec<f64>>,
-    /// Duration of each segment (s), `waypoints.len() - 1` values.
-    pub segment_durations: Vec<f64>,
-    /// Normalised velocity limit of each segment's path parameter (1/s).
-    segment_speed: Vec<f64>,
-    /// Normalised acceleration limit of each segment's path parameter (1/s²).
-    segment_accel: Vec<f64>,
+    timing: Timing,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+enum Timing {
+    /// Straight segments, each rest-to-rest with a synchronised trapezoid.
+    RestToRest {
+        /// Duration of each segment (s), `waypoints.len() - 1` values.
+        segment_durations: Vec<f64>,
+        /// Normalised velocity limit of each segment's path parameter (1/s).
+        segment_speed: Vec<f64>,
+        /// Normalised acceleration limit of each segment's path parameter (1/s²).
+        segment_accel: Vec<f64>,
+    },
+    /// The blended path, timed by the cone program.
+    TimeOptimal(PathTiming),
 }
 
 impl Trajectory {
-    /// Time-parameterises the polyline with per-joint velocity and acceleration limits.
-    pub fn new(waypoints: Vec<Vec<f64>>, max_velocity: &[f64], max_acceleration: &[f64]) -> Self {
+    /// Times the polyline rest-to-rest per segment with per-joint velocity and acceleration
+    /// limits: each straight segment's time-optimal trapezoid (or triangle), synchronised over
+    /// the joints, so the executed path is exactly the polyline.
+    pub fn rest_to_rest(
+        waypoints: Vec<Vec<f64>>,
+        max_velocity: &[f64],
+        max_acceleration: &[f64],
+    ) -> Self {
         let mut segment_durations = Vec::new();
         let mut segment_speed = Vec::new();
         let mut segment_accel = Vec::new();
@@ -140,52 +166,111 @@ impl Trajectory {
         }
         Self {
             waypoints,
-            segment_durations,
-            segment_speed,
-            segment_accel,
+            timing: Timing::RestToRest {
+                segment_durations,
+                segment_speed,
+                segment_accel,
+            },
         }
+    }
+
+    /// A trajectory timed by [`PathTiming`]; `waypoints` are the polyline it blends.
+    pub fn time_optimal(waypoints: Vec<Vec<f64>>, timing: PathTiming) -> Self {
+        Self {
+            waypoints,
+            timing: Timing::TimeOptimal(timing),
+        }
+    }
+
+    /// Whether it is timed by the cone program (else rest-to-rest per segment).
+    pub fn is_time_optimal(&self) -> bool {
+        matches!(self.timing, Timing::TimeOptimal(_))
     }
 
     /// Total duration (s).
     pub fn duration(&self) -> f64 {
-        self.segment_durations.iter().sum()
+        match &self.timing {
+            Timing::RestToRest {
+                segment_durations, ..
+            } => segment_durations.iter().sum(),
+            Timing::TimeOptimal(t) => t.duration(),
+        }
     }
 
     /// The configuration at time `t` (clamped to the trajectory).
     pub fn sample(&self, t: f64) -> Vec<f64> {
+        self.state(t).0
+    }
+
+    /// Joint positions, velocities and accelerations at time `t` (clamped to the trajectory).
+    pub fn state(&self, t: f64) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let segment_durations = match &self.timing {
+            Timing::TimeOptimal(timing) => return timing.state(t),
+            Timing::RestToRest {
+                segment_durations, ..
+            } => segment_durations,
+        };
         let mut t = t.max(0.0);
-        for (k, &d) in self.segment_durations.iter().enumerate() {
-            if t <= d || k + 1 == self.segment_durations.len() {
-                let s = self.progress(k, t.min(d));
-                return interpolate(&self.waypoints[k], &self.waypoints[k + 1], s);
+        for (k, &d) in segment_durations.iter().enumerate() {
+            if t <= d || k + 1 == segment_durations.len() {
+                let (s, sd, sdd) = self.progress(k, t.min(d));
+                let (a, b) = (&self.waypoints[k], &self.waypoints[k + 1]);
+                let delta: Vec<f64> = a.iter().zip(b).map(|(x, y)| y - x).collect();
+                return (
+                    interpolate(a, b, s),
+                    delta.iter().map(|x| x * sd).collect(),
+                    delta.iter().map(|x| x * sdd).collect(),
+                );
             }
             t -= d;
         }
-        self.waypoints.first().cloned().unwrap_or_default()
+        let q = self.waypoints.first().cloned().unwrap_or_default();
+        let zero = vec![0.0; q.len()];
+        (q, zero.clone(), zero)
     }
 
-    /// Path parameter of segment `k` at time `t` into it (trapezoid or triangle).
-    fn progress(&self, k: usize, t: f64) -> f64 {
-        let (v, a, d) = (
-            self.segment_speed[k],
-            self.segment_accel[k],
-            self.segment_durations[k],
-        );
+    /// Path parameter of rest-to-rest segment `k` and its first two time derivatives at time
+    /// `t` into it (trapezoid or triangle).
+    fn progress(&self, k: usize, t: f64) -> (f64, f64, f64) {
+        let Timing::RestToRest {
+            segment_durations,
+            segment_speed,
+            segment_accel,
+        } = &self.timing
+        else {
+            return (1.0, 0.0, 0.0);
+        };
+        let (v, a, d) = (segment_speed[k], segment_accel[k], segment_durations[k]);
         if d <= 0.0 {
-            return 1.0;
+            return (1.0, 0.0, 0.0);
         }
         let v_peak = if v * v / a <= 1.0 { v } else { (a).sqrt() };
         let t_acc = v_peak / a;
-        let s = if t < t_acc {
-            0.5 * a * t * t
+        let (s, sd, sdd) = if t < t_acc {
+            (0.5 * a * t * t, a * t, a)
         } else if t <= d - t_acc {
-            0.5 * a * t_acc * t_acc + v_peak * (t - t_acc)
+            (0.5 * a * t_acc * t_acc + v_peak * (t - t_acc), v_peak, 0.0)
         } else {
             let r = d - t;
-            1.0 - 0.5 * a * r * r
+            (1.0 - 0.5 * a * r * r, a * r, -a)
         };
-        s.clamp(0.0, 1.0)
+        (s.clamp(0.0, 1.0), sd, sdd)
     }
+}
+
+/// How a motion was timed.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MotionTiming {
+    /// Timed by the cone program (else rest-to-rest trapezoids per segment).
+    pub time_optimal: bool,
+    /// The rest-to-rest trapezoid timing's duration of the same polyline (s), for comparison.
+    pub rest_to_rest_s: f64,
+    /// The cone program's figures, when it ran.
+    pub solve: Option<SolveStats>,
+    /// Corners blended / corners of the polyline.
+    pub blended_corners: (usize, usize),
+    /// Why the rest-to-rest timing was kept, when it was.
+    pub fallback: Option<String>,
 }
 
 /// A planned motion with its figures.
@@ -201,6 +286,8 @@ pub struct Motion {
     pub cartesian_length: f64,
     /// Duration (s).
     pub duration: f64,
+    /// How it was timed.
+    pub timing: MotionTiming,
 }
 
 /// Plans motions for one arm in one environment.
@@ -339,7 +426,7 @@ impl<'a> MotionPlanner<'a> {
                 prev = p;
             }
         }
-        let trajectory = Trajectory::new(waypoints, &vmax, &amax);
+        let (trajectory, timing) = self.time(waypoints, &vmax, &amax);
         let duration = trajectory.duration();
         Motion {
             trajectory,
@@ -347,6 +434,75 @@ impl<'a> MotionPlanner<'a> {
             joint_length,
             cartesian_length,
             duration,
+            timing,
+        }
+    }
+
+    /// Times a checked polyline: blends its corners where the blends are free, then the cone
+    /// program; rest-to-rest trapezoids when that fails or is no faster.
+    fn time(
+        &self,
+        waypoints: Vec<Vec<f64>>,
+        vmax: &[f64],
+        amax: &[f64],
+    ) -> (Trajectory, MotionTiming) {
+        let rest = Trajectory::rest_to_rest(waypoints.clone(), vmax, amax);
+        let distinct = BlendedPath::distinct(&waypoints);
+        let corners = distinct.len().saturating_sub(2);
+        let mut timing = MotionTiming {
+            time_optimal: false,
+            rest_to_rest_s: rest.duration(),
+            solve: None,
+            blended_corners: (0, corners),
+            fallback: None,
+        };
+        if corners == 0 {
+            // One straight segment (or none): the trapezoid is the exact time optimum.
+            return (rest, timing);
+        }
+        let config = &self.config.timing;
+        let max_step = self.config.margin / self.checker.arm().lever();
+        let mut blends =
+            BlendedPath::max_blends(&distinct, config.blend_fraction, config.max_blend);
+        for (i, delta) in blends.iter_mut().enumerate() {
+            let mut halvings = 0;
+            while *delta > 0.0 {
+                let samples = BlendedPath::blend_samples(&distinct, i + 1, *delta, max_step);
+                if samples.iter().all(|q| self.is_free(q)) {
+                    timing.blended_corners.0 += 1;
+                    break;
+                }
+                halvings += 1;
+                *delta = if halvings > config.blend_halvings {
+                    0.0
+                } else {
+                    *delta / 2.0
+                };
+            }
+        }
+        let path = BlendedPath::new(&distinct, &blends);
+        match PathTiming::solve(path, vmax, amax, config) {
+            Ok((path_timing, stats)) => {
+                timing.solve = Some(stats);
+                if path_timing.duration() < rest.duration() {
+                    timing.time_optimal = true;
+                    (Trajectory::time_optimal(waypoints, path_timing), timing)
+                } else {
+                    let reason = format!(
+                        "the cone program's {:.3} s is not below rest-to-rest {:.3} s",
+                        path_timing.duration(),
+                        rest.duration()
+                    );
+                    tracing::debug!("motion timing falls back: {reason}");
+                    timing.fallback = Some(reason);
+                    (rest, timing)
+                }
+            }
+            Err(e) => {
+                tracing::warn!("time-optimal timing failed, timing rest-to-rest: {e}");
+                timing.fallback = Some(e.to_string());
+                (rest, timing)
+            }
         }
     }
 
@@ -524,11 +680,65 @@ mod tests {
         }
     }
 
+    /// The trajectory's own velocities and accelerations at dense samples keep the arm's limits.
+    fn assert_within_limits(checker: &CollisionChecker, motion: &Motion) {
+        let joints = &checker.arm().chain.joints;
+        for k in 0..=5000 {
+            let (_, qd, qdd) = motion.trajectory.state(motion.duration * k as f64 / 5000.0);
+            for (j, joint) in joints.iter().enumerate() {
+                assert!(qd[j].abs() <= joint.max_velocity * (1.0 + 1e-9));
+                assert!(qdd[j].abs() <= joint.max_acceleration * (1.0 + 1e-9));
+            }
+        }
+    }
+
+    #[test]
+    fn never_slower_than_rest_to_rest() {
+        // Random polylines in free space: the chosen timing is never longer than the old one,
+        // and with corners the cone program wins.
+        let checker = setup(None);
+        let planner = MotionPlanner::new(&checker, MotionConfig::default(), None);
+        let arm = checker.arm();
+        let vmax: Vec<f64> = arm.chain.joints.iter().map(|j| j.max_velocity).collect();
+        let amax: Vec<f64> = arm
+            .chain
+            .joints
+            .iter()
+            .map(|j| j.max_acceleration)
+            .collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut wins = 0;
+        for _ in 0..6 {
+            let mut path = vec![arm.home.clone()];
+            for _ in 0..3 {
+                let last = path.last().expect("start").clone();
+                path.push(
+                    last.iter()
+                        .map(|q| q + rng.random_range(-0.4..0.4))
+                        .collect(),
+                );
+            }
+            let (trajectory, timing) = planner.time(path.clone(), &vmax, &amax);
+            let old = Trajectory::rest_to_rest(path, &vmax, &amax).duration();
+            assert!((timing.rest_to_rest_s - old).abs() < 1e-12);
+            assert!(
+                trajectory.duration() <= old,
+                "{} > {old}",
+                trajectory.duration()
+            );
+            if trajectory.is_time_optimal() {
+                wins += 1;
+                assert!(timing.solve.is_some_and(|s| s.solve_s > 0.0));
+            }
+        }
+        assert!(wins >= 5, "{wins} of 6 polylines timed by the cone program");
+    }
+
     #[test]
     fn trajectory_respects_limits_and_ends_at_the_goal() {
         let a = vec![0.0, 0.0];
         let b = vec![2.0, -0.5];
-        let tr = Trajectory::new(vec![a.clone(), b.clone()], &[1.0, 1.0], &[2.0, 2.0]);
+        let tr = Trajectory::rest_to_rest(vec![a.clone(), b.clone()], &[1.0, 1.0], &[2.0, 2.0]);
         // Joint 0 limits: 2 rad at 1 rad/s, 2 rad/s² → 2/1 + 1/2 = 2.5 s.
         assert!((tr.duration() - 2.5).abs() < 1e-12);
         assert_eq!(tr.sample(0.0), a);
@@ -550,7 +760,7 @@ mod tests {
             t += dt;
         }
         // Short moves are triangular: 0.1 rad at 2 rad/s² → 2√(0.05) s.
-        let tr = Trajectory::new(vec![vec![0.0], vec![0.1]], &[1.0], &[2.0]);
+        let tr = Trajectory::rest_to_rest(vec![vec![0.0], vec![0.1]], &[1.0], &[2.0]);
         assert!((tr.duration() - 2.0 * 0.05f64.sqrt()).abs() < 1e-12);
     }
 
@@ -595,10 +805,15 @@ mod tests {
         assert_free_everywhere(&checker, &motion);
         let end = motion.trajectory.waypoints.last().expect("waypoints");
         assert_eq!(end, &to);
+        assert_eq!(motion.trajectory.sample(motion.duration), to);
+        assert!(motion.duration <= motion.timing.rest_to_rest_s);
+        assert_within_limits(&checker, &motion);
         // RRT-Connect alone (no detour sphere) also finds a valid path.
         let planner = MotionPlanner::new(&checker, MotionConfig::default(), None);
         let motion = planner.plan(&from, &to).expect("plans");
         assert_free_everywhere(&checker, &motion);
+        assert!(motion.duration <= motion.timing.rest_to_rest_s);
+        assert_within_limits(&checker, &motion);
         assert!(planner.plan(&from, &[0.0; 3]).is_err());
     }
 }

@@ -5,8 +5,58 @@
 //! The object's local axes: z is world up; x is the principal horizontal axis of the carved
 //! hull's points (their footprint's longest direction), y completes the frame. For each side
 //! pair (±y, ±x) the side whose nearest reachable candidate is closer to ideal is used.
+//!
+//! The agent gets only the object's centre and size from the server, so it carves the footprint
+//! itself from its own carving silhouettes ([`carved_footprint`]): the columns of a horizontal
+//! grid around the centre that some point at the object's heights keeps in every silhouette.
 
 use nalgebra::{Point3, Vector3};
+use protocol::{Camera, Mask};
+
+/// Cells per side of the footprint grid.
+pub const FOOTPRINT_GRID: usize = 64;
+/// Heights sampled per grid column.
+const FOOTPRINT_LEVELS: usize = 12;
+
+/// The carved footprint of the object seen in `silhouettes` (camera and object mask): the
+/// centres of the cells of a [`FOOTPRINT_GRID`]² grid over the square of half-width `size`
+/// around `center` whose column, between `center.z - size` and `center.z + size` (not below the
+/// table at z = `floor`), holds a point that projects into every silhouette's mask (a point
+/// outside a camera's image is not carved by it). Returned at the centre's height.
+pub fn carved_footprint(
+    silhouettes: &[(Camera, &Mask)],
+    center: &Point3<f64>,
+    size: f64,
+    floor: f64,
+) -> Vec<Point3<f64>> {
+    let n = FOOTPRINT_GRID;
+    let cell = 2.0 * size / n as f64;
+    let (z0, z1) = ((center.z - size).max(floor), center.z + size);
+    let kept = |p: &Point3<f64>| {
+        silhouettes.iter().all(|(camera, mask)| {
+            match camera.project_world(p) {
+                Some(px) => mask.is_set(px.x.floor() as u32, px.y.floor() as u32),
+                // Behind or outside the image: this view cannot carve it.
+                None => true,
+            }
+        })
+    };
+    let mut out = Vec::new();
+    for i in 0..n {
+        for j in 0..n {
+            let x = center.x - size + (i as f64 + 0.5) * cell;
+            let y = center.y - size + (j as f64 + 0.5) * cell;
+            let inside = (0..FOOTPRINT_LEVELS).any(|k| {
+                let z = z0 + (z1 - z0) * (k as f64 + 0.5) / FOOTPRINT_LEVELS as f64;
+                kept(&Point3::new(x, y, z))
+            });
+            if inside {
+                out.push(Point3::new(x, y, center.z));
+            }
+        }
+    }
+    out
+}
 
 /// Object frame axes from localization points: (x, y, z) unit vectors, z = world up.
 pub fn object_axes(points: &[Point3<f64>]) -> [Vector3<f64>; 3] {

@@ -102,6 +102,12 @@ pub struct RobotSummary {
     pub planning_s: f64,
     /// Agent: seconds of execution.
     pub execution_s: f64,
+    /// The arm's time in motion over the job (s, Σ of the executed trajectories' durations).
+    pub motion_s: f64,
+    /// The same paths timed rest-to-rest per segment (s), the timing before the cone program.
+    pub motion_rest_to_rest_s: f64,
+    /// Cone-program solve time of each motion it timed (ms).
+    pub timing_solve_ms: Vec<f64>,
     /// Server: time per stage (ms), from `osvp/server/{server}/jobs/{job}`.
     pub stage_ms: Option<StageTimes>,
     /// Server: what built the proxy.
@@ -161,6 +167,9 @@ fn failed(robot: &str, object: &str, job: Option<String>, error: String) -> Robo
         movement_cost: 0.0,
         planning_s: 0.0,
         execution_s: 0.0,
+        motion_s: 0.0,
+        motion_rest_to_rest_s: 0.0,
+        timing_solve_ms: Vec::new(),
         stage_ms: None,
         proxy_backend: None,
         test_views: 0,
@@ -238,6 +247,13 @@ fn run_robot_inner(
         movement_cost: report.movement_cost,
         planning_s: report.planning_s,
         execution_s: report.execution_s,
+        motion_s: report.motions.iter().map(|m| m.duration_s).sum(),
+        motion_rest_to_rest_s: report.motions.iter().map(|m| m.rest_to_rest_s).sum(),
+        timing_solve_ms: report
+            .motions
+            .iter()
+            .filter_map(|m| m.solve_s.map(|s| s * 1e3))
+            .collect(),
         stage_ms: server.as_ref().map(|r| r.times.clone()),
         proxy_backend: server.and_then(|r| r.proxy_backend),
         test_views,

@@ -630,6 +630,23 @@ fn fleet(
         );
     }
     let done = results.len() - failed;
+    let ok: Vec<_> = results.iter().filter(|r| r.error.is_none()).collect();
+    if !ok.is_empty() {
+        let motion: Vec<f64> = ok.iter().map(|r| r.motion_s).collect();
+        let rest: Vec<f64> = ok.iter().map(|r| r.motion_rest_to_rest_s).collect();
+        let solves: Vec<f64> = ok
+            .iter()
+            .flat_map(|r| r.timing_solve_ms.iter().copied())
+            .collect();
+        println!(
+            "arm motion per job: median {:.1} s time-optimal, {:.1} s rest-to-rest per segment (same paths); cone program on {} motions, solve median {:.1} ms, max {:.1} ms",
+            median(&motion),
+            median(&rest),
+            solves.len(),
+            if solves.is_empty() { 0.0 } else { median(&solves) },
+            solves.iter().copied().fold(0.0, f64::max),
+        );
+    }
     println!(
         "{done} of {} jobs done in {wall_s:.1} s ({:.1} jobs/min)",
         results.len(),
@@ -967,6 +984,8 @@ fn bench_reachability_and_motion(repeats: usize) -> Result<()> {
     let mut failures = 0;
     let mut current = cell.arm.home.clone();
     let (mut joint_total, mut cartesian_total, mut duration_total) = (0.0, 0.0, 0.0);
+    let mut rest_total = 0.0;
+    let mut solve_ms = Vec::new();
     for target in &targets {
         let t = Instant::now();
         match planner.plan_to_camera_pose(&current, target) {
@@ -975,6 +994,8 @@ fn bench_reachability_and_motion(repeats: usize) -> Result<()> {
                 joint_total += m.joint_length;
                 cartesian_total += m.cartesian_length;
                 duration_total += m.duration;
+                rest_total += m.timing.rest_to_rest_s;
+                solve_ms.extend(m.timing.solve.map(|s| s.solve_s * 1e3));
                 current = goal;
             }
             Err(e) => {
@@ -985,8 +1006,17 @@ fn bench_reachability_and_motion(repeats: usize) -> Result<()> {
         plan_ms.push(t.elapsed().as_secs_f64() * 1e3);
     }
     println!(
-        "motion totals over {} views: joint {joint_total:.1} rad, camera {cartesian_total:.2} m, duration {duration_total:.1} s",
+        "motion totals over {} views: joint {joint_total:.1} rad, camera {cartesian_total:.2} m, duration {duration_total:.1} s (rest-to-rest per segment {rest_total:.1} s)",
         targets.len()
+    );
+    println!(
+        "time-optimal timing: cone program on {} motions, solve median {:.2} ms",
+        solve_ms.len(),
+        if solve_ms.is_empty() {
+            0.0
+        } else {
+            median(&solve_ms)
+        }
     );
     println!(
         "motion: {} view-to-view motions: median {:.2} ms, methods {methods:?}, failures {failures}",

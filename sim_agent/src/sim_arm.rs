@@ -1,6 +1,7 @@
 //! The simulated arm: a [`Robot`] whose joints follow the commanded trajectory exactly and whose
 //! eye-in-hand camera renders the scene. Like a real controller's safety layer, it refuses a
-//! trajectory that does not start at the current joints, leaves the joint limits or collides.
+//! trajectory that does not start at the current joints, leaves the joint limits, breaks a
+//! joint's velocity or acceleration limit or collides.
 
 use std::sync::Arc;
 
@@ -50,6 +51,62 @@ impl SimArm {
     }
 }
 
+/// Step of the finite differences that check the limits (s).
+const LIMIT_STEP: f64 = 1e-3;
+/// Relative slack on the limits for floating-point rounding of the differences.
+const LIMIT_SLACK: f64 = 1e-6;
+
+/// Refuses a trajectory whose sampled motion breaks a joint's velocity or acceleration limit.
+/// The check differentiates the positions the arm would follow (not the trajectory's own
+/// velocities): a forward difference is a mean of the velocity and a second difference a
+/// weighted mean of the acceleration over the step, so neither exceeds a limit the motion keeps.
+pub fn check_dynamics(arm: &Arm, trajectory: &Trajectory) -> Result<(), RobotError> {
+    let duration = trajectory.duration();
+    if !duration.is_finite() {
+        return Err(RobotError::Rejected(format!(
+            "the trajectory's duration is {duration}"
+        )));
+    }
+    let joints = &arm.chain.joints;
+    let steps = (duration / LIMIT_STEP).ceil() as usize;
+    let h = if steps > 0 {
+        duration / steps as f64
+    } else {
+        return Ok(());
+    };
+    let mut prev = trajectory.sample(0.0);
+    let mut prev_v: Option<Vec<f64>> = None;
+    for k in 1..=steps {
+        let t = h * k as f64;
+        let q = trajectory.sample(t);
+        let v: Vec<f64> = q.iter().zip(&prev).map(|(a, b)| (a - b) / h).collect();
+        for (j, joint) in joints.iter().enumerate() {
+            let limit = joint.max_velocity * (1.0 + LIMIT_SLACK) + LIMIT_SLACK;
+            if v[j].abs() > limit {
+                return Err(RobotError::Rejected(format!(
+                    "joint {j} at {:.4} rad/s near t = {t:.3} s exceeds its velocity limit {:.4} rad/s",
+                    v[j].abs(),
+                    joint.max_velocity
+                )));
+            }
+            if let Some(pv) = &prev_v {
+                let a = (v[j] - pv[j]) / h;
+                let limit = joint.max_acceleration * (1.0 + LIMIT_SLACK) + LIMIT_SLACK;
+                if a.abs() > limit {
+                    return Err(RobotError::Rejected(format!(
+                        "joint {j} at {:.4} rad/s² near t = {t:.3} s exceeds its acceleration limit {:.4} rad/s²",
+                        a.abs(),
+                        joint.max_acceleration
+                    )));
+                }
+            }
+        }
+        prev = q;
+        prev_v = Some(v);
+    }
+    Ok(())
+}
+
 impl Robot for SimArm {
     fn arm(&self) -> &Arm {
         &self.arm
@@ -75,6 +132,7 @@ impl Robot for SimArm {
         if offset > 1e-6 {
             return Err(RobotError::NotAtStart(offset));
         }
+        check_dynamics(&self.arm, trajectory)?;
         if let Some(checker) = &self.checker {
             // Sample every 5 ms of motion.
             let duration = trajectory.duration();
@@ -111,5 +169,47 @@ impl Robot for SimArm {
             mask: Some(frame.mask),
             camera,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use robot_agent::arm::PoseConfig;
+    use robot_agent::ArmConfig;
+
+    fn limits(arm: &Arm, factor: f64) -> (Vec<f64>, Vec<f64>) {
+        let joints = &arm.chain.joints;
+        (
+            joints.iter().map(|j| j.max_velocity * factor).collect(),
+            joints.iter().map(|j| j.max_acceleration * factor).collect(),
+        )
+    }
+
+    #[test]
+    fn limit_breaking_trajectories_are_refused() {
+        let arm = Arm::from_config(&ArmConfig::ur5_at(PoseConfig::identity())).expect("arm");
+        let from = arm.home.clone();
+        let mut to = from.clone();
+        to[0] += 2.0;
+        to[2] -= 0.4;
+        let (v, a) = limits(&arm, 1.0);
+        let ok = Trajectory::rest_to_rest(vec![from.clone(), to.clone()], &v, &a);
+        assert!(check_dynamics(&arm, &ok).is_ok());
+        // Timed for twice the arm's limits: too fast.
+        let (v2, a2) = limits(&arm, 2.0);
+        let fast = Trajectory::rest_to_rest(vec![from.clone(), to.clone()], &v2, &a2);
+        let err = check_dynamics(&arm, &fast).expect_err("refused");
+        assert!(err.to_string().contains("limit"), "{err}");
+        // Only the acceleration too high (velocity limit unchanged): refused for acceleration.
+        let jerky = Trajectory::rest_to_rest(vec![from.clone(), to.clone()], &v, &a2);
+        let err = check_dynamics(&arm, &jerky).expect_err("refused");
+        assert!(err.to_string().contains("acceleration"), "{err}");
+        // A long move with the velocity limit doubled: refused for velocity.
+        let mut far = from.clone();
+        far[0] += 5.0;
+        let speeding = Trajectory::rest_to_rest(vec![from, far], &v2, &a);
+        let err = check_dynamics(&arm, &speeding).expect_err("refused");
+        assert!(err.to_string().contains("velocity"), "{err}");
     }
 }

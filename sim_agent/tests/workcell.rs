@@ -80,7 +80,11 @@ fn ur5_reaches_views_and_moves_between_them_collision_free() {
     let current = robot.joints().expect("joints");
     let mut elsewhere = current.clone();
     elsewhere[0] += 0.5;
-    let traj = robot_agent::motion::Trajectory::new(vec![elsewhere, current], &[1.0; 6], &[1.0; 6]);
+    let traj = robot_agent::motion::Trajectory::rest_to_rest(
+        vec![elsewhere, current],
+        &[1.0; 6],
+        &[1.0; 6],
+    );
     assert!(robot.execute(&traj).is_err());
 }
 
