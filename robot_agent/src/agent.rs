@@ -35,6 +35,7 @@ use crate::motion::{MotionConfig, MotionPlanner};
 use crate::reachability::reachability;
 use crate::reference_views::{carved_footprint, object_axes, reference_views};
 use crate::robot::{Capture, Robot};
+use crate::segmentation::{Backgrounds, SegmentationConfig};
 
 /// Called on every change of the agent's state (progress bars, logs).
 #[derive(Clone)]
@@ -72,6 +73,11 @@ pub struct AgentConfig {
     pub upload_drop_rate: f64,
     /// The work cell: its table and fixtures are avoided by every motion.
     pub cell: Cell,
+    /// Empty-cell images ([`crate::segmentation::calibrate_background`]): a capture the robot
+    /// gives without a mask is segmented against the one taken at its pose.
+    pub backgrounds: Option<Arc<Backgrounds>>,
+    /// Thresholds of that segmentation.
+    pub segmentation: SegmentationConfig,
 }
 
 impl AgentConfig {
@@ -88,6 +94,8 @@ impl AgentConfig {
             on_progress: None,
             upload_drop_rate: 0.0,
             cell: Cell::default(),
+            backgrounds: None,
+            segmentation: SegmentationConfig::default(),
         }
     }
 }
@@ -801,7 +809,7 @@ fn run_job_inner(
         let target = pose
             .isometry()
             .ok_or_else(|| fail(&link, AgentError::Config("bad carving pose".into())))?;
-        let capture = move_and_capture(robot, &planner, &target, &mut motions)
+        let capture = move_and_capture(robot, config, &planner, &target, &mut motions)
             .map_err(|e| fail(&link, e))?
             .ok_or_else(|| {
                 fail(
@@ -856,8 +864,9 @@ fn run_job_inner(
     let mut refs = Vec::new();
     let mut ref_views = Vec::new();
     for index in reference_views(&directions, &mask, &axes, reference_count as usize) {
-        if let Some(capture) = move_and_capture(robot, &planner, &candidates[index], &mut motions)
-            .map_err(|e| fail(&link, e))?
+        if let Some(capture) =
+            move_and_capture(robot, config, &planner, &candidates[index], &mut motions)
+                .map_err(|e| fail(&link, e))?
         {
             refs.push(posed(&capture));
             ref_views.push(index as u32);
@@ -899,7 +908,7 @@ fn run_job_inner(
             unreachable.push(*view);
             continue;
         };
-        match move_and_capture(robot, &planner, &target, &mut motions)
+        match move_and_capture(robot, config, &planner, &target, &mut motions)
             .map_err(|e| fail(&link, e))?
         {
             Some(capture) => {
@@ -1087,6 +1096,7 @@ fn carving_keep_out(poses: &[WirePose]) -> Option<SafetyVolume> {
 /// captures; `None` when no collision-free motion reaches it.
 fn move_and_capture(
     robot: &mut dyn Robot,
+    config: &AgentConfig,
     planner: &MotionPlanner<'_>,
     world_from_camera: &Isometry3<f64>,
     motions: &mut Vec<MotionRecord>,
@@ -1105,8 +1115,18 @@ fn move_and_capture(
         .execute(&motion.trajectory)
         .map_err(|e| AgentError::Robot(e.to_string()))?;
     motions.push(MotionRecord::of(&motion));
-    robot
+    let mut capture = robot
         .capture()
-        .map(Some)
-        .map_err(|e| AgentError::Robot(e.to_string()))
+        .map_err(|e| AgentError::Robot(e.to_string()))?;
+    if capture.mask.is_none() {
+        if let Some(backgrounds) = &config.backgrounds {
+            match backgrounds.mask_for(&capture, &config.segmentation) {
+                Some(mask) => {
+                    capture.mask = Some(mask.map_err(|e| AgentError::Robot(e.to_string()))?)
+                }
+                None => tracing::debug!("no background image at this pose: capture without mask"),
+            }
+        }
+    }
+    Ok(Some(capture))
 }

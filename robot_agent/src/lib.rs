@@ -13,6 +13,7 @@ pub mod motion;
 pub mod reachability;
 pub mod reference_views;
 pub mod robot;
+pub mod segmentation;
 pub mod timing;
 pub mod urdf;
 

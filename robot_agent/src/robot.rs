@@ -28,7 +28,9 @@ pub enum RobotError {
 pub struct Capture {
     /// The image.
     pub image: RgbImage,
-    /// The object mask where the camera can tell (always in simulation).
+    /// The object mask where the driver can tell (the simulator; a driver with a mask topic);
+    /// `None` from a plain camera: the agent then segments the image against the empty-cell
+    /// image of that pose ([`crate::segmentation`]).
     pub mask: Option<Mask>,
     /// Intrinsics and `world_from_camera` at the moment of capture (from the measured joints).
     pub camera: Camera,

@@ -201,6 +201,12 @@ impl Scene {
         }
         Renderer::new(meshes, BACKGROUND, self.lighting)
     }
+
+    /// A renderer of the empty cell: the scene without the object (background calibration).
+    pub fn empty_renderer(&self) -> Renderer {
+        let meshes = self.table.iter().map(|t| (t.clone(), false)).collect();
+        Renderer::new(meshes, BACKGROUND, self.lighting)
+    }
 }
 
 #[cfg(test)]

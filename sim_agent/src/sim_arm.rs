@@ -10,7 +10,23 @@ use robot_agent::collision::CollisionChecker;
 use robot_agent::motion::Trajectory;
 use robot_agent::{Arm, Capture, Robot, RobotError};
 
+use rand::{Rng, SeedableRng};
+
 use crate::render::Renderer;
+
+/// What a real camera does to the simulator's perfect images.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CaptureNoise {
+    /// Exposure change per capture: every channel's gain uniform in `[1 − e, 1 + e]`.
+    pub exposure: f64,
+    /// Per-pixel noise σ (levels of 255).
+    pub pixel_sigma: f64,
+    /// The camera rendered turned by this angle (rad) about a random axis, while the reported
+    /// pose stays nominal: the arm's repeatability, a shift of about `fx × jitter` pixels.
+    pub jitter: f64,
+    /// Seed of the noise (each capture draws anew).
+    pub seed: u64,
+}
 
 /// A simulated arm with an eye-in-hand camera.
 pub struct SimArm {
@@ -21,6 +37,15 @@ pub struct SimArm {
     checker: Option<Arc<CollisionChecker>>,
     /// Simulated time spent executing trajectories (s).
     pub executed_seconds: f64,
+    /// The cell without the object, for background calibration.
+    empty_cell: Option<Arc<Renderer>>,
+    /// Whether the object is in the cell (else the empty cell renders).
+    pub object_present: bool,
+    /// Whether captures carry the simulator's mask (a real camera gives none).
+    pub masks: bool,
+    /// Image noise, when simulating a real camera.
+    pub noise: Option<CaptureNoise>,
+    captures: u64,
 }
 
 impl SimArm {
@@ -39,7 +64,18 @@ impl SimArm {
             intrinsics,
             checker,
             executed_seconds: 0.0,
+            empty_cell: None,
+            object_present: true,
+            masks: true,
+            noise: None,
+            captures: 0,
         }
+    }
+
+    /// With a renderer of the cell without the object (shown while `object_present` is false).
+    pub fn with_empty_cell(mut self, renderer: Arc<Renderer>) -> Self {
+        self.empty_cell = Some(renderer);
+        self
     }
 
     /// The camera at the current joints.
@@ -163,10 +199,51 @@ impl Robot for SimArm {
 
     fn capture(&mut self) -> Result<Capture, RobotError> {
         let camera = self.camera();
-        let frame = self.renderer.render(&camera);
+        let renderer = if self.object_present {
+            &self.renderer
+        } else {
+            self.empty_cell.as_ref().ok_or_else(|| {
+                RobotError::Capture("no empty-cell renderer for the object-free cell".into())
+            })?
+        };
+        self.captures += 1;
+        let Some(noise) = self.noise else {
+            let frame = renderer.render(&camera);
+            return Ok(Capture {
+                image: frame.image,
+                mask: self.masks.then_some(frame.mask),
+                camera,
+            });
+        };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(noise.seed ^ self.captures);
+        let axis = nalgebra::Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+        );
+        let turn = nalgebra::UnitQuaternion::from_scaled_axis(
+            axis.try_normalize(1e-9)
+                .unwrap_or_else(nalgebra::Vector3::x)
+                * noise.jitter,
+        );
+        let rendered = Camera {
+            intrinsics: camera.intrinsics,
+            world_from_camera: camera.world_from_camera * turn,
+        };
+        let frame = renderer.render(&rendered);
+        let gain: [f64; 3] =
+            std::array::from_fn(|_| 1.0 + rng.random_range(-1.0..=1.0) * noise.exposure);
+        let mut image = frame.image;
+        for (i, v) in image.data.iter_mut().enumerate() {
+            // Sum of four uniforms: near-Gaussian with σ = pixel_sigma.
+            let n: f64 = (0..4).map(|_| rng.random_range(-1.0..1.0)).sum::<f64>()
+                * noise.pixel_sigma
+                * (3.0f64 / 4.0).sqrt();
+            *v = (f64::from(*v) * gain[i % 3] + n).round().clamp(0.0, 255.0) as u8;
+        }
         Ok(Capture {
-            image: frame.image,
-            mask: Some(frame.mask),
+            image,
+            mask: self.masks.then_some(frame.mask),
             camera,
         })
     }

@@ -152,5 +152,6 @@ impl Workcell {
             intrinsics,
             Some(self.physical.clone()),
         )
+        .with_empty_cell(Arc::new(self.scene.empty_renderer()))
     }
 }
