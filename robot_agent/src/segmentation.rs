@@ -64,7 +64,7 @@ impl Default for SegmentationConfig {
         Self {
             noise_factor: 5.0,
             min_threshold: 18.0,
-            shift_radius: 2,
+            shift_radius: 3,
             open_radius: 1,
             close_radius: 2,
             keep_fraction: 0.25,
@@ -283,17 +283,39 @@ impl Backgrounds {
     }
 }
 
+/// Per-channel gain of `image` against `reference`: the median ratio over the pixels that are
+/// neither dark in the reference nor saturated in the image, clamped to [0.25, 4].
+fn channel_gains(image: &RgbImage, reference: &RgbImage) -> [f64; 3] {
+    let mut gain = [1.0; 3];
+    for (c, g) in gain.iter_mut().enumerate() {
+        let ratios: Vec<f64> = image
+            .data
+            .chunks_exact(3)
+            .zip(reference.data.chunks_exact(3))
+            .filter(|(x, y)| y[c] >= 16 && x[c] < 250)
+            .map(|(x, y)| f64::from(x[c]) / f64::from(y[c]))
+            .collect();
+        let m = protocol::numeric::median(&ratios);
+        if m.is_finite() {
+            *g = m.clamp(0.25, 4.0);
+        }
+    }
+    gain
+}
+
 /// Per-channel noise σ of two frames of the same scene: the robust spread (1.4826 × MAD) of
-/// their difference, divided by √2 (each frame carries half the difference's variance).
+/// their difference after matching the second's gain to the first's (an exposure change is not
+/// noise), divided by √2 (each frame carries half the difference's variance).
 pub fn noise_sigma(a: &RgbImage, b: &RgbImage) -> Result<[f64; 3], SegmentationError> {
     check_sizes(a, b)?;
+    let gain = channel_gains(a, b);
     let mut out = [0.0; 3];
     for (c, sigma) in out.iter_mut().enumerate() {
         let mut d: Vec<f64> = a
             .data
             .chunks_exact(3)
             .zip(b.data.chunks_exact(3))
-            .map(|(x, y)| f64::from(x[c]) - f64::from(y[c]))
+            .map(|(x, y)| f64::from(x[c]) - gain[c] * f64::from(y[c]))
             .collect();
         let med = protocol::numeric::median(&d);
         for v in &mut d {
@@ -335,20 +357,7 @@ pub fn segment(
     check_sizes(image, background)?;
     let (w, h) = (image.width as usize, image.height as usize);
     // 1. Per-channel gain.
-    let mut gain = [1.0; 3];
-    for (c, g) in gain.iter_mut().enumerate() {
-        let ratios: Vec<f64> = image
-            .data
-            .chunks_exact(3)
-            .zip(background.data.chunks_exact(3))
-            .filter(|(x, y)| y[c] >= 16 && x[c] < 250)
-            .map(|(x, y)| f64::from(x[c]) / f64::from(y[c]))
-            .collect();
-        let m = protocol::numeric::median(&ratios);
-        if m.is_finite() {
-            *g = m.clamp(0.25, 4.0);
-        }
-    }
+    let gain = channel_gains(image, background);
     // 2.–3. Distance to the nearest background colour within the shift radius, thresholded.
     let floor = noise_sigma.iter().map(|s| 2.0 * s * s).sum::<f64>().sqrt();
     let threshold = config.min_threshold.max(config.noise_factor * floor);
