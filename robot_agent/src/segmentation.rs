@@ -589,8 +589,8 @@ mod tests {
                     c = [200.0, 60.0, 40.0];
                 }
                 let i = 3 * (y as usize * w as usize + x as usize);
-                for k in 0..3 {
-                    img.data[i + k] = (c[k] * gain).round().clamp(0.0, 255.0) as u8;
+                for (k, v) in c.iter().enumerate() {
+                    img.data[i + k] = (v * gain).round().clamp(0.0, 255.0) as u8;
                 }
             }
         }

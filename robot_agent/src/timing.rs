@@ -262,7 +262,7 @@ impl BlendedPath {
         delta: f64,
         max_step: f64,
     ) -> Vec<Vec<f64>> {
-        if corner == 0 || corner + 1 >= waypoints.len() || !(delta > 0.0) {
+        if corner == 0 || corner + 1 >= waypoints.len() || delta.is_nan() || delta <= 0.0 {
             return Vec::new();
         }
         let path = Self::new(&waypoints[corner - 1..=corner + 1], &[delta]);
@@ -363,7 +363,7 @@ impl PathTiming {
             ));
         }
         let total = path.length();
-        if path.pieces.is_empty() || !(total > 0.0) {
+        if path.pieces.is_empty() || total.is_nan() || total <= 0.0 {
             return Err(TimingError::Input("the path has no length".into()));
         }
         // The grid: each piece split evenly, at least two intervals (a piece between two stops
@@ -434,9 +434,9 @@ impl PathTiming {
         };
         let mut cones: Vec<SupportedConeT<f64>> = Vec::new();
         // Equalities (s = rhs − A x = 0): b_{k+1} − b_k = 2 Δs a_k; b = 0 at the stops.
-        for k in 0..n {
+        for (k, dsk) in ds.iter().enumerate() {
             push(
-                &[(ib + k + 1, 1.0), (ib + k, -1.0), (ia + k, -2.0 * ds[k])],
+                &[(ib + k + 1, 1.0), (ib + k, -1.0), (ia + k, -2.0 * dsk)],
                 0.0,
                 &mut rhs,
             );
@@ -542,7 +542,7 @@ impl PathTiming {
         let mut t = vec![0.0; n + 1];
         for k in 0..n {
             let v = b[k].sqrt() + b[k + 1].sqrt();
-            if !(v > 0.0) {
+            if v.is_nan() || v <= 0.0 {
                 return Err(TimingError::NotSolved(
                     "the path speed is zero inside the path".into(),
                 ));
