@@ -33,8 +33,9 @@ use crate::cell::Cell;
 use crate::collision::{CollisionChecker, Environment, SafetyVolume};
 use crate::motion::{MotionConfig, MotionPlanner};
 use crate::reachability::reachability;
-use crate::reference_views::reference_views;
+use crate::reference_views::{carved_footprint, object_axes, reference_views};
 use crate::robot::{Capture, Robot, StopSignal};
+use crate::segmentation::{Backgrounds, SegmentationConfig};
 
 /// Called on every change of the agent's state (progress bars, logs).
 #[derive(Clone)]
@@ -75,6 +76,11 @@ pub struct AgentConfig {
     /// Stops the agent: after the step in progress the job ends (the server is told); the
     /// agent sets its motion cancel when the server cancels the job (shared with the driver).
     pub stop: StopSignal,
+    /// Empty-cell images ([`crate::segmentation::calibrate_background`]): a capture the robot
+    /// gives without a mask is segmented against the one taken at its pose.
+    pub backgrounds: Option<Arc<Backgrounds>>,
+    /// Thresholds of that segmentation.
+    pub segmentation: SegmentationConfig,
 }
 
 impl AgentConfig {
@@ -92,6 +98,8 @@ impl AgentConfig {
             upload_drop_rate: 0.0,
             cell: Cell::default(),
             stop: StopSignal::default(),
+            backgrounds: None,
+            segmentation: SegmentationConfig::default(),
         }
     }
 }
@@ -185,9 +193,59 @@ pub struct AgentReport {
     pub handovers: u32,
     /// Capture uploads the server did not acknowledge the first time and got again.
     pub reuploads: usize,
+    /// Every executed motion of the job, in order (carving, references, plan, home).
+    pub motions: Vec<MotionRecord>,
+    /// Object axes the reference views were chosen along (x: the carved footprint's principal
+    /// axis, z up).
+    pub reference_axes: [[f64; 3]; 3],
     /// Poses of the captured plan views, in order (for the caller's dataset checks).
     #[serde(skip)]
     pub captures: Vec<Capture>,
+}
+
+/// One executed motion's timing figures.
+#[derive(Clone, Debug, Serialize)]
+pub struct MotionRecord {
+    /// Its duration as executed (s).
+    pub duration_s: f64,
+    /// The same path's rest-to-rest trapezoid duration (s), the timing before the cone program.
+    pub rest_to_rest_s: f64,
+    /// Timed by the cone program.
+    pub time_optimal: bool,
+    /// The cone program's set-up and solve time (s), when it ran.
+    pub solve_s: Option<f64>,
+}
+
+impl MotionRecord {
+    fn of(motion: &crate::motion::Motion) -> Self {
+        Self {
+            duration_s: motion.duration,
+            rest_to_rest_s: motion.timing.rest_to_rest_s,
+            time_optimal: motion.timing.time_optimal,
+            solve_s: motion.timing.solve.map(|s| s.solve_s),
+        }
+    }
+}
+
+/// The object's axes for the reference views: x along the principal axis of the footprint that
+/// the carving silhouettes (with masks) leave around `center` (z up); world axes when the
+/// footprint is too small to have one.
+pub fn reference_axes(
+    carving: &[Capture],
+    center: &Point3<f64>,
+    size: f64,
+    floor: f64,
+) -> [Vector3<f64>; 3] {
+    let silhouettes: Vec<(protocol::Camera, &protocol::Mask)> = carving
+        .iter()
+        .filter_map(|c| c.mask.as_ref().map(|m| (c.camera, m)))
+        .collect();
+    let footprint = carved_footprint(&silhouettes, center, size, floor);
+    if silhouettes.is_empty() || footprint.len() < 3 {
+        tracing::info!("no carved footprint: reference views along the world axes");
+        return [Vector3::x(), Vector3::y(), Vector3::z()];
+    }
+    object_axes(&footprint)
 }
 
 fn posed(capture: &Capture) -> PosedCapture {
@@ -781,11 +839,13 @@ fn run_job_inner(
         .map_err(|e| fail(&link, AgentError::Robot(e.to_string())))?;
     let planner = MotionPlanner::new(&checker, config.motion.clone(), None);
     let mut carving = Vec::new();
+    let mut carving_captures = Vec::new();
+    let mut motions = Vec::new();
     for pose in &carving_poses {
         let target = pose
             .isometry()
             .ok_or_else(|| fail(&link, AgentError::Config("bad carving pose".into())))?;
-        let capture = move_and_capture(robot, &planner, &target, &config.stop)
+        let capture = move_and_capture(robot, config, &planner, &target, &mut motions)
             .map_err(|e| fail(&link, e))?
             .ok_or_else(|| {
                 fail(
@@ -794,6 +854,7 @@ fn run_job_inner(
                 )
             })?;
         carving.push(posed(&capture));
+        carving_captures.push(capture);
     }
     link.send_journaled(Message::CarvingCapture {
         job: job.clone(),
@@ -835,12 +896,13 @@ fn run_job_inner(
         .iter()
         .map(|p| Point3::from(p.translation.vector) - center)
         .collect();
-    let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
+    let axes = reference_axes(&carving_captures, &center, size, config.cell.table.top_z);
     let mut refs = Vec::new();
     let mut ref_views = Vec::new();
     for index in reference_views(&directions, &mask, &axes, reference_count as usize) {
-        if let Some(capture) = move_and_capture(robot, &planner, &candidates[index], &config.stop)
-            .map_err(|e| fail(&link, e))?
+        if let Some(capture) =
+            move_and_capture(robot, config, &planner, &candidates[index], &mut motions)
+                .map_err(|e| fail(&link, e))?
         {
             refs.push(posed(&capture));
             ref_views.push(index as u32);
@@ -882,7 +944,7 @@ fn run_job_inner(
             unreachable.push(*view);
             continue;
         };
-        match move_and_capture(robot, &planner, &target, &config.stop)
+        match move_and_capture(robot, config, &planner, &target, &mut motions)
             .map_err(|e| fail(&link, e))?
         {
             Some(capture) => {
@@ -972,7 +1034,9 @@ fn run_job_inner(
     // Park at home (best effort) so the next job starts from a known configuration.
     if let Ok(current) = robot.joints() {
         if let Ok(motion) = planner.plan(&current, &home) {
-            let _ = robot.execute(&motion.trajectory);
+            if robot.execute(&motion.trajectory).is_ok() {
+                motions.push(MotionRecord::of(&motion));
+            }
         }
     }
     if let (Some(out), Some(first)) = (&config.out, captures.first()) {
@@ -1013,6 +1077,8 @@ fn run_job_inner(
         server,
         handovers,
         reuploads,
+        motions,
+        reference_axes: axes.map(|a| [a.x, a.y, a.z]),
         captures,
     })
 }
@@ -1067,11 +1133,12 @@ fn carving_keep_out(poses: &[WirePose]) -> Option<SafetyVolume> {
 /// captures; `None` when no collision-free motion reaches it.
 fn move_and_capture(
     robot: &mut dyn Robot,
+    config: &AgentConfig,
     planner: &MotionPlanner<'_>,
     world_from_camera: &Isometry3<f64>,
-    stop: &StopSignal,
+    motions: &mut Vec<MotionRecord>,
 ) -> Result<Option<Capture>, AgentError> {
-    if stop.stop_requested() {
+    if config.stop.stop_requested() {
         return Err(AgentError::Cancelled(
             "the agent is stopping (the step in progress was finished)".into(),
         ));
@@ -1089,8 +1156,19 @@ fn move_and_capture(
     robot
         .execute(&motion.trajectory)
         .map_err(|e| AgentError::Robot(e.to_string()))?;
-    robot
+    motions.push(MotionRecord::of(&motion));
+    let mut capture = robot
         .capture()
-        .map(Some)
-        .map_err(|e| AgentError::Robot(e.to_string()))
+        .map_err(|e| AgentError::Robot(e.to_string()))?;
+    if capture.mask.is_none() {
+        if let Some(backgrounds) = &config.backgrounds {
+            match backgrounds.mask_for(&capture, &config.segmentation) {
+                Some(mask) => {
+                    capture.mask = Some(mask.map_err(|e| AgentError::Robot(e.to_string()))?)
+                }
+                None => tracing::debug!("no background image at this pose: capture without mask"),
+            }
+        }
+    }
+    Ok(Some(capture))
 }

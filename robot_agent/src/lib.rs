@@ -16,6 +16,8 @@ pub mod reachability;
 pub mod reference_views;
 pub mod robot;
 pub mod ros2;
+pub mod segmentation;
+pub mod timing;
 pub mod urdf;
 
 pub use arm::{Arm, ArmConfig};

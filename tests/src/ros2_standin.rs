@@ -272,7 +272,7 @@ impl Ros2StandIn {
         let chain = &s.arm.arm().chain;
         let v: Vec<f64> = chain.joints.iter().map(|j| j.max_velocity).collect();
         let a: Vec<f64> = chain.joints.iter().map(|j| j.max_acceleration).collect();
-        let motion = Trajectory::new(waypoints, &v, &a);
+        let motion = Trajectory::rest_to_rest(waypoints, &v, &a);
         let result = match s.arm.execute(&motion) {
             Ok(()) => GetResultResponse {
                 status: goal_status::SUCCEEDED,
