@@ -14,11 +14,11 @@
 //! - A silhouette with no object pixel, a non-finite camera pose or a region the camera does
 //!   not see at all are errors, not empty results.
 //!
-//! Silhouettes come from the simulator's masks, or for real images from
-//! [`segment_against_background`].
+//! Silhouettes come from the robot's masks, or for real cameras from the agent's segmentation
+//! against empty-cell images (`robot_agent::segmentation`).
 
 use nalgebra::{Matrix3, Point3, Vector3};
-use protocol::{Camera, Mask, Mesh, RgbImage};
+use protocol::{Camera, Mask, Mesh};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -494,58 +494,6 @@ fn widest_pair(pts: &[Point3<f64>]) -> (Point3<f64>, f64) {
     best
 }
 
-/// Colour-difference segmentation of a real image against an image of the same view without
-/// the object. Assumptions: the camera pose, exposure and lighting are the same for both
-/// images (the carving views are fixed poses, so the empty scene is captured once at set-up),
-/// and the object differs from what it covers by more than `threshold` (Euclidean RGB
-/// distance, 0–441). Isolated pixels are removed by a 3×3 majority filter.
-pub fn segment_against_background(
-    image: &RgbImage,
-    background: &RgbImage,
-    threshold: f64,
-) -> Result<Mask, String> {
-    if image.width != background.width
-        || image.height != background.height
-        || !image.is_consistent()
-        || !background.is_consistent()
-    {
-        return Err("the image and the background differ in size".into());
-    }
-    let (w, h) = (image.width as usize, image.height as usize);
-    let t2 = threshold * threshold;
-    let raw: Vec<bool> = image
-        .data
-        .chunks_exact(3)
-        .zip(background.data.chunks_exact(3))
-        .map(|(a, b)| {
-            let d: f64 = (0..3)
-                .map(|c| (f64::from(a[c]) - f64::from(b[c])).powi(2))
-                .sum();
-            d > t2
-        })
-        .collect();
-    let mut mask = Mask::new(image.width, image.height);
-    for y in 0..h {
-        for x in 0..w {
-            let mut votes = 0;
-            let mut n = 0;
-            for dy in -1i64..=1 {
-                for dx in -1i64..=1 {
-                    let (xx, yy) = (x as i64 + dx, y as i64 + dy);
-                    if xx >= 0 && yy >= 0 && (xx as usize) < w && (yy as usize) < h {
-                        n += 1;
-                        votes += usize::from(raw[yy as usize * w + xx as usize]);
-                    }
-                }
-            }
-            if 2 * votes > n {
-                mask.data[y * w + x] = 255;
-            }
-        }
-    }
-    Ok(mask)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -742,25 +690,5 @@ mod tests {
         assert!(loc.truncated);
         assert!(loc.hull.contains(&center));
         assert!(loc.size >= 0.095);
-    }
-
-    #[test]
-    fn background_segmentation_finds_the_changed_pixels() {
-        let mut bg = RgbImage::new(20, 10);
-        for (i, b) in bg.data.iter_mut().enumerate() {
-            *b = (i % 7 * 20) as u8;
-        }
-        let mut img = bg.clone();
-        for y in 2..6 {
-            for x in 5..12 {
-                let i = 3 * (y * 20 + x);
-                img.data[i..i + 3].copy_from_slice(&[250, 10, 10]);
-            }
-        }
-        // A single noisy pixel is filtered out.
-        img.data[3 * (8 * 20 + 17)] = 255;
-        let mask = segment_against_background(&img, &bg, 60.0).expect("same size");
-        assert!(mask.is_set(8, 3) && !mask.is_set(1, 1) && !mask.is_set(17, 8));
-        assert!(segment_against_background(&img, &RgbImage::new(3, 3), 60.0).is_err());
     }
 }

@@ -129,7 +129,7 @@ impl Work {
                 region,
                 plan,
             } => {
-                let (mut job, problem) = recover_job(loaded, Some(region), &plan, t);
+                let (mut job, problem) = recover_job(*loaded, Some(region), &plan, t);
                 job.awaiting_robot = false;
                 let problem = problem.or_else(|| check_handed_plan(&job));
                 WorkDone::Adopted {

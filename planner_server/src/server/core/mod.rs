@@ -112,7 +112,7 @@ pub enum Effect {
         /// Robot id.
         robot: String,
         /// The message.
-        message: Message,
+        message: Box<Message>,
     },
     /// Ask whether a robot holds a liveliness token now; answer with [`Event::RobotChecked`].
     CheckRobot {
@@ -153,6 +153,9 @@ pub enum Effect {
     Work(Box<Work>),
 }
 
+/// A plan's path, movement cost and report, or why it failed.
+pub type PlanOutcome = Result<(Vec<u32>, f64, Box<PlanReport>), String>;
+
 /// A proxy request to a worker.
 pub struct RemoteProxy {
     /// Worker id.
@@ -186,7 +189,7 @@ pub enum Work {
         /// The carving region.
         region: CarvingRegion,
         /// Planning settings (view space).
-        plan: PlanConfig,
+        plan: Box<PlanConfig>,
     },
     /// Build the `hull` proxy locally.
     Hull {
@@ -208,18 +211,18 @@ pub enum Work {
         /// The localization (centre and size).
         localization: Arc<Localization>,
         /// Planning settings for this job (allowed, fixed and start views set).
-        config: PlanConfig,
+        config: Box<PlanConfig>,
         /// Set when the job ends before its plan starts: the plan is then skipped.
         abandoned: Arc<std::sync::atomic::AtomicBool>,
     },
     /// Rebuild a handed-over job from the robot's journal.
     Adopt {
         /// The job as stored.
-        loaded: LoadedJob,
+        loaded: Box<LoadedJob>,
         /// The carving region.
         region: CarvingRegion,
         /// Planning settings.
-        plan: PlanConfig,
+        plan: Box<PlanConfig>,
     },
     /// Decode and check an uploaded capture before it is stored.
     CheckUpload {
@@ -293,7 +296,7 @@ pub enum WorkDone {
         /// Job id.
         job: String,
         /// Path, movement cost and report, or why it failed (none: skipped, job abandoned).
-        result: Option<Result<(Vec<u32>, f64, Box<PlanReport>), String>>,
+        result: Option<PlanOutcome>,
         /// Time taken.
         ms: f64,
     },
@@ -330,8 +333,9 @@ pub struct Core {
     pub(crate) jobs: HashMap<String, Job>,
     pub(crate) robot_job: HashMap<String, String>,
     pub(crate) alive_robots: HashSet<String>,
-    /// Image size each robot declared in its hello (captures must match it).
-    pub(crate) robot_camera: HashMap<String, (u32, u32)>,
+    /// The camera each robot declared in its hello: captures must have its size, and the
+    /// robot's plan is made with its intrinsics.
+    pub(crate) robot_camera: HashMap<String, protocol::Intrinsics>,
     /// When each robot last started a job (new jobs are rate-limited per robot).
     pub(crate) last_new_job: HashMap<String, Instant>,
     pub(crate) started: Instant,
@@ -645,7 +649,7 @@ impl Core {
     pub(crate) fn send(&mut self, robot: &str, message: Message) {
         self.out.push(Effect::Send {
             robot: robot.to_string(),
-            message,
+            message: Box::new(message),
         });
     }
 

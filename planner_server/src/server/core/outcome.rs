@@ -70,6 +70,10 @@ impl Core {
                 config.fixed_views = j.reference_views.iter().map(|&v| v as usize).collect();
                 // The arm stands at the last reference view: the path starts there.
                 config.start_view = j.reference_views.last().map(|&v| v as usize);
+                // Visibility with the robot's own camera (each robot of a fleet may differ).
+                if let Some(intrinsics) = self.robot_camera.get(&j.stored.record.robot) {
+                    config.intrinsics = *intrinsics;
+                }
                 let abandoned = j.abandoned.clone();
                 self.persist(&job);
                 self.planning += 1;
@@ -77,7 +81,7 @@ impl Core {
                     job,
                     proxy,
                     localization: loc,
-                    config,
+                    config: Box::new(config),
                     abandoned,
                 })));
                 self.dispatch_proxies(now);
@@ -114,13 +118,7 @@ impl Core {
         }
     }
 
-    fn on_planned(
-        &mut self,
-        job: &str,
-        result: Result<(Vec<u32>, f64, Box<crate::plan::PlanReport>), String>,
-        ms: f64,
-        now: Instant,
-    ) {
+    fn on_planned(&mut self, job: &str, result: super::PlanOutcome, ms: f64, now: Instant) {
         let Some(j) = self.jobs.get_mut(job) else {
             return;
         };

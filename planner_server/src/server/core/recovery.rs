@@ -185,7 +185,7 @@ impl Core {
         let Some(world_from_base) = description.world_from_base.isometry() else {
             return;
         };
-        if let Some(camera) = self.robot_camera.get(robot).copied() {
+        if let Some(camera) = self.robot_camera.get(robot).map(|i| (i.width, i.height)) {
             if let Err(e) = super::uplink::check_capture_sizes(&journal.carving, camera) {
                 let message = format!("handover of {job_id}: {e}");
                 return self.reply_error(
@@ -229,7 +229,7 @@ impl Core {
         tracing::info!("{robot} hands over {job_id} at stage {stage:?}");
         self.adopting.insert(job_id.to_string());
         let region = self.region(&world_from_base);
-        let plan = self.config.plan.clone();
+        let plan = Box::new(self.config.plan.clone());
         let loaded = LoadedJob {
             record: stored,
             inputs,
@@ -237,7 +237,7 @@ impl Core {
             sequences: Vec::new(),
         };
         self.effect(Effect::Work(Box::new(Work::Adopt {
-            loaded,
+            loaded: Box::new(loaded),
             region,
             plan,
         })));

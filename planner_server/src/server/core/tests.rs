@@ -85,7 +85,7 @@ impl Harness {
     fn absorb(&mut self, effects: Vec<Effect>) {
         for e in effects {
             match e {
-                Effect::Send { robot, message } => self.sent.push((robot, message)),
+                Effect::Send { robot, message } => self.sent.push((robot, *message)),
                 Effect::Work(work) if self.run_work => {
                     let done = work.run();
                     self.feed(Event::Done(done));
@@ -182,7 +182,7 @@ impl Harness {
     }
 
     /// Up to the view space: the candidates.
-    fn to_reference(&mut self, robot: &str) -> (String, Vec<Isometry3<f64>>) {
+    fn reach_reference(&mut self, robot: &str) -> (String, Vec<Isometry3<f64>>) {
         let (job, poses) = self.start_job(robot);
         let captures = poses.iter().map(|p| self.capture(p)).collect();
         self.send(
@@ -216,8 +216,8 @@ impl Harness {
     }
 
     /// Up to the plan: job, candidates, path.
-    fn to_executing(&mut self, robot: &str) -> (String, Vec<Isometry3<f64>>, Vec<u32>) {
-        let (job, candidates) = self.to_reference(robot);
+    fn reach_executing(&mut self, robot: &str) -> (String, Vec<Isometry3<f64>>, Vec<u32>) {
+        let (job, candidates) = self.reach_reference(robot);
         let reach = self.reachability(&job, &candidates);
         self.send(robot, &reach);
         let sent = self.take_sent();
@@ -268,7 +268,7 @@ fn error_kinds(sent: &[(String, Message)]) -> Vec<ErrorKind> {
 #[test]
 fn a_job_runs_from_hello_to_a_durable_done() {
     let mut h = Harness::new();
-    let (job, candidates, path) = h.to_executing("r1");
+    let (job, candidates, path) = h.reach_executing("r1");
     h.upload_all("r1", &job, &candidates, &path);
     assert!(
         h.take_sent().is_empty(),
@@ -318,7 +318,7 @@ fn a_job_runs_from_hello_to_a_durable_done() {
 #[test]
 fn an_archive_failure_fails_the_job_with_its_reason() {
     let mut h = Harness::new();
-    let (job, candidates, path) = h.to_executing("r1");
+    let (job, candidates, path) = h.reach_executing("r1");
     h.upload_all("r1", &job, &candidates, &path);
     // The archive folder cannot be created: a file stands where the robot's folder goes.
     let datasets = h.core.config.state_dir.join("datasets");
@@ -400,11 +400,11 @@ fn every_message_in_every_stage() {
                 (job, Vec::new(), Vec::new())
             }
             Reference => {
-                let (job, c) = h.to_reference("r1");
+                let (job, c) = h.reach_reference("r1");
                 (job, c, Vec::new())
             }
             Executing | Done => {
-                let (job, c, path) = h.to_executing("r1");
+                let (job, c, path) = h.reach_executing("r1");
                 if *stage == Done {
                     h.upload_all("r1", &job, &c, &path);
                     h.execution_done("r1", &job, path.len());
@@ -581,7 +581,7 @@ fn a_robot_looping_hello_cannot_start_jobs_faster_than_the_interval() {
 #[test]
 fn a_cancelled_jobs_pending_plan_is_skipped() {
     let mut h = Harness::new();
-    let (job, candidates) = h.to_reference("r1");
+    let (job, candidates) = h.reach_reference("r1");
     let reach = h.reachability(&job, &candidates);
     h.run_work = false;
     h.send("r1", &reach);
@@ -649,6 +649,30 @@ fn a_peer_with_other_planning_settings_is_reported() {
 }
 
 #[test]
+fn each_robot_is_planned_with_its_own_camera() {
+    let mut h = Harness::new();
+    let (job, candidates) = h.reach_reference("r1");
+    let reach = h.reachability(&job, &candidates);
+    h.run_work = false;
+    h.send("r1", &reach);
+    let Some(Effect::Work(hull)) = h.held.pop_front() else {
+        panic!("no proxy work");
+    };
+    h.feed(Event::Done(hull.run()));
+    let Some(Effect::Work(plan)) = h.held.pop_front() else {
+        panic!("no plan work");
+    };
+    let Work::Plan { config, .. } = *plan else {
+        panic!("not a plan");
+    };
+    assert_eq!(
+        config.intrinsics, h.intrinsics,
+        "planned with the server's camera"
+    );
+    assert_ne!(config.intrinsics, h.core.config.plan.intrinsics);
+}
+
+#[test]
 fn job_ids_carry_the_stores_epoch_so_a_lost_disk_never_reuses_one() {
     let mut a = Harness::new();
     let mut b = Harness::new();
@@ -668,7 +692,7 @@ fn finished_jobs_leave_memory_and_the_store_after_their_retention() {
         c.retention.records_ms = 0;
         c.retention.compact_after_jobs = 1;
     });
-    let (job, candidates, path) = h.to_executing("r1");
+    let (job, candidates, path) = h.reach_executing("r1");
     h.upload_all("r1", &job, &candidates, &path);
     h.execution_done("r1", &job, path.len());
     h.take_sent();
@@ -714,7 +738,7 @@ fn a_job_without_progress_is_cancelled_after_the_stall_time() {
 #[test]
 fn an_executing_job_is_recovered_and_resumed_after_a_restart() {
     let mut h = Harness::new();
-    let (job, candidates, path) = h.to_executing("r1");
+    let (job, candidates, path) = h.reach_executing("r1");
     h.upload_all("r1", &job, &candidates, &path[..1]);
     let config = h.core.config.clone();
     // The server dies (the store is closed) and starts again on the same folder.
@@ -747,7 +771,7 @@ fn an_executing_job_is_recovered_and_resumed_after_a_restart() {
     let sent: Vec<&Message> = effects
         .iter()
         .filter_map(|e| match e {
-            Effect::Send { message, .. } => Some(message),
+            Effect::Send { message, .. } => Some(&**message),
             _ => None,
         })
         .collect();

@@ -92,8 +92,8 @@ impl Core {
                 if !self.speaks_for_itself(&robot, &named) {
                     return;
                 }
-                let camera = (description.intrinsics.width, description.intrinsics.height);
-                self.robot_camera.insert(robot.clone(), camera);
+                self.robot_camera
+                    .insert(robot.clone(), description.intrinsics);
                 match resume_job {
                     Some(job) => self.on_resume(&robot, &job, now),
                     None => self.on_new_job(&robot, &description, now),
@@ -110,8 +110,8 @@ impl Core {
                 if !self.speaks_for_itself(&robot, &named) {
                     return;
                 }
-                let camera = (description.intrinsics.width, description.intrinsics.height);
-                self.robot_camera.insert(robot.clone(), camera);
+                self.robot_camera
+                    .insert(robot.clone(), description.intrinsics);
                 let journal = super::job::Journal {
                     carving,
                     reachability,
@@ -271,7 +271,7 @@ impl Core {
     /// The image size a robot declared (none before its hello in this process: a recovered job
     /// learns it from the robot's resume).
     fn camera_of(&self, robot: &str) -> Option<(u32, u32)> {
-        self.robot_camera.get(robot).copied()
+        self.robot_camera.get(robot).map(|i| (i.width, i.height))
     }
 
     fn on_carving(&mut self, robot: &str, job: String, captures: Vec<PosedCapture>, bytes: &[u8]) {
@@ -307,7 +307,7 @@ impl Core {
         };
         j.carving = carving.clone();
         let region = j.region;
-        let plan = self.config.plan.clone();
+        let plan = Box::new(self.config.plan.clone());
         self.localizing += 1;
         self.effect(Effect::Work(Box::new(Work::Localize {
             job,
