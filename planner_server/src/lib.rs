@@ -18,6 +18,7 @@ pub mod proxy;
 pub mod registration;
 pub mod scene_export;
 pub mod server;
+pub mod service;
 pub mod surface_set;
 pub mod view_space;
 pub mod visibility;

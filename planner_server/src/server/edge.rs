@@ -39,9 +39,7 @@ struct Snapshot {
 pub struct ServerHandle {
     server_id: String,
     snapshot: Arc<Mutex<Snapshot>>,
-    stop: watch::Sender<bool>,
-    runtime: Option<tokio::runtime::Runtime>,
-    done: Option<tokio::task::JoinHandle<()>>,
+    service: crate::service::Service,
 }
 
 impl ServerHandle {
@@ -70,21 +68,7 @@ impl ServerHandle {
     /// the liveliness token is undeclared and the session closed. Dropping the handle does the
     /// same.
     pub fn stop(mut self) {
-        self.shutdown();
-    }
-
-    fn shutdown(&mut self) {
-        let _ = self.stop.send(true);
-        if let (Some(runtime), Some(done)) = (self.runtime.take(), self.done.take()) {
-            let _ = runtime.block_on(done);
-            runtime.shutdown_timeout(Duration::from_secs(2));
-        }
-    }
-}
-
-impl Drop for ServerHandle {
-    fn drop(&mut self) {
-        self.shutdown();
+        self.service.stop();
     }
 }
 
@@ -92,22 +76,15 @@ impl Drop for ServerHandle {
 /// checks that no live server has its id, and subscribes; returns once it serves.
 pub fn start(config: ServerConfig) -> Result<ServerHandle, ServerError> {
     config.validate()?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .thread_name("osvp-server")
-        .enable_all()
-        .build()
+    let runtime = crate::service::Service::runtime("osvp-server")
         .map_err(|e| ServerError::Config(format!("runtime: {e}")))?;
     let (stop, stop_rx) = watch::channel(false);
     let snapshot = Arc::new(Mutex::new(Snapshot::default()));
     let (server_id, serving) = runtime.block_on(open(config, snapshot.clone(), stop_rx))?;
-    let done = runtime.spawn(serving);
     Ok(ServerHandle {
         server_id,
         snapshot,
-        stop,
-        runtime: Some(runtime),
-        done: Some(done),
+        service: crate::service::Service::spawn(runtime, stop, serving),
     })
 }
 

@@ -190,30 +190,14 @@ pub fn client_config(
 
 /// A running worker; dropping it stops it (running jobs are cancelled and answered).
 pub struct WorkerHandle {
-    stop: watch::Sender<bool>,
-    runtime: Option<tokio::runtime::Runtime>,
-    done: Option<tokio::task::JoinHandle<()>>,
+    service: crate::service::Service,
 }
 
 impl WorkerHandle {
     /// Stops the worker: running jobs are cancelled and answered, the token undeclared and the
     /// session closed.
     pub fn stop(mut self) {
-        self.shutdown();
-    }
-
-    fn shutdown(&mut self) {
-        let _ = self.stop.send(true);
-        if let (Some(runtime), Some(done)) = (self.runtime.take(), self.done.take()) {
-            let _ = runtime.block_on(done);
-            runtime.shutdown_timeout(Duration::from_secs(2));
-        }
-    }
-}
-
-impl Drop for WorkerHandle {
-    fn drop(&mut self) {
-        self.shutdown();
+        self.service.stop();
     }
 }
 
@@ -261,19 +245,12 @@ pub fn start(config: WorkerConfig) -> Result<WorkerHandle, WorkerError> {
     if let Backend::Exec(e) = &config.backend {
         e.validate().map_err(WorkerError::Config)?;
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .thread_name(format!("worker-{}", config.id))
-        .enable_all()
-        .build()
+    let runtime = crate::service::Service::runtime(&format!("worker-{}", config.id))
         .map_err(|e| WorkerError::Config(format!("runtime: {e}")))?;
     let (stop, stop_rx) = watch::channel(false);
     let serving = runtime.block_on(open(config, stop_rx))?;
-    let done = runtime.spawn(serving);
     Ok(WorkerHandle {
-        stop,
-        runtime: Some(runtime),
-        done: Some(done),
+        service: crate::service::Service::spawn(runtime, stop, serving),
     })
 }
 
