@@ -307,3 +307,21 @@ pub fn canonical_pose(mesh: &protocol::Mesh, seed: &str) -> protocol::Mesh {
     );
     mesh.transformed(&(turn * normalise))
 }
+
+/// A binary of this workspace's build (`planner_server`, `robot_agent`): cargo puts them beside
+/// the `deps/` folder of the test executables (`cargo test --workspace` builds them, as the test
+/// command does).
+pub fn workspace_binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("the test's own path");
+    let bin = exe
+        .parent()
+        .and_then(Path::parent)
+        .map(|dir| dir.join(name))
+        .expect("the test runs from a cargo target folder");
+    assert!(
+        bin.is_file(),
+        "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh)",
+        bin.display()
+    );
+    bin
+}

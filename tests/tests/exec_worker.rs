@@ -18,27 +18,9 @@ use protocol::messages::JobStage;
 
 const NODE: &str = env!("CARGO_BIN_EXE_osvp_node");
 
-/// The `planner_server` binary of this build: cargo puts a workspace's binaries beside the
-/// `deps/` folder of the test executables (`cargo test --workspace` builds it, as the test
-/// command does).
-fn planner_server_binary() -> std::path::PathBuf {
-    let exe = std::env::current_exe().expect("the test's own path");
-    let bin = exe
-        .parent()
-        .and_then(Path::parent)
-        .map(|dir| dir.join("planner_server"))
-        .expect("the test runs from a cargo target folder");
-    assert!(
-        bin.is_file(),
-        "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh)",
-        bin.display()
-    );
-    bin
-}
-
 fn exec_worker(endpoint: &str, id: &str, slots: &str, script: &str, dir: &Path) -> Node {
     let work = dir.join(format!("{id}-work"));
-    let bin = planner_server_binary();
+    let bin = osvp_tests::workspace_binary("planner_server");
     Node::spawn(
         bin.to_str().expect("utf-8 path"),
         &[

@@ -13,22 +13,6 @@ use planner_server::server::start;
 use protocol::messages::JobStage;
 use robot_agent::config::RobotConfig;
 
-/// The `robot_agent` binary of this build, beside the test executables' `deps/` folder.
-fn robot_agent_binary() -> std::path::PathBuf {
-    let exe = std::env::current_exe().expect("the test's own path");
-    let bin = exe
-        .parent()
-        .and_then(Path::parent)
-        .map(|dir| dir.join("robot_agent"))
-        .expect("the test runs from a cargo target folder");
-    assert!(
-        bin.is_file(),
-        "{} is not built: run the tests with `cargo test --workspace` (scripts/test.sh)",
-        bin.display()
-    );
-    bin
-}
-
 fn robot_toml(server: &str, bridge: &str, dataset: &Path) -> String {
     format!(
         r#"
@@ -92,7 +76,7 @@ fn robot_agent_run_completes_a_job_on_a_ros2_arm_through_the_bridge_keys() {
 
     let started = Instant::now();
     let log = out.path().join("robot_agent.log");
-    let mut agent = std::process::Command::new(robot_agent_binary())
+    let mut agent = std::process::Command::new(osvp_tests::workspace_binary("robot_agent"))
         .args(["run", "--config", config_path.to_str().expect("utf-8")])
         .env("RUST_LOG", "info")
         .stderr(std::fs::File::create(&log).expect("log"))

@@ -95,6 +95,24 @@ impl Harness {
         }
     }
 
+    /// Up to a plan that waits: reachability sent with work held back, the hull proxy run; returns
+    /// the job and its plan work (not run).
+    fn held_plan(&mut self, robot: &str) -> (String, Box<Work>) {
+        let (job, candidates) = self.reach_reference(robot);
+        let reach = self.reachability(&job, &candidates);
+        self.run_work = false;
+        self.send(robot, &reach);
+        let Some(Effect::Work(hull)) = self.held.pop_front() else {
+            panic!("no proxy work");
+        };
+        self.feed(Event::Done(hull.run()));
+        let Some(Effect::Work(plan)) = self.held.pop_front() else {
+            panic!("no plan work");
+        };
+        assert!(matches!(*plan, Work::Plan { .. }));
+        (job, plan)
+    }
+
     /// Runs the work held back, in order.
     fn run_held(&mut self) {
         while let Some(e) = self.held.pop_front() {
@@ -581,21 +599,7 @@ fn a_robot_looping_hello_cannot_start_jobs_faster_than_the_interval() {
 #[test]
 fn a_cancelled_jobs_pending_plan_is_skipped() {
     let mut h = Harness::new();
-    let (job, candidates) = h.reach_reference("r1");
-    let reach = h.reachability(&job, &candidates);
-    h.run_work = false;
-    h.send("r1", &reach);
-    // The hull proxy runs; its result starts a plan, which waits.
-    let Some(Effect::Work(hull)) = h.held.pop_front() else {
-        panic!("no proxy work");
-    };
-    let done = hull.run();
-    h.feed(Event::Done(done));
-    let plan = h.held.pop_front();
-    let Some(Effect::Work(plan)) = plan else {
-        panic!("no plan work");
-    };
-    assert!(matches!(*plan, Work::Plan { .. }));
+    let (job, plan) = h.held_plan("r1");
     h.send(
         "r1",
         &Message::Cancel {
@@ -651,17 +655,7 @@ fn a_peer_with_other_planning_settings_is_reported() {
 #[test]
 fn each_robot_is_planned_with_its_own_camera() {
     let mut h = Harness::new();
-    let (job, candidates) = h.reach_reference("r1");
-    let reach = h.reachability(&job, &candidates);
-    h.run_work = false;
-    h.send("r1", &reach);
-    let Some(Effect::Work(hull)) = h.held.pop_front() else {
-        panic!("no proxy work");
-    };
-    h.feed(Event::Done(hull.run()));
-    let Some(Effect::Work(plan)) = h.held.pop_front() else {
-        panic!("no plan work");
-    };
+    let (_, plan) = h.held_plan("r1");
     let Work::Plan { config, .. } = *plan else {
         panic!("not a plan");
     };
