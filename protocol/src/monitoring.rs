@@ -125,6 +125,10 @@ pub struct ServerStatus {
     pub recovered: usize,
     /// Jobs handed over to this server by robots whose server left.
     pub adopted: usize,
+    /// Of those, jobs whose view space was another server's (the servers' planning settings
+    /// differ): they started over from this server's view space.
+    #[serde(default)]
+    pub replanned: usize,
     /// Jobs this server held that their robots moved to another server.
     pub handed_over: usize,
     /// Hellos answered "busy".
@@ -316,4 +320,35 @@ pub struct StoreStats {
     pub captures: u64,
     /// Size of the store's file (bytes).
     pub file_bytes: u64,
+}
+
+/// The agent's state (JSON on `osvp/robot/{robot}/status`).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct AgentStatus {
+    /// Robot id.
+    pub robot: String,
+    /// Current job.
+    pub job: Option<String>,
+    /// What the agent is doing.
+    pub phase: String,
+    /// Plan views captured.
+    pub captured: usize,
+    /// Plan views.
+    pub total: usize,
+    /// Plan views found unreachable.
+    pub unreachable: usize,
+    /// The server the agent talks to.
+    pub server: Option<String>,
+    /// Whether that server's liveliness token is present.
+    pub server_present: bool,
+    /// Times the agent re-announced its job to a (restarted) server.
+    pub resumes: u32,
+    /// Times the agent moved its job to another server.
+    pub handovers: u32,
+    /// Times the job started over from another view space (it moved to a server whose
+    /// planning settings differ).
+    #[serde(default)]
+    pub replans: u32,
+    /// The error that ended the job, if any.
+    pub error: Option<String>,
 }

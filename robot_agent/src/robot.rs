@@ -33,10 +33,16 @@ pub enum RobotError {
 /// [`StopSignal::request_stop`] lets the step in progress finish and ends the job after it;
 /// [`StopSignal::abort`] also cancels a motion in flight; [`StopSignal::cancel_motion`] cancels
 /// the motion in flight of a job the server cancelled, and the agent clears it when that job
-/// has ended. A driver polls [`StopSignal::aborted`] while it waits for the arm. Clones share
-/// the state.
+/// has ended. A driver polls [`StopSignal::aborted`] while it waits for the arm; the agent's
+/// waits end on [`StopSignal::stopped`]. Clones share the state.
 #[derive(Clone, Debug, Default)]
-pub struct StopSignal(Arc<AtomicU8>);
+pub struct StopSignal(Arc<StopState>);
+
+#[derive(Debug, Default)]
+struct StopState {
+    flags: AtomicU8,
+    changed: tokio::sync::Notify,
+}
 
 impl StopSignal {
     const STOP: u8 = 1;
@@ -45,32 +51,50 @@ impl StopSignal {
 
     /// Finish the step in progress, then end the job.
     pub fn request_stop(&self) {
-        self.0.fetch_or(Self::STOP, Ordering::SeqCst);
+        self.0.flags.fetch_or(Self::STOP, Ordering::SeqCst);
+        self.0.changed.notify_waiters();
     }
 
     /// End the job and cancel the motion in flight.
     pub fn abort(&self) {
-        self.0.fetch_or(Self::STOP | Self::ABORT, Ordering::SeqCst);
+        self.0
+            .flags
+            .fetch_or(Self::STOP | Self::ABORT, Ordering::SeqCst);
+        self.0.changed.notify_waiters();
     }
 
     /// Cancel the motion in flight (the job was cancelled); the agent goes on.
     pub fn cancel_motion(&self) {
-        self.0.fetch_or(Self::CANCEL, Ordering::SeqCst);
+        self.0.flags.fetch_or(Self::CANCEL, Ordering::SeqCst);
     }
 
     /// Clears [`StopSignal::cancel_motion`] (the cancelled job has ended).
     pub fn clear_cancel(&self) {
-        self.0.fetch_and(!Self::CANCEL, Ordering::SeqCst);
+        self.0.flags.fetch_and(!Self::CANCEL, Ordering::SeqCst);
     }
 
     /// Whether a stop was requested (or an abort).
     pub fn stop_requested(&self) -> bool {
-        self.0.load(Ordering::SeqCst) & Self::STOP != 0
+        self.0.flags.load(Ordering::SeqCst) & Self::STOP != 0
+    }
+
+    /// Completes once a stop is requested (at once if it already was).
+    pub async fn stopped(&self) {
+        loop {
+            let notified = self.0.changed.notified();
+            tokio::pin!(notified);
+            // Registered before the check, so a stop between the two is not missed.
+            notified.as_mut().enable();
+            if self.stop_requested() {
+                return;
+            }
+            notified.await;
+        }
     }
 
     /// Whether the motion in flight must be cancelled.
     pub fn aborted(&self) -> bool {
-        self.0.load(Ordering::SeqCst) & (Self::ABORT | Self::CANCEL) != 0
+        self.0.flags.load(Ordering::SeqCst) & (Self::ABORT | Self::CANCEL) != 0
     }
 }
 

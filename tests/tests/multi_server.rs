@@ -183,3 +183,96 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
     let _ = watch.close().wait();
     drop(server_b);
 }
+
+/// Servers of one site should share their planning settings; where they do not, a job handed
+/// over starts over from the survivor's view space instead of failing.
+#[test]
+fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes() {
+    let (id_a, id_b) = split_ids(2);
+    let robot = (0..2)
+        .map(|r| format!("robot{r}"))
+        .find(|r| {
+            protocol::placement::server_for(r, [id_a.as_str(), id_b.as_str()])
+                == Some(id_a.as_str())
+        })
+        .expect("a robot on A");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let (ep_a, ep_b) = (
+        osvp_tests::free_loopback_endpoint(),
+        osvp_tests::free_loopback_endpoint(),
+    );
+    let state_a = dir.path().join("a").to_str().expect("utf-8").to_string();
+    let state_b = dir.path().join("b").to_str().expect("utf-8").to_string();
+    let mut server_a = Node::spawn(
+        NODE,
+        &server_args(&id_a, &ep_a, &state_a, None),
+        &dir.path().join("a.log"),
+    );
+    let mut args_b = server_args(&id_b, &ep_b, &state_b, Some(&ep_a));
+    args_b.extend(["--views", "80"]);
+    let server_b = Node::spawn(NODE, &args_b, &dir.path().join("b.log"));
+    let watch = client(&ep_b);
+    let mismatch_seen = || {
+        osvp_tests::server_statuses(&watch)
+            .into_iter()
+            .any(|v| {
+                v["mismatched_peers"]
+                    .as_array()
+                    .is_some_and(|p| !p.is_empty())
+            })
+            .then_some(())
+    };
+    wait_until(
+        Duration::from_secs(30),
+        "the servers noticing their settings differ",
+        mismatch_seen,
+    );
+    let out = dir.path().join("fleet");
+    let endpoints = format!("{ep_a},{ep_b}");
+    let run = {
+        let (out, robot) = (out.clone(), robot.clone());
+        std::thread::spawn(move || {
+            let mut config = osvp_tests::test_fleet_config(&endpoints, 1, &out);
+            config.connect = endpoints.split(',').map(str::to_string).collect();
+            let placement = sim_agent::scene::Placement {
+                xy: [0.5, 0.0],
+                rpy: [0.0, 0.0, 0.3],
+                radius: 0.08,
+            };
+            sim_agent::fleet::run_robot(&config, &robot, "generated", placement)
+        })
+    };
+    let suffix_a = format!(".{id_a}");
+    let job = wait_until(
+        Duration::from_secs(240),
+        "the robot's job executing on A with a capture",
+        || {
+            query_jobs(&watch)
+                .into_iter()
+                .find(|j| {
+                    j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
+                })
+                .map(|j| j.job)
+        },
+    );
+    server_a.kill();
+    let summary = run.join().expect("robot thread");
+    assert_eq!(summary.error, None, "B: {}", server_b.log_tail());
+    let report = summary.report.as_ref().expect("report");
+    assert_eq!(report.server, id_b);
+    assert!(report.replans >= 1, "the job started over on B: {report:?}");
+    check_dataset(&out.join(&robot), "transforms.json", summary.views_captured);
+    let done = wait_until(Duration::from_secs(30), "the job done on B", || {
+        query_jobs(&watch)
+            .into_iter()
+            .find(|j| j.job == job && j.stage == JobStage::Done)
+    });
+    assert!(
+        done.handover
+            .as_deref()
+            .is_some_and(|h| h.contains("re-planned")),
+        "{done:?}"
+    );
+    assert!(done.planned_views > 0 && done.captured == summary.views_captured);
+    let _ = watch.close().wait();
+}

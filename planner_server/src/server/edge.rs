@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use protocol::keys;
 use protocol::messages::{self, JobStage};
-use protocol::monitoring::{JobRecord, ServerStatus};
+use protocol::monitoring::{AgentStatus, JobRecord, ServerStatus};
 use tokio::sync::{mpsc, watch};
 use zenoh::sample::SampleKind;
 
@@ -348,6 +348,18 @@ impl Edge {
                         });
                     });
                 }
+                Effect::ReconcileWithPeer { server, jobs } => {
+                    let (session, events, me) = (
+                        self.session.clone(),
+                        self.events.clone(),
+                        self.server_id.clone(),
+                    );
+                    tokio::spawn(async move {
+                        for (job, robot) in held_elsewhere(&session, &me, &server, &jobs).await {
+                            let _ = events.send(Event::HeldElsewhere { job, robot });
+                        }
+                    });
+                }
                 Effect::QueryPeerStatus { server } => {
                     let Ok(key) = keys::server_status(&server) else {
                         continue;
@@ -539,6 +551,60 @@ async fn find_elsewhere(
                 found.push((job.clone(), server.to_string()));
                 break;
             }
+        }
+    }
+    found
+}
+
+/// Of this server's active jobs (`(job, robot)`), those the peer `server` holds too (not as
+/// handed over) and whose robot works with another server or on another job: each with what
+/// its robot says.
+async fn held_elsewhere(
+    session: &zenoh::Session,
+    me: &str,
+    peer: &str,
+    jobs: &[(String, String)],
+) -> Vec<(String, AgentStatus)> {
+    let Ok(key) = keys::server_jobs(peer) else {
+        return Vec::new();
+    };
+    let Ok(replies) = session.get(key).timeout(Duration::from_secs(2)).await else {
+        return Vec::new();
+    };
+    let mut both = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        let Ok(record) = serde_json::from_slice::<JobRecord>(&sample.payload().to_bytes()) else {
+            continue;
+        };
+        if record.stage != JobStage::HandedOver
+            && jobs
+                .iter()
+                .any(|(j, r)| *j == record.job && *r == record.robot)
+        {
+            both.push((record.job, record.robot));
+        }
+    }
+    let mut found = Vec::new();
+    for (job, robot) in both {
+        let Ok(key) = keys::robot_status(&robot) else {
+            continue;
+        };
+        let Ok(replies) = session.get(key).timeout(Duration::from_secs(1)).await else {
+            continue;
+        };
+        while let Ok(reply) = replies.recv_async().await {
+            let Ok(sample) = reply.result() else { continue };
+            let Ok(status) = serde_json::from_slice::<AgentStatus>(&sample.payload().to_bytes())
+            else {
+                continue;
+            };
+            // A robot works on one job with one server: the truth about which copy is live.
+            let elsewhere = status.server.as_deref().is_some_and(|s| s != me);
+            if elsewhere || status.job.as_deref() != Some(job.as_str()) {
+                found.push((job.clone(), status));
+            }
+            break;
         }
     }
     found

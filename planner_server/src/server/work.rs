@@ -4,8 +4,8 @@
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
-use super::core::job::{capture_to_posed, check_handed_plan, localize_job, recover_job};
-use super::core::{ArchiveJob, Work, WorkDone};
+use super::core::job::{capture_to_posed, check_handed_view_space, localize_job, recover_job};
+use super::core::{ArchiveJob, Replan, Work, WorkDone};
 use super::store::StoredCapture;
 use super::workers::{FailureKind, ProxyBuilt, ProxyFailure};
 use crate::plan::plan_in_world;
@@ -129,12 +129,26 @@ impl Work {
                 region,
                 plan,
             } => {
+                let carving: Vec<(String, Vec<u8>)> = loaded
+                    .inputs
+                    .iter()
+                    .filter(|(name, _)| name == "carving")
+                    .cloned()
+                    .collect();
                 let (mut job, problem) = recover_job(*loaded, Some(region), &plan, t);
                 job.awaiting_robot = false;
-                let problem = problem.or_else(|| check_handed_plan(&job));
+                let replan = problem
+                    .is_none()
+                    .then(|| check_handed_view_space(&job))
+                    .flatten()
+                    .map(|why| Replan {
+                        why,
+                        inputs: carving,
+                    });
                 WorkDone::Adopted {
                     job: Box::new(job),
                     problem,
+                    replan,
                 }
             }
             Work::CheckUpload {

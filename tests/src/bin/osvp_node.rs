@@ -1,10 +1,12 @@
 //! One party of the fleet as its own process, for the multi-process end-to-end tests (which
-//! SIGKILL it): `server`, `worker`, `robot`, or the exec worker's stand-in model
-//! `canonical-model`, with the tests' bounded configurations. Each
+//! SIGKILL it): `server`, `worker`, `robot`, a bare router `relay` (a partition's link), or the
+//! exec worker's stand-in model `canonical-model`, with the tests' bounded configurations. Each
 //! role runs the same library code as the product binaries.
 
 use std::path::PathBuf;
 use std::time::Duration;
+
+use zenoh::Wait;
 
 fn arg(args: &[String], name: &str) -> Option<String> {
     args.iter()
@@ -24,7 +26,8 @@ fn run(args: &[String]) -> Result<(), String> {
     match role.as_str() {
         "server" => {
             // Optional: --server-id (default the tests' `s1`), --connect (other routers, comma
-            // separated), --resume-grace-ms, --robot-loss-ms, --finished-grace-ms, --records-ms.
+            // separated), --resume-grace-ms, --robot-loss-ms, --finished-grace-ms, --records-ms,
+            // --views (candidate views: a server with other planning settings).
             let endpoint = required(args, "--listen")?;
             let state = PathBuf::from(required(args, "--state-dir")?);
             let mut config = osvp_tests::test_server_config(&endpoint, &state);
@@ -47,8 +50,41 @@ fn run(args: &[String]) -> Result<(), String> {
             if let Some(connect) = arg(args, "--connect") {
                 config.connect = connect.split(',').map(str::to_string).collect();
             }
+            if let Some(views) = arg(args, "--views") {
+                config.plan.views = views.parse().map_err(|e| format!("{e}"))?;
+            }
             let _server = planner_server::server::start(config).map_err(|e| e.to_string())?;
             eprintln!("server up on {endpoint}");
+            loop {
+                std::thread::sleep(Duration::from_secs(3600));
+            }
+        }
+        "relay" => {
+            // A bare Zenoh router between other routers: killing it partitions them, starting
+            // it again heals the partition.
+            let listen = required(args, "--listen")?;
+            let connect: Vec<String> = arg(args, "--connect")
+                .map(|c| c.split(',').map(str::to_string).collect())
+                .unwrap_or_default();
+            let mut config = zenoh::Config::default();
+            let set = |c: &mut zenoh::Config, k: &str, v: String| {
+                c.insert_json5(k, &v).map_err(|e| format!("{k}: {e}"))
+            };
+            set(&mut config, "mode", "\"router\"".into())?;
+            set(
+                &mut config,
+                "listen/endpoints",
+                serde_json::json!([listen]).to_string(),
+            )?;
+            set(
+                &mut config,
+                "connect/endpoints",
+                serde_json::json!(connect).to_string(),
+            )?;
+            set(&mut config, "scouting/multicast/enabled", "false".into())?;
+            set(&mut config, "scouting/gossip/enabled", "false".into())?;
+            let _session = zenoh::open(config).wait().map_err(|e| e.to_string())?;
+            eprintln!("relay up on {listen}");
             loop {
                 std::thread::sleep(Duration::from_secs(3600));
             }

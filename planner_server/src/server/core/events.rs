@@ -59,6 +59,15 @@ pub enum Event {
         /// Its `plan_settings` hash.
         plan_settings: String,
     },
+    /// The answer to [`Effect::ReconcileWithPeer`]: a job this server holds active, held by
+    /// the peer too, whose robot works with another server or on another job (the robot moved
+    /// it while the servers could not see each other).
+    HeldElsewhere {
+        /// Job id.
+        job: String,
+        /// What its robot says (`osvp/robot/{robot}/status`).
+        robot: protocol::monitoring::AgentStatus,
+    },
     /// The answer to [`Effect::FindJobsElsewhere`]: the jobs another server holds, with it.
     JobsElsewhere {
         /// Why they were looked for.
@@ -105,6 +114,15 @@ pub enum Effect {
         purpose: Elsewhere,
         /// Job ids.
         jobs: Vec<String>,
+    },
+    /// Ask a peer that joined which of these active jobs (`(job, robot)`) it holds too, and
+    /// each such job's robot what it works on and with which server; answer with
+    /// [`Event::HeldElsewhere`] for each job whose robot is elsewhere.
+    ReconcileWithPeer {
+        /// Server id of the peer.
+        server: String,
+        /// This server's active jobs and their robots.
+        jobs: Vec<(String, String)>,
     },
     /// Ask a peer server for its status; answer with [`Event::PeerSettings`].
     QueryPeerStatus {
@@ -285,6 +303,10 @@ pub enum WorkDone {
         job: Box<Job>,
         /// What is wrong with it.
         problem: Option<String>,
+        /// Its view space (and so its reachability and plan) is not this server's: the
+        /// servers' planning settings differ. The job starts over from the view space here,
+        /// keeping only its carving (why, and the inputs to keep).
+        replan: Option<Replan>,
     },
     /// An uploaded capture was checked.
     UploadChecked {
@@ -302,4 +324,13 @@ pub enum WorkDone {
         /// The dataset folder, or the failure.
         result: Result<std::path::PathBuf, String>,
     },
+}
+
+/// A handed-over job whose view space differs from this server's (see [`WorkDone::Adopted`]).
+#[derive(Debug)]
+pub struct Replan {
+    /// What differs.
+    pub why: String,
+    /// The inputs that stay valid (the carving), as the store keeps them.
+    pub inputs: Vec<(String, Vec<u8>)>,
 }

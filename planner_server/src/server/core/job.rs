@@ -73,6 +73,28 @@ impl Job {
         &mut self.stored.record
     }
 
+    /// Back to the view space: what the agent measured and was sent over another server's
+    /// candidates (reachability, references, plan, captures) no longer applies.
+    pub(crate) fn start_over_from_view_space(&mut self, why: &str) {
+        self.allowed = Vec::new();
+        self.reference_views = Vec::new();
+        self.references = Vec::new();
+        self.plan = None;
+        self.plan_sent = None;
+        self.captures = BTreeMap::new();
+        self.sequences = BTreeSet::new();
+        let record = self.record_mut();
+        record.stage = JobStage::Reference;
+        record.planned_views = 0;
+        record.captured = 0;
+        record.unreachable = Vec::new();
+        let note = format!("re-planned here: {why}");
+        record.handover = Some(match record.handover.take() {
+            Some(h) => format!("{h}; {note}"),
+            None => note,
+        });
+    }
+
     /// Drops what only an unfinished job needs (images, localization): a finished job lives on
     /// in the store and its dataset archive, so a long-running server's memory stays flat.
     pub(crate) fn release(&mut self) {
@@ -306,9 +328,66 @@ impl Journal {
     }
 }
 
+/// How far a reference capture may sit from its candidate pose and still be a capture of it
+/// (the arm's accuracy, well below the spacing of candidates).
+const REFERENCE_POSE_TOLERANCE_M: f64 = 0.01;
+const REFERENCE_TURN_TOLERANCE_RAD: f64 = 0.05;
+
+/// Whether a handed-over job's reachability and plan are over this server's candidates: they
+/// are not when the server that made them has other planning settings (view count, radius,
+/// carving region). Returns what differs.
+pub fn check_handed_view_space(job: &Job) -> Option<String> {
+    if job.plan.is_some() {
+        return check_handed_plan(job);
+    }
+    if job.allowed.is_empty() && job.reference_views.is_empty() {
+        return None;
+    }
+    reachability_mismatch(
+        &job.candidates,
+        job.allowed.len(),
+        &job.reference_views,
+        &job.references,
+    )
+}
+
+/// Whether a reachability (its flag count, reference views and their captures) was measured
+/// over these candidates.
+pub fn reachability_mismatch(
+    candidates: &[Isometry3<f64>],
+    flags: usize,
+    reference_views: &[u32],
+    references: &[PosedCapture],
+) -> Option<String> {
+    if flags != candidates.len() {
+        return Some(format!(
+            "the reachability has {flags} flags for {} candidates here: the servers' planning \
+             settings differ",
+            candidates.len()
+        ));
+    }
+    for (&view, capture) in reference_views.iter().zip(references) {
+        let Some(candidate) = candidates.get(view as usize) else {
+            return Some(format!("reference view {view} is not a candidate here"));
+        };
+        let Some(pose) = capture.world_from_camera.isometry() else {
+            return Some(format!("reference view {view} has an invalid pose"));
+        };
+        let moved = (pose.translation.vector - candidate.translation.vector).norm();
+        let turned = pose.rotation.angle_to(&candidate.rotation);
+        if moved > REFERENCE_POSE_TOLERANCE_M || turned > REFERENCE_TURN_TOLERANCE_RAD {
+            return Some(format!(
+                "reference view {view} was taken {moved:.3} m, {turned:.3} rad from candidate \
+                 {view} here: the servers' planning settings differ"
+            ));
+        }
+    }
+    None
+}
+
 /// Whether a handed-over plan is a plan of this job's candidates (same localization and view
 /// space as the server that made it).
-pub fn check_handed_plan(job: &Job) -> Option<String> {
+fn check_handed_plan(job: &Job) -> Option<String> {
     let (path, poses, _) = job.plan.as_ref()?;
     for (i, (&view, pose)) in path.iter().zip(poses).enumerate() {
         let Some(candidate) = job.candidates.get(view as usize) else {

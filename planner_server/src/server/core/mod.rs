@@ -31,7 +31,9 @@ use super::store::Store;
 use super::workers::Workers;
 use super::ServerConfig;
 use crate::localization::CarvingRegion;
-pub use events::{ArchiveJob, Effect, Elsewhere, Event, PlanOutcome, RemoteProxy, Work, WorkDone};
+pub use events::{
+    ArchiveJob, Effect, Elsewhere, Event, PlanOutcome, RemoteProxy, Replan, Work, WorkDone,
+};
 pub use job::{terminal, Job};
 
 /// The job state machine of one server.
@@ -69,6 +71,8 @@ pub struct Core {
     /// Handed-over jobs being rebuilt.
     pub(crate) adopting: HashSet<String>,
     pub(crate) adopted: usize,
+    /// Adopted jobs started over from this server's view space (planning settings differ).
+    pub(crate) replanned: usize,
     pub(crate) handed_over: usize,
     /// Other live servers of the network.
     pub(crate) peers: BTreeSet<String>,
@@ -134,6 +138,7 @@ impl Core {
             pending_losses: HashMap::new(),
             adopting: HashSet::new(),
             adopted: 0,
+            replanned: 0,
             handed_over: 0,
             peers: BTreeSet::new(),
             finished: FinishedCounts::default(),
@@ -186,8 +191,8 @@ impl Core {
                         self.effect(Effect::QueryPeerStatus {
                             server: server.clone(),
                         });
-                        self.peers.insert(server);
-                        self.on_peer_joined();
+                        self.peers.insert(server.clone());
+                        self.on_peer_joined(server);
                     } else {
                         tracing::info!("peer server {server} left");
                         self.peers.remove(&server);
@@ -202,7 +207,7 @@ impl Core {
                 if plan_settings != self.plan_settings {
                     self.log_error(format!(
                         "peer server {server} plans with other settings ({plan_settings}, this \
-                         one {}): a job handed over between us cannot keep its plan",
+                         one {}): a job handed over between us starts over from the view space",
                         self.plan_settings
                     ));
                     self.mismatched_peers.insert(server);
@@ -217,6 +222,7 @@ impl Core {
                     self.on_robot_lost(&robot, now);
                 }
             }
+            Event::HeldElsewhere { job, robot } => self.on_held_elsewhere(&job, &robot),
             Event::JobsElsewhere {
                 purpose,
                 asked,

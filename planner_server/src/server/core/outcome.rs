@@ -86,7 +86,11 @@ impl Core {
                 })));
                 self.dispatch_proxies(now);
             }
-            WorkDone::Adopted { job, problem } => self.on_adopted(*job, problem, now),
+            WorkDone::Adopted {
+                job,
+                problem,
+                replan,
+            } => self.on_adopted(*job, problem, replan, now),
             WorkDone::ProxyProgress {
                 job,
                 progress,

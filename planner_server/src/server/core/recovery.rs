@@ -6,11 +6,11 @@ use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
 use protocol::messages::{self, ErrorKind, JobStage};
-use protocol::monitoring::JobRecord;
+use protocol::monitoring::{AgentStatus, JobRecord};
 use rayon::prelude::*;
 
 use super::job::{recover_job, Job, Journal};
-use super::{terminal, unix_ms, Core, Effect, Elsewhere, Work};
+use super::{terminal, unix_ms, Core, Effect, Elsewhere, Replan, Work};
 use crate::localization::CarvingRegion;
 use crate::server::store::{LoadedJob, StoredRecord};
 
@@ -139,9 +139,22 @@ impl Core {
         }
     }
 
-    /// A peer server joined (or rejoined after this one restarted): recovered jobs not resumed
-    /// here may be held there.
-    pub(crate) fn on_peer_joined(&mut self) {
+    /// A peer server joined (or rejoined after this one restarted, or after a partition):
+    /// recovered jobs not resumed here may be held there, and an active job may be active there
+    /// too (its robot moved it while the two could not see each other).
+    pub(crate) fn on_peer_joined(&mut self, server: String) {
+        let active: Vec<(String, String)> = self
+            .jobs
+            .values()
+            .filter(|j| !terminal(j.record().stage) && !j.awaiting_robot)
+            .map(|j| (j.record().job.clone(), j.record().robot.clone()))
+            .collect();
+        if !active.is_empty() {
+            self.effect(Effect::ReconcileWithPeer {
+                server,
+                jobs: active,
+            });
+        }
         let unsettled: Vec<String> = self
             .jobs
             .values()
@@ -156,6 +169,38 @@ impl Core {
                 jobs: unsettled,
             });
         }
+    }
+
+    /// A job active here and held by a peer too, whose robot works with another server or on
+    /// another job: this copy is stale (the robot handed the job over while the servers were
+    /// apart), so it ends here as handed over, with nothing said to the robot.
+    pub(crate) fn on_held_elsewhere(&mut self, job: &str, robot: &AgentStatus) {
+        let Some(j) = self.jobs.get(job) else {
+            return;
+        };
+        if terminal(j.record().stage) {
+            return;
+        }
+        let server = robot.server.as_deref().unwrap_or("another server");
+        let reason = match robot.job.as_deref() {
+            Some(current) if current == job => format!("its robot works on it with {server}"),
+            Some(current) => format!("its robot works on {current} with {server}"),
+            None => format!("its robot has no job (with {server})"),
+        };
+        self.stop_proxy(job, &reason);
+        let Some(j) = self.jobs.get_mut(job) else {
+            return;
+        };
+        tracing::warn!("{job} is held by a peer too and {reason}: dropping it here");
+        j.record_mut().stage = JobStage::HandedOver;
+        j.record_mut().handover = Some(format!(
+            "handed over by its robot: {reason} (found when the servers met again)"
+        ));
+        j.archiving = false;
+        j.release();
+        self.handed_over += 1;
+        self.persist(job);
+        self.forget_inputs(job);
     }
 
     /// A robot moves its job here (its server left): rebuild the job from the robot's journal
@@ -243,11 +288,29 @@ impl Core {
         })));
     }
 
-    /// A handed-over job is rebuilt: take it on and answer the robot.
-    pub(crate) fn on_adopted(&mut self, job: Job, problem: Option<String>, now: Instant) {
+    /// A handed-over job is rebuilt: take it on and answer the robot. One whose view space is
+    /// not this server's starts over from the view space.
+    pub(crate) fn on_adopted(
+        &mut self,
+        mut job: Job,
+        problem: Option<String>,
+        replan: Option<Replan>,
+        now: Instant,
+    ) {
         let id = job.record().job.clone();
         let robot = job.record().robot.clone();
         self.adopting.remove(&id);
+        if let (None, Some(replan)) = (&problem, &replan) {
+            tracing::warn!("{id}: {}; re-planning it here", replan.why);
+            job.start_over_from_view_space(&replan.why);
+            if let Err(e) = self.store.adopt_job(&job.stored, &replan.inputs) {
+                self.jobs.insert(id.clone(), job);
+                self.robot_job.insert(robot, id.clone());
+                let message = format!("the server cannot store the job: {e}");
+                return self.fail(&id, ErrorKind::Internal, message);
+            }
+            self.replanned += 1;
+        }
         let stage = job.record().stage;
         self.jobs.insert(id.clone(), job);
         self.robot_job.insert(robot.clone(), id.clone());
@@ -255,6 +318,13 @@ impl Core {
             return self.fail(&id, ErrorKind::BadMessage, format!("handover: {problem}"));
         }
         self.adopted += 1;
+        if replan.is_some() {
+            // Before the acknowledgement: the agent replays its journal on that, and must have
+            // dropped the old reachability and plan by then.
+            if let Some(view_space) = self.view_space_message(&id) {
+                self.send(&robot, view_space);
+            }
+        }
         if let Some(j) = self.jobs.get_mut(&id) {
             j.last_progress = now;
             if let Some((path, _, cost)) = &j.plan {

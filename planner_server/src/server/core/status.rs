@@ -92,6 +92,7 @@ impl Core {
             cancelled: self.finished.cancelled + count(JobStage::Cancelled),
             recovered: self.recovered,
             adopted: self.adopted,
+            replanned: self.replanned,
             handed_over: self.handed_over,
             busy_replies: self.busy_replies,
             rate_limited: self.rate_limited,

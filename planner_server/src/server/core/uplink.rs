@@ -135,6 +135,23 @@ impl Core {
                     // A replay after the server already moved on.
                     return;
                 }
+                if j.record().handover.is_some() {
+                    let stale = super::job::reachability_mismatch(
+                        &j.candidates,
+                        reachable.len(),
+                        &reference_views,
+                        &captures,
+                    );
+                    if let Some(why) = stale {
+                        // Measured over the candidates of the server the job came from (one
+                        // with other planning settings): the agent starts over from ours.
+                        tracing::info!("{job}: reachability over another view space ({why})");
+                        if let Some(view_space) = self.view_space_message(&job) {
+                            self.send(&robot, view_space);
+                        }
+                        return;
+                    }
+                }
                 let candidates = j.candidates.len();
                 let problem = if reachable.len() != candidates {
                     Some(format!(
@@ -452,13 +469,7 @@ impl Core {
             return;
         };
         let follow_up = match stage {
-            JobStage::Reference => j.localization.as_ref().map(|loc| Message::ViewSpace {
-                job: job_id.to_string(),
-                center: loc.center.coords.into(),
-                size: loc.size,
-                candidates: j.candidates.iter().map(WirePose::from).collect(),
-                reference_count: self.config.reference_views,
-            }),
+            JobStage::Reference => self.view_space_message(job_id),
             JobStage::Executing => j.plan.as_ref().map(|(path, poses, cost)| Message::Plan {
                 job: job_id.to_string(),
                 path: path.clone(),
@@ -512,6 +523,19 @@ impl Core {
                 }
             }
         }
+    }
+
+    /// The view space of a job that has one.
+    pub(crate) fn view_space_message(&self, job_id: &str) -> Option<Message> {
+        let j = self.jobs.get(job_id)?;
+        let loc = j.localization.as_ref()?;
+        Some(Message::ViewSpace {
+            job: job_id.to_string(),
+            center: loc.center.coords.into(),
+            size: loc.size,
+            candidates: j.candidates.iter().map(WirePose::from).collect(),
+            reference_count: self.config.reference_views,
+        })
     }
 
     /// A finished job that left memory but whose record is still stored: back into memory
