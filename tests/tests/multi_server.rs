@@ -245,16 +245,25 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
     let suffix_a = format!(".{id_a}");
     let job = wait_until(
         Duration::from_secs(240),
-        "the robot's job executing on A with a capture",
+        "the robot's job executing on A with a capture (or the robot ending)",
         || {
-            query_jobs(&watch)
-                .into_iter()
-                .find(|j| {
-                    j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
-                })
-                .map(|j| j.job)
+            let executing = query_jobs(&watch).into_iter().find(|j| {
+                j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
+            });
+            match executing {
+                Some(j) => Some(Some(j.job)),
+                None => run.is_finished().then_some(None),
+            }
         },
     );
+    let Some(job) = job else {
+        let summary = run.join().expect("robot thread");
+        panic!(
+            "the robot ended before A's job executed: {summary:?}; A: {}; B: {}",
+            server_a.log_tail(),
+            server_b.log_tail()
+        );
+    };
     server_a.kill();
     let summary = run.join().expect("robot thread");
     assert_eq!(summary.error, None, "B: {}", server_b.log_tail());

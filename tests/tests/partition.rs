@@ -51,7 +51,7 @@ fn after_a_partition_heals_the_job_is_active_on_one_server_only() {
     let state_a = dir.path().join("a").to_str().expect("utf-8").to_string();
     let state_b = dir.path().join("b").to_str().expect("utf-8").to_string();
     // A keeps a job whose robot it cannot see for longer than the partition lasts.
-    let _server_a = Node::spawn(
+    let server_a = Node::spawn(
         NODE,
         &[
             "server",
@@ -100,16 +100,25 @@ fn after_a_partition_heals_the_job_is_active_on_one_server_only() {
     let suffix_a = format!(".{id_a}");
     let job = wait_until(
         Duration::from_secs(240),
-        "the robot's job executing on A with a capture",
+        "the robot's job executing on A with a capture (or the robot ending)",
         || {
-            query_jobs(&watch)
-                .into_iter()
-                .find(|j| {
-                    j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
-                })
-                .map(|j| j.job)
+            let executing = query_jobs(&watch).into_iter().find(|j| {
+                j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
+            });
+            match executing {
+                Some(j) => Some(Some(j.job)),
+                None => run.is_finished().then_some(None),
+            }
         },
     );
+    let Some(job) = job else {
+        let results = run.join().expect("fleet thread");
+        panic!(
+            "the robot ended before A's job executed: {results:?}; A: {}; B: {}",
+            server_a.log_tail(),
+            server_b.log_tail()
+        );
+    };
     relay.kill();
     eprintln!("relay killed: {id_a} is cut off with {job}");
     wait_until(Duration::from_secs(60), "the job handed over to B", || {
