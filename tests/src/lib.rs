@@ -180,7 +180,8 @@ pub fn query_jobs(session: &zenoh::Session) -> Vec<JobRecord> {
 }
 
 /// Checks that a done job holds exactly its robot's captures: the server's count and its
-/// archive's frames equal what the robot took (none lost, none twice); returns the archive.
+/// archive's frames equal what the robot took (none lost, none twice), image for image;
+/// returns the archive.
 pub fn check_done_job(
     job: &JobRecord,
     results: &[sim_agent::fleet::RobotSummary],
@@ -194,6 +195,22 @@ pub fn check_done_job(
     let archive = job.dataset.as_ref().expect("archived");
     let t = protocol::dataset::read_transforms(archive).expect("archive");
     assert_eq!(t.frames.len(), r.views_captured, "nothing lost or twice");
+    // The archive holds exactly what the robot captured, pixel for pixel, in its order.
+    let report = r.report.as_ref().expect("the robot's report");
+    assert_eq!(report.captures.len(), t.frames.len());
+    for (frame, capture) in t.frames.iter().zip(&report.captures) {
+        let archived = protocol::mesh_io::load_texture(
+            &archive.join(&frame.file_path),
+            &protocol::mesh_io::LoadLimits::default(),
+        )
+        .expect("archived image");
+        assert!(
+            archived.rgb == capture.image.data,
+            "{}: {} is not the uploaded capture",
+            job.job,
+            frame.file_path
+        );
+    }
     t
 }
 

@@ -2,7 +2,8 @@
 //! and timer ticks into [`Event`]s for the [`Core`], and carries out its [`Effect`]s without
 //! ever waiting on the network in the loop — messages to each robot go through that robot's own
 //! send queue, queries run as tasks of their own, computation on the rayon pools and files on a
-//! blocking thread, each answering through the loop's event channel.
+//! blocking thread, each answering through the loop's event channel. The core itself, with its
+//! store commits, runs on a thread of its own, fed in order through a bounded queue.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -22,6 +23,8 @@ use super::workers::{self, ProxyCall};
 
 /// How often the monitoring snapshot (status and job records) is refreshed when idle.
 const STATUS_REFRESH: Duration = Duration::from_millis(250);
+/// Events waiting for the core at most (then the loop waits for it).
+const CORE_QUEUE: usize = 1024;
 /// How often timers are checked.
 const TICK: Duration = Duration::from_millis(100);
 /// How long to wait for the configured peer routers before checking that no live server has
@@ -219,8 +222,13 @@ async fn open(
     let serving = async move {
         let start = core.start(Instant::now());
         edge.perform(start);
+        // The core, and with it every store commit, runs on a thread of its own: this task
+        // only moves events in and effects out.
+        let (core_tx, core_rx) = mpsc::channel::<(Event, bool)>(CORE_QUEUE);
+        let (effects_tx, effects_rx) = mpsc::unbounded_channel::<Vec<Effect>>();
+        let core_thread =
+            tokio::task::spawn_blocking(move || run_core(core, core_rx, effects_tx, snapshot));
         run(
-            &mut core,
             &mut edge,
             Subscriptions {
                 uplinks,
@@ -229,16 +237,22 @@ async fn open(
                 servers,
             },
             events_rx,
-            snapshot,
+            core_tx,
+            effects_rx,
             stop,
         )
         .await;
+        // The core thread ends once the loop has dropped its sender.
+        let stopped = core_thread.await;
         drop(status_queryable);
         drop(jobs_queryable);
         let _ = token.undeclare().await;
         drop(edge);
         let _ = session.close().await;
-        tracing::info!("server {} stopped", core.server_id());
+        match stopped {
+            Ok(core) => tracing::info!("server {} stopped", core.server_id()),
+            Err(e) => tracing::error!("the server's core thread failed: {e}"),
+        }
     };
     Ok((server_id, Box::pin(serving)))
 }
@@ -256,20 +270,52 @@ fn token_event(sample: &zenoh::sample::Sample, after: &str) -> Option<(String, b
     Some((id.to_string(), sample.kind() != SampleKind::Delete))
 }
 
+/// The core's thread: events in order, effects back to the loop, and the monitoring snapshot.
+fn run_core(
+    mut core: Core,
+    mut events: mpsc::Receiver<(Event, bool)>,
+    effects: mpsc::UnboundedSender<Vec<Effect>>,
+    snapshot: Arc<Mutex<Snapshot>>,
+) -> Core {
+    let mut last_publish = Instant::now();
+    while let Some((event, changed)) = events.blocking_recv() {
+        let out = core.handle(event, Instant::now());
+        let changed = changed || !out.is_empty();
+        if !out.is_empty() && effects.send(out).is_err() {
+            break;
+        }
+        // The snapshot clones the job records in memory: refresh it after messages and
+        // results, and otherwise a few times a second.
+        if changed || last_publish.elapsed() >= STATUS_REFRESH {
+            let now = Instant::now();
+            let (status, jobs) = (core.status(now), core.records());
+            if let Ok(mut s) = snapshot.lock() {
+                s.status = status;
+                s.jobs = jobs;
+            }
+            last_publish = now;
+        }
+    }
+    core
+}
+
 async fn run(
-    core: &mut Core,
     edge: &mut Edge,
     subs: Subscriptions,
     mut events_rx: mpsc::UnboundedReceiver<Event>,
-    snapshot: Arc<Mutex<Snapshot>>,
+    core: mpsc::Sender<(Event, bool)>,
+    mut effects_rx: mpsc::UnboundedReceiver<Vec<Effect>>,
     mut stop: watch::Receiver<bool>,
 ) {
     let mut tick = tokio::time::interval(TICK);
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
-    let mut last_publish = Instant::now();
     loop {
         let (event, changed) = tokio::select! {
             _ = stop.changed() => break,
+            Some(effects) = effects_rx.recv() => {
+                edge.perform(effects);
+                continue;
+            }
             sample = subs.uplinks.recv_async() => match sample {
                 Ok(sample) => (Event::Uplink {
                     key: sample.key_expr().as_str().to_string(),
@@ -292,19 +338,9 @@ async fn run(
             Some(event) = events_rx.recv() => (event, true),
             _ = tick.tick() => (Event::Tick, false),
         };
-        let effects = core.handle(event, Instant::now());
-        let changed = changed || !effects.is_empty();
-        edge.perform(effects);
-        // The snapshot clones the job records in memory: refresh it after messages and
-        // results, and otherwise a few times a second.
-        if changed || last_publish.elapsed() >= STATUS_REFRESH {
-            let now = Instant::now();
-            let (status, jobs) = (core.status(now), core.records());
-            if let Ok(mut s) = snapshot.lock() {
-                s.status = status;
-                s.jobs = jobs;
-            }
-            last_publish = now;
+        // A full queue holds the loop (and so the subscribers) back: the core sets the pace.
+        if core.send((event, changed)).await.is_err() {
+            break;
         }
     }
 }
