@@ -259,7 +259,10 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
     let Some(job) = job else {
         let summary = run.join().expect("robot thread");
         panic!(
-            "the robot ended before A's job executed: {summary:?}; A: {}; B: {}",
+            "the robot ended before A's job executed: {:?} {} {:?}; A: {}; B: {}",
+            summary.job,
+            summary.state,
+            summary.error,
             server_a.log_tail(),
             server_b.log_tail()
         );

@@ -4,7 +4,7 @@
 //! and the servers meet again, A asks B and the robot, and drops its stale copy: the job ends
 //! done on B and handed over on A, active on one server only.
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use osvp_tests::{client, query_jobs, wait_until, Node};
 use protocol::keys;
@@ -89,9 +89,19 @@ fn after_a_partition_heals_the_job_is_active_on_one_server_only() {
         &dir.path().join("b.log"),
     );
     let watch = client(&ep_b);
-    wait_until(Duration::from_secs(30), "both servers answering", || {
-        (osvp_tests::server_statuses(&watch).len() == 2).then_some(())
-    });
+    // Each sees the other's liveliness token (the robot places its job by the tokens).
+    wait_until(
+        Duration::from_secs(30),
+        "the servers seeing each other",
+        || {
+            let statuses = osvp_tests::server_statuses(&watch);
+            let peered = statuses
+                .iter()
+                .filter(|v| v["peers"].as_array().is_some_and(|p| !p.is_empty()))
+                .count();
+            (peered == 2).then_some(())
+        },
+    );
 
     // The robot reaches A through the relay; without it, B directly.
     let mut fleet = osvp_tests::test_fleet_config(&ep_r, 1, &dir.path().join("fleet"));
@@ -113,8 +123,12 @@ fn after_a_partition_heals_the_job_is_active_on_one_server_only() {
     );
     let Some(job) = job else {
         let results = run.join().expect("fleet thread");
+        let ended: Vec<_> = results
+            .iter()
+            .map(|r| (&r.job, &r.state, &r.error))
+            .collect();
         panic!(
-            "the robot ended before A's job executed: {results:?}; A: {}; B: {}",
+            "the robot ended before A's job executed: {ended:?}; A: {}; B: {}",
             server_a.log_tail(),
             server_b.log_tail()
         );
@@ -128,11 +142,19 @@ fn after_a_partition_heals_the_job_is_active_on_one_server_only() {
     });
     let _relay = Node::spawn(NODE, &relay_args, &dir.path().join("relay2.log"));
     eprintln!("relay back: the servers meet again");
-    let on_a = wait_until(
-        Duration::from_secs(60),
-        "A dropping its stale copy of the job",
-        || record_on(&watch, &id_a, robot, &job).filter(|r| r.stage == JobStage::HandedOver),
-    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let on_a = loop {
+        let record = record_on(&watch, &id_a, robot, &job);
+        if let Some(r) = record.clone().filter(|r| r.stage == JobStage::HandedOver) {
+            break r;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "A kept its copy of the job after the servers met again: {record:?}; A: {}",
+            server_a.log_tail()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
     assert!(
         on_a.handover
             .as_deref()

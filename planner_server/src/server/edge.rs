@@ -601,9 +601,23 @@ async fn held_elsewhere(
     peer: &str,
     jobs: &[(String, String)],
 ) -> Vec<(String, AgentStatus)> {
-    let Ok(key) = keys::server_jobs(peer) else {
+    let (Ok(key), Ok(status_key)) = (keys::server_jobs(peer), keys::server_status(peer)) else {
         return Vec::new();
     };
+    // Right after the servers meet, the routes to the peer's queryables may still be forming
+    // (its token can arrive first): a server always answers its status, so wait for that.
+    let mut reachable = false;
+    for _ in 0..RECONCILE_TRIES {
+        if answers(session, &status_key, Duration::from_millis(500)).await {
+            reachable = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    if !reachable {
+        tracing::warn!("peer {peer} does not answer: its jobs are not reconciled with ours");
+        return Vec::new();
+    }
     let Ok(replies) = session.get(key).timeout(Duration::from_secs(2)).await else {
         return Vec::new();
     };
@@ -626,13 +640,9 @@ async fn held_elsewhere(
         let Ok(key) = keys::robot_status(&robot) else {
             continue;
         };
-        let Ok(replies) = session.get(key).timeout(Duration::from_secs(1)).await else {
-            continue;
-        };
-        while let Ok(reply) = replies.recv_async().await {
-            let Ok(sample) = reply.result() else { continue };
-            let Ok(status) = serde_json::from_slice::<AgentStatus>(&sample.payload().to_bytes())
-            else {
+        for _ in 0..RECONCILE_TRIES {
+            let Some(status) = robot_status(session, &key).await else {
+                tokio::time::sleep(Duration::from_millis(250)).await;
                 continue;
             };
             // A robot works on one job with one server: the truth about which copy is live.
@@ -644,4 +654,37 @@ async fn held_elsewhere(
         }
     }
     found
+}
+
+/// Times a reconciliation asks a peer or a robot that does not answer (a quarter second
+/// apart).
+const RECONCILE_TRIES: usize = 20;
+
+/// Whether anything answers a query on `key` within `timeout`.
+async fn answers(session: &zenoh::Session, key: &str, timeout: Duration) -> bool {
+    let Ok(replies) = session.get(key).timeout(timeout).await else {
+        return false;
+    };
+    while let Ok(reply) = replies.recv_async().await {
+        if reply.result().is_ok() {
+            return true;
+        }
+    }
+    false
+}
+
+/// A robot's answer on `osvp/robot/{robot}/status`, if it answers.
+async fn robot_status(session: &zenoh::Session, key: &str) -> Option<AgentStatus> {
+    let replies = session
+        .get(key)
+        .timeout(Duration::from_millis(500))
+        .await
+        .ok()?;
+    while let Ok(reply) = replies.recv_async().await {
+        let Ok(sample) = reply.result() else { continue };
+        if let Ok(status) = serde_json::from_slice(&sample.payload().to_bytes()) {
+            return Some(status);
+        }
+    }
+    None
 }

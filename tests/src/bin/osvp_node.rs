@@ -155,6 +155,14 @@ fn run(args: &[String]) -> Result<(), String> {
 }
 
 fn main() -> std::process::ExitCode {
+    // Warnings and errors go to the node's log (RUST_LOG for more).
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let args: Vec<String> = std::env::args().skip(1).collect();
     match run(&args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
