@@ -169,7 +169,8 @@ pub struct Plan {
     pub intrinsics: Intrinsics,
     /// Selected candidate indices, ascending.
     pub selected: Vec<usize>,
-    /// Candidate indices in visiting order, first = start view.
+    /// Candidate indices in visiting order, first = start view (where the arm stands); the
+    /// other fixed views (already captured) are selected but not visited again.
     pub path: Vec<usize>,
     /// Length of the path.
     pub movement_cost: f64,
@@ -524,14 +525,15 @@ pub fn plan_in_world(
     )?;
     timings.covering = lap(&mut t);
 
-    // Path over the selected views (the start view is always among them).
+    // Path from the start view over the selected views not captured yet: fixed views count
+    // towards the covering but are not visited again.
     let mut nodes = vec![start_view];
     nodes.extend(
         selection
             .selected
             .iter()
             .copied()
-            .filter(|&v| v != start_view),
+            .filter(|v| !fixed.contains(v)),
     );
     let k = nodes.len();
     let mut cost = vec![0.0; k * k];

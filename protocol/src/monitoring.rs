@@ -39,6 +39,10 @@ pub struct JobRecord {
     pub planned_views: usize,
     /// Captures stored.
     pub captured: usize,
+    /// Reference captures: views of the plan that the path does not visit again (the dataset
+    /// holds them before the captures).
+    #[serde(default)]
+    pub references: usize,
     /// Views reported unreachable.
     pub unreachable: Vec<u32>,
     /// Movement cost of the plan.
@@ -294,6 +298,7 @@ impl JobRecord {
             stage: JobStage::Localize,
             planned_views: 0,
             captured: 0,
+            references: 0,
             unreachable: Vec::new(),
             movement_cost: 0.0,
             times: StageTimes::default(),

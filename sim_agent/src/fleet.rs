@@ -93,8 +93,11 @@ pub struct RobotSummary {
     pub state: String,
     /// Views in the plan.
     pub views_planned: usize,
-    /// Views captured.
+    /// Plan views captured.
     pub views_captured: usize,
+    /// Reference captures (views of the plan the path does not visit again); the dataset
+    /// holds them before the captured plan views.
+    pub views_referenced: usize,
     /// Views found unreachable.
     pub views_unreachable: usize,
     /// Movement cost of the plan (m).
@@ -122,6 +125,13 @@ pub struct RobotSummary {
     /// The agent's report (not in the JSON).
     #[serde(skip)]
     pub report: Option<AgentReport>,
+}
+
+impl RobotSummary {
+    /// Frames of the robot's dataset (training split): reference captures and plan captures.
+    pub fn dataset_frames(&self) -> usize {
+        self.views_referenced + self.views_captured
+    }
 }
 
 /// Runs the fleet to completion (one thread and one Zenoh session per robot).
@@ -164,6 +174,7 @@ fn failed(robot: &str, object: &str, job: Option<String>, error: String) -> Robo
         state: "failed".into(),
         views_planned: 0,
         views_captured: 0,
+        views_referenced: 0,
         views_unreachable: 0,
         movement_cost: 0.0,
         planning_s: 0.0,
@@ -271,6 +282,7 @@ fn run_robot_inner(
         state: "done".into(),
         views_planned: report.planned,
         views_captured: report.captured,
+        views_referenced: report.references,
         views_unreachable: report.unreachable.len(),
         movement_cost: report.movement_cost,
         planning_s: report.planning_s,

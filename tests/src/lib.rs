@@ -192,9 +192,10 @@ pub fn check_done_job(
         .find(|r| r.job.as_deref() == Some(job.job.as_str()))
         .expect("the job's robot");
     assert_eq!(job.captured, r.views_captured, "{job:?}");
+    assert_eq!(job.references, r.views_referenced, "{job:?}");
     let archive = job.dataset.as_ref().expect("archived");
     let t = protocol::dataset::read_transforms(archive).expect("archive");
-    assert_eq!(t.frames.len(), r.views_captured, "nothing lost or twice");
+    assert_eq!(t.frames.len(), r.dataset_frames(), "nothing lost or twice");
     // The archive holds exactly what the robot captured, pixel for pixel, in its order.
     let report = r.report.as_ref().expect("the robot's report");
     assert_eq!(report.captures.len(), t.frames.len());

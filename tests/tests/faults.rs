@@ -115,7 +115,7 @@ fn a_killed_server_restarts_and_every_job_finishes_with_no_capture_lost_or_dupli
         check_dataset(
             &fleet_out.join(&r.robot),
             "transforms.json",
-            r.views_captured,
+            r.dataset_frames(),
         );
     }
     assert!(

@@ -32,12 +32,12 @@ fn three_robots_complete_their_jobs() {
         );
         assert_eq!(r.views_captured + r.views_unreachable, r.views_planned);
         let dir = out.path().join(&r.robot);
-        osvp_tests::check_dataset(&dir, "transforms.json", r.views_captured);
+        osvp_tests::check_dataset(&dir, "transforms.json", r.dataset_frames());
         osvp_tests::check_dataset(&dir, "transforms_test.json", fleet.test_views);
         // One file for nerfstudio: the captures train, the held-out views are its test split,
         // seeded by points carved from the captures.
         let t = protocol::dataset::read_transforms(&dir).expect("transforms.json");
-        assert_eq!(t.frames.len(), r.views_captured + fleet.test_views);
+        assert_eq!(t.frames.len(), r.dataset_frames() + fleet.test_views);
         let test = t.split_frames(protocol::dataset::Split::Test);
         assert_eq!(test.len(), fleet.test_views);
         assert_eq!(r.test_views, fleet.test_views);

@@ -132,7 +132,7 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
         check_dataset(
             &fleet_out.join(&r.robot),
             "transforms.json",
-            r.views_captured,
+            r.dataset_frames(),
         );
     }
     let moved: Vec<_> = results
@@ -273,7 +273,11 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
     let report = summary.report.as_ref().expect("report");
     assert_eq!(report.server, id_b);
     assert!(report.replans >= 1, "the job started over on B: {report:?}");
-    check_dataset(&out.join(&robot), "transforms.json", summary.views_captured);
+    check_dataset(
+        &out.join(&robot),
+        "transforms.json",
+        summary.dataset_frames(),
+    );
     let done = wait_until(Duration::from_secs(30), "the job done on B", || {
         query_jobs(&watch)
             .into_iter()

@@ -115,7 +115,7 @@ fn robot_agent_run_completes_a_job_on_a_ros2_arm_through_the_bridge_keys() {
     // joints the arm reported; every object vertex lands in the masks.
     protocol::mesh_io::write_obj(&cell.scene.object, &dataset.join("object.obj"))
         .expect("object.obj");
-    osvp_tests::check_dataset(&dataset, "transforms.json", job.captured);
+    osvp_tests::check_dataset(&dataset, "transforms.json", job.references + job.captured);
     let t = protocol::dataset::read_transforms(&dataset).expect("transforms.json");
     assert_eq!(t.k1, Some(-0.05));
     assert_eq!(t.k2, Some(0.01));

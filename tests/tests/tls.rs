@@ -118,7 +118,7 @@ fn only_clients_trusting_the_servers_certificate_connect_and_a_job_runs_over_tls
     check_dataset(
         &out.join("robot0"),
         "transforms.json",
-        results[0].views_captured,
+        results[0].dataset_frames(),
     );
     let jobs = server.jobs();
     assert_eq!(jobs.len(), 1);

@@ -27,7 +27,9 @@ use crate::robot::{Capture, Robot};
 struct Executed {
     path: Vec<u32>,
     movement_cost: f64,
+    /// The reference captures, then the plan's.
     captures: Vec<Capture>,
+    references: usize,
     unreachable: Vec<u32>,
     reuploads: usize,
     center: Point3<f64>,
@@ -273,7 +275,8 @@ pub(super) fn run_job_inner(
         robot: config.robot.clone(),
         job,
         planned: executed.path.len(),
-        captured: executed.captures.len(),
+        captured: executed.captures.len() - executed.references,
+        references: executed.references,
         unreachable: executed.unreachable,
         movement_cost: executed.movement_cost,
         planning_s: executed.planning_s,
@@ -337,6 +340,7 @@ fn execute_view_space(
     let axes = reference_axes(carving_captures, &center, size, config.cell.table.top_z);
     let mut refs = Vec::new();
     let mut ref_views = Vec::new();
+    let mut ref_captures = Vec::new();
     let count = view_space.reference_count as usize;
     for index in reference_views(&directions, &mask, &axes, count) {
         if let Some(capture) =
@@ -344,6 +348,7 @@ fn execute_view_space(
         {
             refs.push(posed(&capture));
             ref_views.push(index as u32);
+            ref_captures.push(capture);
         }
     }
     rt.block_on(link.send_journaled(Message::Reachability {
@@ -489,10 +494,13 @@ fn execute_view_space(
             }
         }
     }
+    let references = ref_captures.len();
+    ref_captures.extend(captures);
     Ok(Waited::Got(Executed {
         path,
         movement_cost,
-        captures,
+        captures: ref_captures,
+        references,
         unreachable,
         reuploads,
         center,

@@ -176,7 +176,11 @@ pub struct AgentReport {
     /// Object axes the reference views were chosen along (x: the carved footprint's principal
     /// axis, z up).
     pub reference_axes: [[f64; 3]; 3],
-    /// Poses of the captured plan views, in order (for the caller's dataset checks).
+    /// Reference captures among [`AgentReport::captures`] (the first ones): views of the plan
+    /// that the path does not visit again.
+    pub references: usize,
+    /// The dataset's frames in order: the reference captures, then the captured plan views
+    /// (for the caller's dataset checks).
     #[serde(skip)]
     pub captures: Vec<Capture>,
 }

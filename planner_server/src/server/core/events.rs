@@ -242,7 +242,7 @@ pub struct ArchiveJob {
     pub job: String,
     /// The folder.
     pub dir: std::path::PathBuf,
-    /// The captures by sequence.
+    /// The dataset's frames: the reference captures, then the plan's captures by sequence.
     pub captures: Vec<StoredCapture>,
     /// What the dataset says about itself.
     pub info: protocol::dataset::DatasetInfo,

@@ -87,6 +87,7 @@ impl Job {
         record.stage = JobStage::Reference;
         record.planned_views = 0;
         record.captured = 0;
+        record.references = 0;
         record.unreachable = Vec::new();
         let note = format!("re-planned here: {why}");
         record.handover = Some(match record.handover.take() {
@@ -230,6 +231,7 @@ pub fn recover_job(
                 }
                 job.allowed = allowed;
                 job.reference_views = reference_views;
+                job.stored.record.references = captures.len();
                 job.references = captures;
             }
             Message::Plan {

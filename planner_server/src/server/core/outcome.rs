@@ -144,6 +144,14 @@ impl Core {
         let Some(j) = self.jobs.get_mut(job) else {
             return;
         };
+        // The path starts where the arm stands: at the last reference view, captured already.
+        let mut path = path;
+        if path
+            .first()
+            .is_some_and(|v| j.reference_views.last() == Some(v))
+        {
+            path.remove(0);
+        }
         j.record_mut().plan = Some(*report);
         let poses: Vec<WirePose> = path
             .iter()
@@ -246,7 +254,17 @@ impl Core {
                 j.stored.record.robot
             ),
         };
-        let captures = j.captures.values().cloned().collect();
+        // The reference captures are views of the plan too (it was solved with them fixed):
+        // the dataset holds them first, then the plan's captures in order.
+        let references = j
+            .reference_views
+            .iter()
+            .zip(&j.references)
+            .map(|(&view, c)| crate::server::store::StoredCapture {
+                view,
+                capture: c.clone(),
+            });
+        let captures = references.chain(j.captures.values().cloned()).collect();
         self.effect(Effect::Work(Box::new(Work::Archive(Box::new(
             ArchiveJob {
                 job: job_id.to_string(),

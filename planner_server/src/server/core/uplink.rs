@@ -191,6 +191,7 @@ impl Core {
                     allowed[v as usize] = true;
                 }
                 j.record_mut().stage = JobStage::Proxy;
+                j.record_mut().references = captures.len();
                 j.allowed = allowed;
                 j.reference_views = reference_views;
                 j.references = captures;
