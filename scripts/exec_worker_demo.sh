@@ -14,7 +14,7 @@ out="$(realpath -m "${1:-out/exec-demo}")"
 robots="${2:-2}"
 # The whole workspace, as the Quick start builds it (a package subset resolves other features
 # and would rebuild the dependencies).
-cargo build --profile checked --workspace --locked
+cargo build --profile checked --workspace --locked --features rerun
 bin="$CARGO_TARGET_DIR/checked"
 rm -rf "$out" && mkdir -p "$out"
 port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])' 2>/dev/null || echo 7461)

@@ -17,7 +17,7 @@ else
   echo "assets unavailable: the pictures use the generated textured object"
   object="generated"
 fi
-cargo build --profile checked --workspace --locked
+cargo build --profile checked --workspace --locked --features rerun
 bin="$CARGO_TARGET_DIR/checked"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT

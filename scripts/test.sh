@@ -21,5 +21,10 @@ for profile in checked debug; do
   find "$dir/incremental" -mindepth 1 -maxdepth 1 -mtime +7 -exec rm -rf {} + 2>/dev/null || true
 done
 cargo fmt --all -- --check
+# One build: everything is built and tested with the `rerun` feature (the live view and its
+# tests), as the demo builds it. The feature changes the features of shared dependencies (Zenoh,
+# tokio, HiGHS' build script ...), so a second build without it would build them all again;
+# the build without it differs only in live_view/off.rs and is type-checked and linted instead.
 cargo clippy --profile checked --workspace --all-targets --locked -- -D warnings
-cargo test --profile checked --workspace --locked -- --test-threads 2
+cargo clippy --profile checked --workspace --all-targets --locked --features rerun -- -D warnings
+cargo test --profile checked --workspace --locked --features rerun -- --test-threads 2

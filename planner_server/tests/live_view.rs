@@ -36,11 +36,8 @@ fn plan_writes_a_recording_of_the_plan() {
     let plan: planner_server::plan::Plan =
         serde_json::from_slice(&std::fs::read(&out).expect("plan.json")).expect("plan");
     let entities = planner_server::live_view::read_recording(&rrd).expect("read back");
-    let has = |entity: &str, component: &str| {
-        entities
-            .get(entity)
-            .is_some_and(|c| c.iter().any(|n| n.contains(component)))
-    };
+    let has =
+        |entity: &str, component: &str| entities.get(entity).is_some_and(|e| e.has(component));
     assert!(
         has("/robots/blob/view_space", "Points3D:positions"),
         "{entities:?}"
@@ -54,19 +51,19 @@ fn plan_writes_a_recording_of_the_plan() {
         "{entities:?}"
     );
     assert!(has("/robots/blob/stage", "TextLog:text"), "{entities:?}");
+    let stage = &entities["/robots/blob/stage"];
+    assert_eq!(stage.texts, [format!("{}: planned", plan.planner)]);
+    assert_eq!(stage.times.len(), 1, "{stage:?}");
     let cameras: Vec<&String> = entities
         .iter()
-        .filter(|(e, c)| {
-            e.starts_with("/robots/blob/views/") && c.iter().any(|n| n.contains("Pinhole:"))
-        })
+        .filter(|(e, r)| e.starts_with("/robots/blob/views/") && r.has("Pinhole:"))
         .map(|(e, _)| e)
         .collect();
     assert_eq!(cameras.len(), plan.selected.len(), "{cameras:?}");
     for i in &plan.selected {
-        assert!(has(
-            &format!("/robots/blob/views/{i}"),
-            "Pinhole:image_from_camera"
-        ));
+        let view = format!("/robots/blob/views/{i}");
+        assert!(has(&view, "Pinhole:image_from_camera"), "{view}");
+        assert!(has(&view, "Transform3D:translation"), "{view}");
     }
 }
 

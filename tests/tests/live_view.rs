@@ -1,22 +1,22 @@
 //! The live view of a server and a fleet over real Zenoh on loopback: a `JobObserver` fed
 //! from the server's public job records (as `planner_server serve --rerun` does) logs the
 //! stages and the archived dataset; the fleet's dataset adds the carved points and the object.
-//! Both recordings are read back.
+//! Both recordings are read back. And the product's binary: `sim_agent demo --rerun FILE.rrd`
+//! records its robot's stages over time and its dataset.
 #![cfg(feature = "rerun")]
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::path::Path;
+use std::process::Command;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use planner_server::live_view::{read_recording, JobObserver, LiveTarget, LiveView};
+use planner_server::live_view::{read_recording, EntityRecord, JobObserver, LiveTarget, LiveView};
 use planner_server::server::start;
 
-fn has(entities: &BTreeMap<String, BTreeSet<String>>, entity: &str, component: &str) -> bool {
-    entities
-        .get(entity)
-        .is_some_and(|c| c.iter().any(|n| n.contains(component)))
+fn has(entities: &BTreeMap<String, EntityRecord>, entity: &str, component: &str) -> bool {
+    entities.get(entity).is_some_and(|e| e.has(component))
 }
 
 fn open(path: &Path) -> LiveView {
@@ -85,10 +85,10 @@ fn a_served_job_and_its_fleet_dataset_are_recorded() {
     );
     let images = entities
         .iter()
-        .filter(|(e, c)| {
+        .filter(|(e, r)| {
             e.starts_with(&format!("{robot}/views/"))
                 && e.ends_with("/image")
-                && c.iter().any(|n| n.contains("EncodedImage:blob"))
+                && r.has("EncodedImage:blob")
         })
         .count();
     assert_eq!(images, results[0].views_captured, "{entities:?}");
@@ -134,5 +134,78 @@ fn a_served_job_and_its_fleet_dataset_are_recorded() {
             "Pinhole:image_from_camera"
         ),
         "{entities:?}"
+    );
+}
+
+#[test]
+fn the_demo_binary_records_its_robot() {
+    let out = tempfile::tempdir().expect("tempdir");
+    let demo = out.path().join("demo");
+    let rrd = out.path().join("demo.rrd");
+    let output = Command::new(osvp_tests::workspace_binary("sim_agent"))
+        .args(["demo", "--robots", "1", "--objects", "generated"])
+        .args(["--test-views", "4", "--out"])
+        .arg(&demo)
+        .arg("--rerun")
+        .arg(&rrd)
+        .output()
+        .expect("sim_agent runs");
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(demo.join("summary.json")).expect("summary.json"))
+            .expect("summary");
+    let captured = summary["robots"][0]["views_captured"]
+        .as_u64()
+        .expect("views captured") as usize;
+    assert!(captured > 0, "{summary}");
+
+    let entities = read_recording(&rrd).expect("read back");
+    let robot = "/robots/robot0";
+    for (entity, component) in [
+        ("view_space", "Points3D:positions"),
+        ("path", "LineStrips3D:strips"),
+        ("carved", "Points3D:positions"),
+        ("object", "Mesh3D:triangle_indices"),
+        ("stage", "TextLog:text"),
+        ("stage_index", "Scalars:scalars"),
+        ("captured", "Scalars:scalars"),
+    ] {
+        assert!(
+            has(&entities, &format!("{robot}/{entity}"), component),
+            "{entity}: {entities:?}"
+        );
+    }
+    let views = |component: &str, image: bool| {
+        entities
+            .iter()
+            .filter(|(e, r)| {
+                e.strip_prefix(&format!("{robot}/views/"))
+                    .is_some_and(|rest| rest.ends_with("/image") == image && r.has(component))
+            })
+            .count()
+    };
+    assert_eq!(views("Pinhole:image_from_camera", false), captured);
+    assert_eq!(views("Transform3D:translation", false), captured);
+    assert_eq!(views("EncodedImage:blob", true), captured);
+
+    // The stage over time: the server's stages (watched) and the agent's phases, up to done.
+    let stage = &entities[&format!("{robot}/stage")];
+    assert_eq!(stage.times.len(), stage.texts.len(), "{stage:?}");
+    assert!(stage.texts.len() >= 3, "{stage:?}");
+    assert!(stage.times.first() < stage.times.last(), "{stage:?}");
+    assert!(
+        stage.texts.iter().any(|t| t.contains(": done")),
+        "{stage:?}"
+    );
+    assert!(
+        stage
+            .texts
+            .iter()
+            .any(|t| t.contains(&format!("({captured}/"))),
+        "{stage:?}"
     );
 }

@@ -27,7 +27,7 @@ use protocol::messages::JobStage;
 #[cfg(feature = "rerun")]
 mod on;
 #[cfg(feature = "rerun")]
-pub use on::{read_recording, JobObserver, LiveView};
+pub use on::{read_recording, EntityRecord, JobObserver, LiveView};
 
 #[cfg(not(feature = "rerun"))]
 mod off;
@@ -55,7 +55,7 @@ impl LiveViewArgs {
 
     /// Opens the view the flags ask for (none without flags); `application` names the
     /// recording.
-    pub fn open(&self, application: &str) -> Result<Option<LiveView>, LiveViewError> {
+    pub fn open(&self, application: &'static str) -> Result<Option<LiveView>, LiveViewError> {
         self.target()
             .map(|t| LiveView::open(&t, application))
             .transpose()

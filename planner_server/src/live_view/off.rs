@@ -13,7 +13,7 @@ pub enum LiveView {}
 
 impl LiveView {
     /// Always [`LiveViewError::NotBuilt`].
-    pub fn open(_target: &LiveTarget, _application: &str) -> Result<Self, LiveViewError> {
+    pub fn open(_target: &LiveTarget, _application: &'static str) -> Result<Self, LiveViewError> {
         Err(LiveViewError::NotBuilt)
     }
 
@@ -62,5 +62,37 @@ impl JobObserver {
     /// See the `rerun` build.
     pub fn observe(&mut self, _jobs: &[JobRecord]) {
         match self.0 {}
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::LiveViewArgs;
+    use super::*;
+
+    #[test]
+    fn the_flags_say_this_build_has_no_live_view() {
+        for args in [
+            LiveViewArgs {
+                rerun: Some("view.rrd".into()),
+                rerun_connect: None,
+            },
+            LiveViewArgs {
+                rerun: None,
+                rerun_connect: Some("127.0.0.1:9876".into()),
+            },
+        ] {
+            match args.open("osvp-test") {
+                Err(e @ LiveViewError::NotBuilt) => {
+                    assert!(e.to_string().starts_with("this build has no live view"))
+                }
+                Err(e) => panic!("{e}"),
+                Ok(_) => panic!("a live view opened without the feature"),
+            }
+        }
+        assert!(matches!(
+            LiveViewArgs::default().open("osvp-test"),
+            Ok(None)
+        ));
     }
 }

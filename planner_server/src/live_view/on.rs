@@ -28,8 +28,8 @@ const TIMELINE: &str = "time";
 
 impl LiveView {
     /// Opens the recording stream to `target`; `application` names the recording
-    /// (`osvp-plan`, `osvp-serve`, ...).
-    pub fn open(target: &LiveTarget, application: &str) -> Result<Self, LiveViewError> {
+    /// (`osvp-plan`, `osvp-serve`, ...; a name in the code, never user input).
+    pub fn open(target: &LiveTarget, application: &'static str) -> Result<Self, LiveViewError> {
         let builder = re_sdk::RecordingStreamBuilder::new(application);
         let rec = match target {
             LiveTarget::File(path) => builder.save(path)?,
@@ -114,7 +114,7 @@ impl LiveView {
                 components::Color::from_rgb(r, g, b)
             }))
         } else {
-            entry.with_albedo_factor(components::Color::from_rgb(190, 190, 200))
+            entry.with_albedo_factor(datatypes::Rgba32::from_rgb(190, 190, 200))
         };
         self.log(&format!("robots/{robot}/{name}"), &entry);
     }
@@ -338,9 +338,27 @@ impl JobObserver {
     }
 }
 
-/// What a recording holds: every entity path with the components logged to it (as
-/// `Archetype:field`, e.g. `Pinhole:image_from_camera`). For checks of `.rrd` files.
-pub fn read_recording(path: &Path) -> Result<BTreeMap<String, BTreeSet<String>>, LiveViewError> {
+/// What one entity of a recording holds (see [`read_recording`]).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct EntityRecord {
+    /// The components logged to it, as `Archetype:field` (e.g. `Pinhole:image_from_camera`).
+    pub components: BTreeSet<String>,
+    /// The times of its rows on the `time` timeline (s since the view was opened), ascending;
+    /// static rows have none.
+    pub times: Vec<f64>,
+    /// The texts logged to it (`TextLog:text`), in time order.
+    pub texts: Vec<String>,
+}
+
+impl EntityRecord {
+    /// Whether a component whose name contains `component` was logged to it.
+    pub fn has(&self, component: &str) -> bool {
+        self.components.iter().any(|c| c.contains(component))
+    }
+}
+
+/// What a recording holds, by entity path (`/robots/…`). For checks of `.rrd` files.
+pub fn read_recording(path: &Path) -> Result<BTreeMap<String, EntityRecord>, LiveViewError> {
     let decode = |reason: String| LiveViewError::Decode {
         path: path.to_path_buf(),
         reason,
@@ -351,17 +369,45 @@ pub fn read_recording(path: &Path) -> Result<BTreeMap<String, BTreeSet<String>>,
     })?;
     let messages = re_log_encoding::DecoderApp::decode_eager(std::io::BufReader::new(file))
         .map_err(|e| decode(e.to_string()))?;
-    let mut entities: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    let text = arch::TextLog::descriptor_text().component;
+    let mut entities: BTreeMap<String, EntityRecord> = BTreeMap::new();
+    let mut texts: BTreeMap<String, Vec<(f64, String)>> = BTreeMap::new();
     for message in messages {
         let message = message.map_err(|e| decode(e.to_string()))?;
-        if let re_sdk::log::LogMsg::ArrowMsg(_, arrow) = message {
-            let chunk =
-                re_sdk::log::Chunk::from_arrow_msg(&arrow).map_err(|e| decode(e.to_string()))?;
-            entities
-                .entry(chunk.entity_path().to_string())
-                .or_default()
-                .extend(chunk.components_identifiers().map(|c| c.to_string()));
+        let re_sdk::log::LogMsg::ArrowMsg(_, arrow) = message else {
+            continue;
+        };
+        let chunk =
+            re_sdk::log::Chunk::from_arrow_msg(&arrow).map_err(|e| decode(e.to_string()))?;
+        let entity = chunk.entity_path().to_string();
+        let record = entities.entry(entity.clone()).or_default();
+        record
+            .components
+            .extend(chunk.components_identifiers().map(|c| c.to_string()));
+        let times: Vec<f64> = chunk
+            .timelines()
+            .values()
+            .find(|t| t.name() == TIMELINE)
+            .map(|t| t.times_raw().iter().map(|&ns| ns as f64 * 1e-9).collect())
+            .unwrap_or_default();
+        record.times.extend(&times);
+        let logged = chunk
+            .iter_slices::<String>(text)
+            .enumerate()
+            .flat_map(|(row, batch)| {
+                let t = times.get(row).copied().unwrap_or(f64::NEG_INFINITY);
+                batch.into_iter().map(move |s| (t, s.as_str().to_string()))
+            });
+        texts.entry(entity).or_default().extend(logged);
+    }
+    for (entity, mut logged) in texts {
+        logged.sort_by(|a, b| a.0.total_cmp(&b.0));
+        if let Some(record) = entities.get_mut(&entity) {
+            record.texts = logged.into_iter().map(|(_, s)| s).collect();
         }
+    }
+    for record in entities.values_mut() {
+        record.times.sort_by(f64::total_cmp);
     }
     Ok(entities)
 }
@@ -443,11 +489,8 @@ mod tests {
         view.flush();
         drop(view);
         let entities = read_recording(&file).expect("read back");
-        let has = |entity: &str, component: &str| {
-            entities
-                .get(entity)
-                .is_some_and(|c| c.iter().any(|n| n.contains(component)))
-        };
+        let has =
+            |entity: &str, component: &str| entities.get(entity).is_some_and(|e| e.has(component));
         assert!(
             has("/robots/r1/view_space", "Points3D:positions"),
             "{entities:?}"
@@ -465,6 +508,11 @@ mod tests {
             "{entities:?}"
         );
         assert!(has("/robots/r1/stage", "TextLog:text"), "{entities:?}");
+        assert_eq!(
+            entities["/robots/r1/stage"].texts,
+            ["job-1: proxy (0/5 views)"]
+        );
+        assert_eq!(entities["/robots/r1/stage"].times.len(), 1);
         assert!(!entities.contains_key("/robots/r2/path"));
     }
 
