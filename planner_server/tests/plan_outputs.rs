@@ -7,7 +7,7 @@ use planner_server::plan::{plan_mesh, Plan, PlanConfig};
 use planner_server::planners::PlannerKind;
 use planner_server::surface_set::{SurfaceParams, SurfaceSet};
 use planner_server::view_space::ViewSpace;
-use planner_server::visibility::{compute, VisibilityParams};
+use planner_server::visibility::{compute, Visibility, VisibilityParams};
 use protocol::assets;
 use protocol::mesh_io::load_mesh;
 use protocol::Mesh;
@@ -43,13 +43,18 @@ fn cfg(alpha: f64, planner: PlannerKind) -> PlanConfig {
 /// point is seen by ≥ ⌈α C(p)⌉ selected views.
 fn check_coverage(mesh: &Mesh, up: UnitQuaternion<f64>, plan: &Plan) {
     let world_from_mesh = planner_server::plan::normalization(mesh, up).expect("normalises");
-    let mesh_world = mesh.transformed(&world_from_mesh);
+    check_coverage_in_world(&mesh.transformed(&world_from_mesh), plan);
+}
+
+/// [`check_coverage`] for a mesh already in the plan's world frame; returns the surface set and
+/// the visibility it recomputed.
+fn check_coverage_in_world(mesh_world: &Mesh, plan: &Plan) -> (SurfaceSet, Visibility) {
     let center = Point3::from(nalgebra::Vector3::from(plan.object_center));
     let c = &plan.config;
     let surface = SurfaceSet::from_mesh(
-        &mesh_world,
+        mesh_world,
         center,
-        plan.object_size,
+        plan.surface_half_extent,
         &SurfaceParams {
             grid: c.grid,
             samples: c.samples,
@@ -129,6 +134,7 @@ fn check_coverage(mesh: &Mesh, up: UnitQuaternion<f64>, plan: &Plan) {
     let mut visited = plan.path.clone();
     visited.sort_unstable();
     assert_eq!(visited, plan.selected);
+    (surface, vis)
 }
 
 #[test]
@@ -342,6 +348,96 @@ fn the_surface_grid_and_the_safety_sphere_hold_an_object_off_its_centroid() {
     assert!(near, "no surface point at the outermost vertex");
     assert!(plan.safety_radius >= farthest * plan.config.safety_margin - 1e-12);
     assert!(plan.safety_radius < plan.view_radius);
+}
+
+#[test]
+fn a_long_thin_appendage_beyond_centre_plus_size_is_sampled_and_covered() {
+    use nalgebra::{Similarity3, Translation3, Vector3};
+    use planner_server::localization::min_enclosing_sphere;
+    use planner_server::plan::plan_in_world;
+    // A box with a long thin rod along +x (a handle, a spout): as the fleet computes them, the
+    // vertex centroid is the centre and the radius of the minimum sphere (about another point)
+    // the size, so `centre ± size` ends before the rod's tip.
+    let mut mesh = protocol::shapes::cuboid([1.0, 1.0, 1.0]);
+    let rod_from = 0.5;
+    let rod_to = 3.0;
+    mesh.append(
+        &protocol::shapes::cuboid([rod_to - rod_from, 0.1, 0.1]).transformed(
+            &Similarity3::from_parts(
+                Translation3::new(0.5 * (rod_from + rod_to), 0.0, 0.0),
+                UnitQuaternion::identity(),
+                1.0,
+            ),
+        ),
+    );
+    let center = mesh.vertex_centroid();
+    let (sphere_center, size) = min_enclosing_sphere(&mesh.positions);
+    assert!((sphere_center - center).norm() > 0.1 * size);
+    assert!(center.x + size < rod_to, "centre ± size holds the rod");
+    for alpha in [1.0, 6.0] {
+        let plan = plan_in_world(
+            &mesh,
+            center,
+            size,
+            &Similarity3::identity(),
+            &cfg(alpha, PlannerKind::SetRawUniCom),
+        )
+        .expect("plans");
+        // No sample dropped: the grid holds the whole object.
+        assert_eq!(plan.surface_clipped_samples, 0, "α={alpha}");
+        assert!(plan.surface_half_extent >= rod_to - center.x);
+        // Every constrained point meets its need, every point a candidate sees is seen.
+        let (surface, vis) = check_coverage_in_world(&mesh, &plan);
+        // The rod beyond `centre ± size` is in the surface set, candidates see it and so
+        // does the plan, along its whole length.
+        let beyond: Vec<usize> = (0..surface.len())
+            .filter(|&p| surface.points[p].position.x > center.x + size)
+            .collect();
+        assert!(
+            !beyond.is_empty(),
+            "α={alpha}: no surface point beyond centre ± size"
+        );
+        let tip = surface
+            .points
+            .iter()
+            .map(|p| p.position.x)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let voxel = 2.0 * plan.surface_half_extent / plan.config.grid as f64;
+        assert!(
+            tip > rod_to - voxel,
+            "α={alpha}: the rod's tip is not sampled"
+        );
+        let seen_by_plan = |p: usize| plan.selected.iter().any(|&v| vis.sees(p, v));
+        let candidates_see: Vec<usize> = beyond
+            .iter()
+            .copied()
+            .filter(|&p| vis.count(p) > 0)
+            .collect();
+        assert!(
+            candidates_see.len() * 2 > beyond.len(),
+            "α={alpha}: candidates see {} of the {} points beyond centre ± size",
+            candidates_see.len(),
+            beyond.len()
+        );
+        assert!(
+            candidates_see.iter().all(|&p| seen_by_plan(p)),
+            "α={alpha}: the plan leaves part of the rod unseen"
+        );
+        // The safety sphere holds the rod's tip, and the views stay outside it.
+        let farthest = mesh
+            .positions
+            .iter()
+            .map(|p| (p - center).norm())
+            .fold(0.0, f64::max);
+        assert!(
+            farthest > size && plan.safety_radius >= farthest * plan.config.safety_margin - 1e-12
+        );
+        assert!(plan.safety_radius < plan.view_radius);
+        let tip_point = Point3::from(Vector3::new(rod_to, 0.0, 0.0));
+        assert!(
+            (tip_point - center).norm() * plan.config.safety_margin <= plan.safety_radius + 1e-9
+        );
+    }
 }
 
 #[test]

@@ -247,6 +247,7 @@ pub struct QueuedProxy {
 
 /// Per-stage wall times, milliseconds.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Timings {
     /// View space (cached per view count within a process).
     pub view_space: f64,
@@ -265,7 +266,9 @@ pub struct Timings {
 }
 
 /// What a plan reports about its own quality and cost (the fleet's job records carry it).
+/// Every field has a default, so a client reads the report of a server older than a field.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct PlanReport {
     /// β used.
     pub beta: f64,
@@ -356,4 +359,53 @@ pub struct AgentStatus {
     pub replans: u32,
     /// The error that ended the job, if any.
     pub error: Option<String>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn job_records_of_older_servers_read_with_defaults() {
+        let mut record = JobRecord::new("j1.s1", "r1");
+        record.plan = Some(PlanReport {
+            beta: 1.7,
+            beta_certified: true,
+            covering_gap: 0.0,
+            path_gap: 0.01,
+            surface_points: 5733,
+            constrained_points: 2758,
+            coverage_points: 1113,
+            coverage_views: 2,
+            surface_clipped_samples: 0,
+            timings_ms: Timings {
+                covering: 120.0,
+                path: 9.0,
+                total: 400.0,
+                ..Timings::default()
+            },
+        });
+        let json = serde_json::to_value(&record).expect("serialises");
+        let back: JobRecord = serde_json::from_value(json.clone()).expect("reads");
+        assert_eq!(back.plan, record.plan);
+        // A record from before the plan report: no `plan` at all.
+        let mut old = json.clone();
+        old.as_object_mut().expect("object").remove("plan");
+        let back: JobRecord = serde_json::from_value(old).expect("reads without plan");
+        assert_eq!(back.plan, None);
+        // A report from before some of its fields: those read as their defaults.
+        let mut partial = json;
+        let plan = partial["plan"].as_object_mut().expect("plan object");
+        plan.remove("coverage_points");
+        plan.remove("surface_clipped_samples");
+        plan["timings_ms"]
+            .as_object_mut()
+            .expect("timings object")
+            .remove("view_space");
+        let back: JobRecord = serde_json::from_value(partial).expect("reads a partial report");
+        let plan = back.plan.expect("plan");
+        assert_eq!((plan.coverage_points, plan.surface_clipped_samples), (0, 0));
+        assert_eq!(plan.path_gap, 0.01);
+        assert_eq!(plan.timings_ms.covering, 120.0);
+    }
 }

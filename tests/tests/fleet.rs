@@ -66,7 +66,8 @@ fn three_robots_complete_their_jobs() {
         assert_eq!(j.captured, j.planned_views - j.unreachable.len());
         let archive = j.dataset.as_ref().expect("archived");
         let t = protocol::dataset::read_transforms(archive).expect("archive");
-        assert_eq!(t.frames.len(), j.captured);
+        // The archive holds the reference captures first, then the path's.
+        assert_eq!(t.frames.len(), j.references + j.captured, "{}", j.job);
         // The planner's figures travel with the job record.
         let plan = j.plan.as_ref().expect("plan report in the job record");
         assert!(plan.constrained_points > 0 && plan.surface_points >= plan.constrained_points);

@@ -49,6 +49,20 @@ fn an_executing_job_is_recovered_and_resumed_after_a_restart() {
     let mut h = Harness::new();
     let (job, candidates, path) = h.reach_executing("r1");
     h.upload_all("r1", &job, &candidates, &path[..1]);
+    // The record carries what the planner reported: β, both gaps, the point counts, the
+    // stage times; the status counts it as unproven only with a gap or an uncertified β.
+    let report = h
+        .core
+        .job(&job)
+        .and_then(|j| j.record().plan.clone())
+        .expect("plan report in the job record");
+    assert!(report.beta >= 0.0 && report.covering_gap >= 0.0 && report.path_gap >= 0.0);
+    assert!(report.constrained_points > 0 && report.surface_points >= report.constrained_points);
+    assert!(
+        report.timings_ms.covering > 0.0 && report.timings_ms.total >= report.timings_ms.covering
+    );
+    let unproven = report.covering_gap > 0.0 || report.path_gap > 0.0 || !report.beta_certified;
+    assert_eq!(h.core.status(h.now).unproven_plans, usize::from(unproven));
     let config = h.core.config.clone();
     // The server dies (the store is closed) and starts again on the same folder.
     let Harness { core, .. } = h;
@@ -58,6 +72,11 @@ fn an_executing_job_is_recovered_and_resumed_after_a_restart() {
     let mut core = Core::new(SERVER.into(), config, store, 1, now).expect("core");
     let j = core.job(&job).expect("recovered");
     assert_eq!(j.record().stage, JobStage::Executing);
+    assert_eq!(
+        j.record().plan.as_ref(),
+        Some(&report),
+        "the report survives a restart"
+    );
     assert!(j.awaiting_robot);
     let hello = Message::Hello {
         robot: "r1".into(),
