@@ -257,6 +257,23 @@ fn the_same_input_gives_the_same_plan_idle_and_with_every_core_busy() {
         assert_eq!(idle.path, loaded.path, "{name} α={alpha}: path");
         assert_eq!(idle.movement_cost, loaded.movement_cost);
         assert_eq!(idle.coverage_views, loaded.coverage_views);
+        // Every β probe was decided the same way, in the same order (the search never
+        // looks at the clock), and HiGHS was called as often.
+        let decisions = |p: &Plan| {
+            let c = p.covering.as_ref().expect("covering stats");
+            let probes: Vec<(f64, bool, String)> = c
+                .probes
+                .iter()
+                .map(|q| (q.beta, q.feasible, q.method.clone()))
+                .collect();
+            (probes, c.solver_calls, c.reduced_rows)
+        };
+        assert_eq!(
+            decisions(&idle),
+            decisions(&loaded),
+            "{name} α={alpha}: probes"
+        );
+        assert!(idle.optimality.beta_certified && loaded.optimality.beta_certified);
         for p in [&idle, &loaded] {
             assert_eq!(p.optimality.covering_gap, 0.0, "{name} α={alpha}");
             assert_eq!(p.optimality.path_gap, 0.0, "{name} α={alpha}");

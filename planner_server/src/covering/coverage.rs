@@ -176,6 +176,11 @@ impl CoveringProblem {
                     ))
                 }
                 HighsOutcome::TimeLimit { selection, bound } => {
+                    tracing::warn!(
+                        views = greedy.len(),
+                        time_limit_s = time_limit,
+                        "covering: the cover of the unseen points hit the time limit; it has a gap"
+                    );
                     let best = selection
                         .filter(|s| s.len() < greedy.len())
                         .unwrap_or(greedy);

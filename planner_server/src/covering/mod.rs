@@ -1048,6 +1048,13 @@ impl CoveringProblem {
                 HighsOutcome::TimeLimit {
                     selection: None, ..
                 } => {
+                    // The safety net: the probe counts as infeasible, so β may be below the
+                    // largest feasible value, and the plan says so (β not certified).
+                    tracing::warn!(
+                        beta = grid[mid],
+                        time_limit_s = params.limit_s(),
+                        "covering: a β probe hit the time limit; β is not certified"
+                    );
                     certified = false;
                     (false, ProbeMethod::TimeLimit, None)
                 }

@@ -155,11 +155,13 @@ fn run(args: &[String]) -> Result<(), String> {
 }
 
 fn main() -> std::process::ExitCode {
-    // Warnings and errors go to the node's log (RUST_LOG for more).
+    // Warnings and errors go to the node's log (RUST_LOG for more). The highs crate's
+    // "Highs_run" warning only says that a solve stopped at a limit, which the planner reports
+    // itself (a gap and a warning of its own), as in the product binaries.
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn,highs=error")),
         )
         .with_writer(std::io::stderr)
         .init();
