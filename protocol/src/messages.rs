@@ -494,6 +494,37 @@ pub enum Message {
         /// Backend name (`exec`, `oracle`).
         backend: String,
     },
+    /// Agent → server: views of the plan failed during execution (no collision-free motion,
+    /// or the motion itself failed). The server re-solves the covering for the rest with the
+    /// failed views excluded and the captured ones fixed, and answers with [`Message::Replanned`]
+    /// (the same remaining path when it cannot re-solve). Added after the worker messages so
+    /// that their variant numbers stay.
+    ReplanRequest {
+        /// Job id.
+        job: String,
+        /// The revision of the plan the agent holds (0: the first [`Message::Plan`]).
+        revision: u32,
+        /// Views of the path attempted so far (the position in the path the agent goes on
+        /// from).
+        attempted: u32,
+        /// Candidate indices that failed so far in this job (all of them).
+        failed: Vec<u32>,
+    },
+    /// Server → agent: the plan's next revision. The path keeps the `attempted` views it was
+    /// asked from as its start and replaces the rest, so a capture's `sequence` stays its
+    /// position in the path.
+    Replanned {
+        /// Job id.
+        job: String,
+        /// The revision (one more than the request's).
+        revision: u32,
+        /// Visiting order (candidate indices): the attempted views, then the new remainder.
+        path: Vec<u32>,
+        /// Poses of the path's views.
+        poses: Vec<WirePose>,
+        /// Movement cost of the new remainder from where the arm stood (m).
+        movement_cost: f64,
+    },
 }
 
 /// Most slots a worker may declare.
@@ -701,7 +732,18 @@ impl Message {
                 check_id(job)?;
                 check_plan(path, poses, *movement_cost)
             }
+            Message::Replanned {
+                job,
+                path,
+                poses,
+                movement_cost,
+                ..
+            } => {
+                check_id(job)?;
+                check_plan(path, poses, *movement_cost)
+            }
             Message::Progress { job, .. }
+            | Message::ReplanRequest { job, .. }
             | Message::ExecutionDone { job, .. }
             | Message::Cancel { job, .. } => check_id(job),
             Message::CaptureUpload { job, capture, .. } => {

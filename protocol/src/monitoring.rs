@@ -45,7 +45,11 @@ pub struct JobRecord {
     pub references: usize,
     /// Views reported unreachable.
     pub unreachable: Vec<u32>,
-    /// Movement cost of the plan.
+    /// Re-plans after views failed during execution.
+    #[serde(default)]
+    pub replans: u32,
+    /// Movement cost of the plan (after a re-plan: of its latest remainder, from where the
+    /// arm stood).
     pub movement_cost: f64,
     /// Stage times.
     pub times: StageTimes,
@@ -300,6 +304,7 @@ impl JobRecord {
             captured: 0,
             references: 0,
             unreachable: Vec::new(),
+            replans: 0,
             movement_cost: 0.0,
             times: StageTimes::default(),
             error: None,

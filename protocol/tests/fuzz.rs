@@ -77,6 +77,19 @@ fn seeds() -> Vec<Vec<u8>> {
             poses: vec![pose, pose],
             movement_cost: 1.5,
         },
+        Message::ReplanRequest {
+            job: "j1".into(),
+            revision: 0,
+            attempted: 2,
+            failed: vec![2],
+        },
+        Message::Replanned {
+            job: "j1".into(),
+            revision: 1,
+            path: vec![0, 2, 1],
+            poses: vec![pose, pose, pose],
+            movement_cost: 0.7,
+        },
         Message::Progress {
             job: "j1".into(),
             captured: 1,

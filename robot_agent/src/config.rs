@@ -160,10 +160,25 @@ pub struct AgentOptions {
     /// Jobs to run before exiting (0: until stopped).
     #[serde(default)]
     pub jobs: u32,
+    /// When views fail during execution (unreachable, or the motion fails), ask the server to
+    /// re-plan the rest of the path (default true).
+    #[serde(default = "default_true")]
+    pub replan: bool,
+    /// Motions that may fail in a row before the job fails (default 3).
+    #[serde(default = "default_max_failed_motions")]
+    pub max_failed_motions: usize,
 }
 
 fn default_safety_margin() -> f64 {
     1.2
+}
+
+fn default_true() -> bool {
+    true
+}
+
+fn default_max_failed_motions() -> usize {
+    3
 }
 
 impl Default for AgentOptions {
@@ -172,6 +187,8 @@ impl Default for AgentOptions {
             dataset_dir: None,
             safety_margin: default_safety_margin(),
             jobs: 0,
+            replan: true,
+            max_failed_motions: default_max_failed_motions(),
         }
     }
 }
@@ -417,6 +434,8 @@ impl LoadedRobot {
         agent.reply_timeout = self.config.server.reply_timeout();
         agent.safety_margin = self.config.agent.safety_margin;
         agent.out = self.config.agent.dataset_dir.clone();
+        agent.replan = self.config.agent.replan;
+        agent.max_failed_motions = self.config.agent.max_failed_motions;
         agent.cell = self.cell.clone();
         agent.stop = stop;
         agent

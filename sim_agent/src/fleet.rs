@@ -58,6 +58,9 @@ pub struct FleetConfig {
     pub upload_drop_rate: f64,
     /// Root CA (PEM) of the servers' TLS certificates, for `tls/` endpoints.
     pub tls_root_ca: Option<PathBuf>,
+    /// Fault injection: these motions of every arm (0 = its first) stop halfway with a
+    /// fault, so the views they go to fail and the plan is re-planned.
+    pub failing_motions: Vec<usize>,
 }
 
 impl FleetConfig {
@@ -76,6 +79,7 @@ impl FleetConfig {
             passwords: std::collections::HashMap::new(),
             upload_drop_rate: 0.0,
             tls_root_ca: None,
+            failing_motions: Vec::new(),
         }
     }
 }
@@ -98,8 +102,10 @@ pub struct RobotSummary {
     /// Reference captures (views of the plan the path does not visit again); the dataset
     /// holds them before the captured plan views.
     pub views_referenced: usize,
-    /// Views found unreachable.
+    /// Views found unreachable or whose motion failed.
     pub views_unreachable: usize,
+    /// Revisions of the plan after views failed during execution.
+    pub path_replans: u32,
     /// Movement cost of the plan (m).
     pub movement_cost: f64,
     /// Agent: seconds from hello to the plan.
@@ -176,6 +182,7 @@ fn failed(robot: &str, object: &str, job: Option<String>, error: String) -> Robo
         views_captured: 0,
         views_referenced: 0,
         views_unreachable: 0,
+        path_replans: 0,
         movement_cost: 0.0,
         planning_s: 0.0,
         execution_s: 0.0,
@@ -251,6 +258,7 @@ fn run_robot_inner(
     }
     let intrinsics = loaded.intrinsics;
     let mut arm = sim_arm(&cell, &loaded);
+    arm.failing_motions = config.failing_motions.iter().copied().collect();
     let credentials = config
         .passwords
         .get(robot)
@@ -284,6 +292,7 @@ fn run_robot_inner(
         views_captured: report.captured,
         views_referenced: report.references,
         views_unreachable: report.unreachable.len(),
+        path_replans: report.path_replans,
         movement_cost: report.movement_cost,
         planning_s: report.planning_s,
         execution_s: report.execution_s,

@@ -45,6 +45,10 @@ pub struct SimArm {
     pub masks: bool,
     /// Image noise, when simulating a real camera.
     pub noise: Option<CaptureNoise>,
+    /// Fault injection: these motions (0 = the first trajectory executed) stop halfway with a
+    /// fault, as a real arm's protective stop does.
+    pub failing_motions: std::collections::BTreeSet<usize>,
+    motions: usize,
     captures: u64,
 }
 
@@ -68,6 +72,8 @@ impl SimArm {
             object_present: true,
             masks: true,
             noise: None,
+            failing_motions: Default::default(),
+            motions: 0,
             captures: 0,
         }
     }
@@ -189,6 +195,16 @@ impl Robot for SimArm {
             .any(|w| !self.arm.chain.within_limits(w))
         {
             return Err(RobotError::Rejected("outside the joint limits".into()));
+        }
+        let motion = self.motions;
+        self.motions += 1;
+        if self.failing_motions.contains(&motion) {
+            let halfway = trajectory.duration() / 2.0;
+            self.joints = trajectory.sample(halfway);
+            self.executed_seconds += halfway;
+            return Err(RobotError::Fault(format!(
+                "injected fault: motion {motion} stopped halfway"
+            )));
         }
         if let Some(last) = trajectory.waypoints.last() {
             self.joints = last.clone();

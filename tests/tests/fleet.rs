@@ -66,7 +66,7 @@ fn three_robots_complete_their_jobs() {
         assert_eq!(j.captured, j.planned_views - j.unreachable.len());
         let archive = j.dataset.as_ref().expect("archived");
         let t = protocol::dataset::read_transforms(archive).expect("archive");
-        assert_eq!(t.frames.len(), j.captured);
+        assert_eq!(t.frames.len(), j.references + j.captured);
         // The planner's figures travel with the job record.
         let plan = j.plan.as_ref().expect("plan report in the job record");
         assert!(plan.constrained_points > 0 && plan.surface_points >= plan.constrained_points);

@@ -31,6 +31,7 @@ struct Executed {
     captures: Vec<Capture>,
     references: usize,
     unreachable: Vec<u32>,
+    path_replans: u32,
     reuploads: usize,
     center: Point3<f64>,
     size: f64,
@@ -178,10 +179,10 @@ pub(super) fn run_job_inner(
             .ok_or_else(|| fail(&link, AgentError::Config("bad carving pose".into())))?;
         let capture = move_and_capture(robot, config, &planner, &target, &mut motions)
             .map_err(|e| fail(&link, e))?
-            .ok_or_else(|| {
+            .map_err(|failure| {
                 fail(
                     &link,
-                    AgentError::Robot("a carving pose is unreachable".into()),
+                    AgentError::Robot(format!("a carving view failed: {failure}")),
                 )
             })?;
         carving.push(posed(&capture));
@@ -285,6 +286,7 @@ pub(super) fn run_job_inner(
         server,
         handovers,
         replans,
+        path_replans: executed.path_replans,
         reuploads: executed.reuploads,
         motions,
         reference_axes: executed.axes.map(|a| [a.x, a.y, a.z]),
@@ -343,8 +345,7 @@ fn execute_view_space(
     let mut ref_captures = Vec::new();
     let count = view_space.reference_count as usize;
     for index in reference_views(&directions, &mask, &axes, count) {
-        if let Some(capture) =
-            move_and_capture(robot, config, &planner, &candidates[index], motions)?
+        if let Ok(capture) = move_and_capture(robot, config, &planner, &candidates[index], motions)?
         {
             refs.push(posed(&capture));
             ref_views.push(index as u32);
@@ -368,7 +369,7 @@ fn execute_view_space(
         } => Some((path, poses, movement_cost)),
         _ => None,
     }))?;
-    let (path, poses, movement_cost) = match plan {
+    let (mut path, mut poses, mut movement_cost) = match plan {
         Waited::Got(p) => p,
         Waited::NewViewSpace(v) => return Ok(Waited::NewViewSpace(v)),
     };
@@ -386,17 +387,27 @@ fn execute_view_space(
     let mut captures = Vec::new();
     let mut uploads: BTreeMap<u32, Message> = BTreeMap::new();
     let mut unreachable = Vec::new();
-    for (sequence, (view, pose)) in path.iter().zip(&poses).enumerate() {
-        let Some(target) = pose.isometry() else {
-            unreachable.push(*view);
-            continue;
+    let mut revision = 0;
+    let mut failed_in_a_row = 0;
+    // A re-plan replaces the path after the views attempted, so `next` is the position in
+    // the path in every revision (and a capture's sequence).
+    let mut next = 0;
+    while next < path.len() {
+        let (sequence, view) = (next, path[next]);
+        let outcome = match poses[next].isometry() {
+            Some(target) => move_and_capture(robot, config, &planner, &target, motions)?,
+            None => Err(ViewFailure::Unreachable(
+                "the view's pose is invalid".into(),
+            )),
         };
-        match move_and_capture(robot, config, &planner, &target, motions)? {
-            Some(capture) => {
+        next += 1;
+        let failed = match outcome {
+            Ok(capture) => {
+                failed_in_a_row = 0;
                 let upload = Message::CaptureUpload {
                     job: job.to_string(),
                     sequence: sequence as u32,
-                    view: *view,
+                    view,
                     capture: posed(&capture),
                 };
                 if !dropped(job, sequence, config.upload_drop_rate) {
@@ -404,9 +415,22 @@ fn execute_view_space(
                 }
                 uploads.insert(sequence as u32, upload);
                 captures.push(capture);
+                false
             }
-            None => unreachable.push(*view),
-        }
+            Err(failure) => {
+                tracing::info!("{}: view {view} failed: {failure}", config.robot);
+                if let ViewFailure::Motion(why) = &failure {
+                    failed_in_a_row += 1;
+                    if failed_in_a_row >= config.max_failed_motions.max(1) {
+                        return Err(AgentError::Robot(format!(
+                            "{failed_in_a_row} motions failed in a row, the last: {why}"
+                        )));
+                    }
+                }
+                unreachable.push(view);
+                true
+            }
+        };
         rt.block_on(link.send(&Message::Progress {
             job: job.to_string(),
             captured: captures.len() as u32,
@@ -421,6 +445,46 @@ fn execute_view_space(
         // Execution is local; a server restart or handover meanwhile is dealt with here.
         if let Some(next) = rt.block_on(link.between_steps())? {
             return Ok(Waited::NewViewSpace(next));
+        }
+        if failed && config.replan {
+            link.update(|s| s.phase = "re-planning".into());
+            rt.block_on(link.send_replan_request(Message::ReplanRequest {
+                job: job.to_string(),
+                revision,
+                attempted: next as u32,
+                failed: unreachable.clone(),
+            }))?;
+            let replanned = rt.block_on(link.wait_for("the re-plan", |m| match m {
+                Message::Replanned {
+                    job: j,
+                    revision: r,
+                    path,
+                    poses,
+                    movement_cost,
+                } if j == job && r > revision => Some((r, path, poses, movement_cost)),
+                _ => None,
+            }))?;
+            let (r, new_path, new_poses, cost) = match replanned {
+                Waited::Got(p) => p,
+                Waited::NewViewSpace(v) => return Ok(Waited::NewViewSpace(v)),
+            };
+            if new_path.len() < next || new_path[..next] != path[..next] {
+                return Err(AgentError::Server {
+                    kind: ErrorKind::BadMessage,
+                    message: format!("re-plan {r} changes the {next} views already attempted"),
+                });
+            }
+            (path, poses, movement_cost, revision) = (new_path, new_poses, cost, r);
+            link.plan = Some(HandedPlan {
+                path: path.clone(),
+                poses: poses.clone(),
+                movement_cost,
+            });
+            let total = path.len();
+            link.update(|s| {
+                s.phase = "executing".into();
+                s.total = total;
+            });
         }
     }
     link.finishing = true;
@@ -502,6 +566,7 @@ fn execute_view_space(
         captures: ref_captures,
         references,
         unreachable,
+        path_replans: revision,
         reuploads,
         center,
         size,
@@ -557,15 +622,35 @@ fn carving_keep_out(poses: &[WirePose]) -> Option<SafetyVolume> {
     })
 }
 
+/// Why a view of the plan was not captured.
+#[derive(Debug)]
+enum ViewFailure {
+    /// No collision-free motion reaches it.
+    Unreachable(String),
+    /// The motion was planned but its execution failed (the arm stopped, the controller
+    /// refused the goal, ...).
+    Motion(String),
+}
+
+impl std::fmt::Display for ViewFailure {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ViewFailure::Unreachable(why) => write!(f, "unreachable: {why}"),
+            ViewFailure::Motion(why) => write!(f, "the motion failed: {why}"),
+        }
+    }
+}
+
 /// Moves to the camera pose (IK nearest the current joints, collision-free motion) and
-/// captures; `None` when no collision-free motion reaches it.
+/// captures; the view fails when no collision-free motion reaches it or the motion fails (the
+/// next motion starts from wherever the arm stopped: its joints are read again).
 fn move_and_capture(
     robot: &mut dyn Robot,
     config: &AgentConfig,
     planner: &MotionPlanner<'_>,
     world_from_camera: &Isometry3<f64>,
     motions: &mut Vec<MotionRecord>,
-) -> Result<Option<Capture>, AgentError> {
+) -> Result<Result<Capture, ViewFailure>, AgentError> {
     if config.stop.stop_requested() {
         return Err(AgentError::Cancelled(
             "the agent is stopping (the step in progress was finished)".into(),
@@ -576,14 +661,16 @@ fn move_and_capture(
         .map_err(|e| AgentError::Robot(e.to_string()))?;
     let motion = match planner.plan_to_camera_pose(&current, world_from_camera) {
         Ok((_, motion)) => motion,
-        Err(e) => {
-            tracing::info!("view skipped: {e}");
-            return Ok(None);
-        }
+        Err(e) => return Ok(Err(ViewFailure::Unreachable(e.to_string()))),
     };
-    robot
-        .execute(&motion.trajectory)
-        .map_err(|e| AgentError::Robot(e.to_string()))?;
+    if let Err(e) = robot.execute(&motion.trajectory) {
+        if config.stop.stop_requested() || config.stop.aborted() {
+            return Err(AgentError::Cancelled(format!(
+                "the motion in flight was cancelled: {e}"
+            )));
+        }
+        return Ok(Err(ViewFailure::Motion(e.to_string())));
+    }
     motions.push(MotionRecord::of(&motion));
     let mut capture = robot
         .capture()
@@ -598,5 +685,5 @@ fn move_and_capture(
             }
         }
     }
-    Ok(Some(capture))
+    Ok(Ok(capture))
 }

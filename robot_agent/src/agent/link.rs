@@ -133,6 +133,15 @@ impl Link<'_> {
         Ok(())
     }
 
+    /// Sends a re-plan request, journaled in place of any earlier one: a server that missed it
+    /// (restarted, or taking the job over) gets the latest again on resume, and answers an
+    /// earlier one with the revision it holds.
+    pub async fn send_replan_request(&mut self, request: Message) -> Result<(), AgentError> {
+        self.journal
+            .retain(|m| !matches!(m, Message::ReplanRequest { .. }));
+        self.send_journaled(request).await
+    }
+
     pub fn update(&self, f: impl FnOnce(&mut AgentStatus)) {
         if let Ok(mut s) = self.status.lock() {
             f(&mut s);

@@ -82,6 +82,12 @@ pub struct AgentConfig {
     pub backgrounds: Option<Arc<Backgrounds>>,
     /// Thresholds of that segmentation.
     pub segmentation: SegmentationConfig,
+    /// When views of the plan fail during execution, ask the server to re-plan the rest (else
+    /// the remaining path is executed as planned).
+    pub replan: bool,
+    /// Motions that may fail in a row before the job fails (a driver that lost the arm fails
+    /// every motion).
+    pub max_failed_motions: usize,
 }
 
 impl AgentConfig {
@@ -101,6 +107,8 @@ impl AgentConfig {
             stop: StopSignal::default(),
             backgrounds: None,
             segmentation: SegmentationConfig::default(),
+            replan: true,
+            max_failed_motions: 3,
         }
     }
 }
@@ -169,6 +177,8 @@ pub struct AgentReport {
     pub handovers: u32,
     /// Times the job started over from another server's view space.
     pub replans: u32,
+    /// Revisions of the plan after views failed during execution.
+    pub path_replans: u32,
     /// Capture uploads the server did not acknowledge the first time and got again.
     pub reuploads: usize,
     /// Every executed motion of the job, in order (carving, references, plan, home).

@@ -204,7 +204,7 @@ pub enum Work {
         /// Job id.
         job: String,
         /// The proxy mesh.
-        proxy: Mesh,
+        proxy: Arc<Mesh>,
         /// The localization (centre and size).
         localization: Arc<Localization>,
         /// Planning settings for this job (allowed, fixed and start views set).

@@ -36,6 +36,13 @@ pub struct Job {
     pub(crate) candidates: Vec<Isometry3<f64>>,
     /// The plan as sent (path, poses, cost).
     pub(crate) plan: Option<(Vec<u32>, Vec<WirePose>, f64)>,
+    /// The plan's revision (0: the first plan; each re-plan after failed views adds one).
+    pub(crate) revision: u32,
+    /// A re-plan being solved: the views of the path attempted when it was asked for.
+    pub(crate) replanning: Option<u32>,
+    /// The proxy the plan was made on, kept while the job executes for re-plans (a job
+    /// recovered from the store or adopted in a handover has none: its re-plans keep the path).
+    pub(crate) proxy: Option<Arc<protocol::Mesh>>,
     pub(crate) captures: BTreeMap<u32, StoredCapture>,
     /// Sequences of the stored captures (kept after `captures` is released).
     pub(crate) sequences: BTreeSet<u32>,
@@ -80,6 +87,9 @@ impl Job {
         self.reference_views = Vec::new();
         self.references = Vec::new();
         self.plan = None;
+        self.revision = 0;
+        self.replanning = None;
+        self.proxy = None;
         self.plan_sent = None;
         self.captures = BTreeMap::new();
         self.sequences = BTreeSet::new();
@@ -108,6 +118,7 @@ impl Job {
         self.candidates = Vec::new();
         self.allowed = Vec::new();
         self.plan = None;
+        self.proxy = None;
     }
 }
 
@@ -123,6 +134,9 @@ pub fn new_job(stored: StoredRecord, region: CarvingRegion, now: Instant) -> Job
         localization: None,
         candidates: Vec::new(),
         plan: None,
+        revision: 0,
+        replanning: None,
+        proxy: None,
         captures: BTreeMap::new(),
         sequences: BTreeSet::new(),
         started: now,
@@ -240,6 +254,16 @@ pub fn recover_job(
                 movement_cost,
                 ..
             } => job.plan = Some((path, poses, movement_cost)),
+            Message::Replanned {
+                path,
+                poses,
+                movement_cost,
+                revision,
+                ..
+            } => {
+                job.plan = Some((path, poses, movement_cost));
+                job.revision = revision;
+            }
             _ => return (job, Some(format!("stored {name} is not an input"))),
         }
     }

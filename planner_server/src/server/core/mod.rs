@@ -6,7 +6,8 @@
 //! files — is the edge's ([`super::edge`]); the core is unit-tested by feeding it events.
 //!
 //! Submodules by concern: [`job`] (one job and how it is rebuilt), [`uplink`] (robots' messages),
-//! [`outcome`] (finished work), [`recovery`] (restart, handover, peers), [`proxy_queue`] (the
+//! [`outcome`] (finished work), [`replan`] (re-plans after failed views), [`recovery`] (restart,
+//! handover, peers), [`proxy_queue`] (the
 //! proxy stage), [`status`] (the monitoring snapshot).
 
 mod events;
@@ -14,6 +15,7 @@ pub mod job;
 mod outcome;
 pub mod proxy_queue;
 mod recovery;
+mod replan;
 mod status;
 #[cfg(test)]
 mod tests;

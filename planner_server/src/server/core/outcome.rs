@@ -65,25 +65,14 @@ impl Core {
                 };
                 j.record_mut().stage = JobStage::Covering;
                 j.last_progress = now;
-                let mut config = self.config.plan.clone();
-                config.allowed = Some(j.allowed.clone());
-                config.fixed_views = j.reference_views.iter().map(|&v| v as usize).collect();
+                let proxy = std::sync::Arc::new(proxy);
+                j.proxy = Some(proxy.clone());
+                let fixed = j.reference_views.clone();
                 // The arm stands at the last reference view: the path starts there.
-                config.start_view = j.reference_views.last().map(|&v| v as usize);
-                // Visibility with the robot's own camera (each robot of a fleet may differ).
-                if let Some(intrinsics) = self.robot_camera.get(&j.stored.record.robot) {
-                    config.intrinsics = *intrinsics;
-                }
-                let abandoned = j.abandoned.clone();
+                let start = j.reference_views.last().copied();
+                let config = self.plan_config(&job, None, &fixed, start);
                 self.persist(&job);
-                self.planning += 1;
-                self.effect(Effect::Work(Box::new(Work::Plan {
-                    job,
-                    proxy,
-                    localization: loc,
-                    config: Box::new(config),
-                    abandoned,
-                })));
+                self.start_plan(&job, proxy, loc, config);
                 self.dispatch_proxies(now);
             }
             WorkDone::Adopted {
@@ -126,6 +115,9 @@ impl Core {
         let Some(j) = self.jobs.get_mut(job) else {
             return;
         };
+        if j.replanning.is_some() && j.record().stage == JobStage::Executing {
+            return self.on_replanned(job, result, now);
+        }
         if j.record().stage != JobStage::Covering {
             return;
         }

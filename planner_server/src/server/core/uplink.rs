@@ -61,6 +61,7 @@ impl Core {
                 | Message::Reachability { job, .. }
                 | Message::Progress { job, .. }
                 | Message::CaptureUpload { job, .. }
+                | Message::ReplanRequest { job, .. }
                 | Message::ExecutionDone { job, .. }
                 | Message::Cancel { job, .. } => Some(job.clone()),
                 Message::Error { job, .. } => job.clone(),
@@ -248,6 +249,12 @@ impl Core {
                     j.record_mut().unreachable = unreachable;
                 }
             }
+            Message::ReplanRequest {
+                job,
+                revision,
+                attempted,
+                failed,
+            } => self.on_replan_request(&robot, &job, revision, attempted, failed, now),
             Message::ExecutionDone {
                 job,
                 captured,
@@ -471,12 +478,7 @@ impl Core {
         };
         let follow_up = match stage {
             JobStage::Reference => self.view_space_message(job_id),
-            JobStage::Executing => j.plan.as_ref().map(|(path, poses, cost)| Message::Plan {
-                job: job_id.to_string(),
-                path: path.clone(),
-                poses: poses.clone(),
-                movement_cost: *cost,
-            }),
+            JobStage::Executing => self.revision_message(job_id),
             JobStage::Done => Some(Message::JobStatus {
                 job: job_id.to_string(),
                 stage,

@@ -699,3 +699,4 @@ fn a_job_without_progress_is_cancelled_after_the_stall_time() {
 }
 
 mod recovery;
+mod replan;
