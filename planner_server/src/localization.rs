@@ -327,15 +327,20 @@ fn inside_cone(s: &Silhouette, borders: &[bool; 4], p: &Point3<f64>) -> bool {
     s.mask.data[v as usize * intr.width as usize + u as usize] != 0
 }
 
-/// The fixed overview (carving) poses, in order: from above (tilted 6° towards −y), from the
-/// −y side at 12° elevation, from the +y side at 12°, and from −x at 35°; all `distance` from a
-/// point 5 cm above the region's floor centre. Returns up to 4 poses (`world_from_camera`).
+/// The fixed overview (carving) poses, in order: from above (tilted 6° towards the base's −y),
+/// from the base's −y side at 12° elevation, from its +y side at 12°, and from its −x side (the
+/// arm's) at 35°; all `distance` from a point 5 cm above the region's floor centre, the sides
+/// those of a base turned by `heading` ([`base_heading`]) about the world's z. Returns up to 4
+/// poses (`world_from_camera`).
 ///
 /// Why these: two cones bound an object best when they are orthogonal, and a low side view
 /// bounds the height with nearly horizontal rays; measured on the asset objects, a 12° side
-/// view halves the 2-view size error of a 35° one (`sim_agent eval-localization`).
+/// view halves the 2-view size error of a 35° one (`sim_agent eval-localization`). Why turned
+/// with the base: the region lies in front of the base, so the world's −y side of it can be
+/// where a turned arm itself stands.
 pub fn overview_poses(
     region: &CarvingRegion,
+    heading: f64,
     distance: f64,
     count: usize,
 ) -> Vec<nalgebra::Isometry3<f64>> {
@@ -345,6 +350,7 @@ pub fn overview_poses(
         region.min.z + 0.05,
     );
     let (low, mid) = (12f64.to_radians(), 35f64.to_radians());
+    let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), heading);
     let dirs = [
         Vector3::new(0.0, -0.1, 1.0).normalize(),
         Vector3::new(0.0, -low.cos(), low.sin()),
@@ -353,8 +359,15 @@ pub fn overview_poses(
     ];
     dirs.iter()
         .take(count.min(4))
-        .map(|d| protocol::geometry::look_at(&(c + d * distance), &c, None))
+        .map(|d| protocol::geometry::look_at(&(c + turn * d * distance), &c, None))
         .collect()
+}
+
+/// The direction the base's x axis points in the world's xy plane (rad from the world's x
+/// axis): the turn of a base standing on a horizontal floor.
+pub fn base_heading(world_from_base: &nalgebra::Isometry3<f64>) -> f64 {
+    let x = world_from_base.rotation * Vector3::x();
+    x.y.atan2(x.x)
 }
 
 /// Localizes the object from carving views (see the module documentation).
@@ -690,5 +703,33 @@ mod tests {
         assert!(loc.truncated);
         assert!(loc.hull.contains(&center));
         assert!(loc.size >= 0.095);
+    }
+
+    #[test]
+    fn the_overview_poses_turn_with_the_base() {
+        use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+        let region = region();
+        let c = Point3::new(0.5, 0.0, 0.05);
+        let fixed = overview_poses(&region, 0.0, 0.45, 4);
+        // A base a quarter turn round (and pitched a little, which the heading ignores).
+        let base = Isometry3::from_parts(
+            Translation3::new(2.0, 1.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, 0.02, std::f64::consts::FRAC_PI_2),
+        );
+        let heading = base_heading(&base);
+        assert!((heading - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        let turned = overview_poses(&region, heading, 0.45, 4);
+        assert_eq!(turned.len(), 4);
+        for (f, t) in fixed.iter().zip(&turned) {
+            let (f, t) = (
+                f.translation.vector - c.coords,
+                t.translation.vector - c.coords,
+            );
+            // A quarter turn: (x, y) becomes (−y, x); the base's −y side is the world's +x.
+            assert!(
+                (t - Vector3::new(-f.y, f.x, f.z)).norm() < 1e-12,
+                "{f} → {t}"
+            );
+        }
     }
 }

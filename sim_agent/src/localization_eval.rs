@@ -23,14 +23,14 @@ pub fn table_region(center_xy: [f64; 2], half_xy: f64, height: f64) -> CarvingRe
     }
 }
 
-/// Cameras at the fixed overview poses ([`overview_poses`]).
+/// Cameras at the fixed overview poses ([`overview_poses`]) of a base facing the world's x.
 pub fn overview_cameras(
     region: &CarvingRegion,
     distance: f64,
     count: usize,
     intrinsics: Intrinsics,
 ) -> Vec<Camera> {
-    overview_poses(region, distance, count)
+    overview_poses(region, 0.0, distance, count)
         .into_iter()
         .map(|world_from_camera| Camera {
             intrinsics,

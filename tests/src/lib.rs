@@ -62,7 +62,8 @@ pub fn test_fleet_config(
     config
 }
 
-/// A child process running `osvp_node`, SIGKILLed when dropped; its stderr goes to a log file.
+/// A child process (`osvp_node`, or a product binary of [`workspace_binary`]), SIGKILLed when
+/// dropped; its stderr goes to a log file.
 pub struct Node {
     child: Child,
     log: PathBuf,
@@ -77,7 +78,7 @@ impl Node {
             .stdout(Stdio::null())
             .stderr(file)
             .spawn()
-            .expect("osvp_node starts");
+            .expect("the process starts");
         Node {
             child,
             log: log.to_path_buf(),
@@ -87,6 +88,11 @@ impl Node {
     /// The process id.
     pub fn pid(&self) -> u32 {
         self.child.id()
+    }
+
+    /// The exit status once the process has ended (`None` while it runs).
+    pub fn try_wait(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
     }
 
     /// SIGKILL, and wait for the process to be gone.

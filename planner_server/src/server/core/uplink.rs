@@ -11,7 +11,7 @@ use protocol::monitoring::JobRecord;
 
 use super::job::{new_job, silhouettes};
 use super::{terminal, Core, Effect, Work};
-use crate::localization::{overview_poses, CarvingRegion};
+use crate::localization::{base_heading, overview_poses, CarvingRegion};
 use crate::server::store::{StoredCapture, StoredRecord};
 
 /// The image size of every capture (and its mask) must be the robot's declared camera size:
@@ -406,7 +406,7 @@ impl Core {
         self.jobs
             .insert(job_id.clone(), new_job(stored, region, now));
         self.robot_job.insert(robot.to_string(), job_id.clone());
-        let poses = self.carving_poses(&region);
+        let poses = self.carving_poses(&region, &world_from_base);
         self.send(
             robot,
             Message::HelloAck {
@@ -417,9 +417,14 @@ impl Core {
         );
     }
 
-    pub(crate) fn carving_poses(&self, region: &CarvingRegion) -> Vec<WirePose> {
+    pub(crate) fn carving_poses(
+        &self,
+        region: &CarvingRegion,
+        world_from_base: &nalgebra::Isometry3<f64>,
+    ) -> Vec<WirePose> {
         overview_poses(
             region,
+            base_heading(world_from_base),
             self.config.carving_distance,
             self.config.carving_views,
         )
@@ -456,8 +461,14 @@ impl Core {
         j.last_progress = now;
         let stage = j.record().stage;
         let region = j.region;
+        // A base pose that is not one was refused when the job was created.
+        let world_from_base = j
+            .stored
+            .world_from_base
+            .isometry()
+            .unwrap_or_else(nalgebra::Isometry3::identity);
         self.robot_job.insert(robot.to_string(), job_id.to_string());
-        let poses = self.carving_poses(&region);
+        let poses = self.carving_poses(&region, &world_from_base);
         self.send(
             robot,
             Message::HelloAck {
