@@ -91,7 +91,8 @@ fn a_served_job_and_its_fleet_dataset_are_recorded() {
                 && r.has("EncodedImage:blob")
         })
         .count();
-    assert_eq!(images, results[0].views_captured, "{entities:?}");
+    // The archive's frames: the reference captures, then the plan's.
+    assert_eq!(images, results[0].dataset_frames(), "{entities:?}");
 
     // The fleet's own dataset: captured views with images, carved seed points, the object.
     let fleet_rrd = out.path().join("fleet.rrd");
@@ -103,7 +104,7 @@ fn a_served_job_and_its_fleet_dataset_are_recorded() {
             Some(view_space),
         )
         .expect("dataset logged");
-    assert_eq!(logged, results[0].views_captured);
+    assert_eq!(logged, results[0].dataset_frames());
     fleet_view.flush();
     drop(fleet_view);
     let entities = read_recording(&fleet_rrd).expect("read back");
@@ -162,6 +163,11 @@ fn the_demo_binary_records_its_robot() {
         .as_u64()
         .expect("views captured") as usize;
     assert!(captured > 0, "{summary}");
+    // The dataset's frames: the reference captures, then the plan's.
+    let frames = captured
+        + summary["robots"][0]["views_referenced"]
+            .as_u64()
+            .expect("views referenced") as usize;
 
     let entities = read_recording(&rrd).expect("read back");
     let robot = "/robots/robot0";
@@ -188,9 +194,9 @@ fn the_demo_binary_records_its_robot() {
             })
             .count()
     };
-    assert_eq!(views("Pinhole:image_from_camera", false), captured);
-    assert_eq!(views("Transform3D:translation", false), captured);
-    assert_eq!(views("EncodedImage:blob", true), captured);
+    assert_eq!(views("Pinhole:image_from_camera", false), frames);
+    assert_eq!(views("Transform3D:translation", false), frames);
+    assert_eq!(views("EncodedImage:blob", true), frames);
 
     // The stage over time: the server's stages (watched) and the agent's phases, up to done.
     let stage = &entities[&format!("{robot}/stage")];
