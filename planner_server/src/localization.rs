@@ -22,6 +22,10 @@ use protocol::{Camera, Mask, Mesh};
 use rayon::prelude::*;
 use serde::Serialize;
 
+/// The carving region and the overview poses are shared with the agents (their background
+/// calibration looks from the same poses).
+pub use protocol::carving::{overview_poses, CarvingRegion};
+
 /// One carving view: the camera and the object's silhouette in its image.
 #[derive(Clone, Debug)]
 pub struct Silhouette {
@@ -29,15 +33,6 @@ pub struct Silhouette {
     pub camera: Camera,
     /// Object mask.
     pub mask: Mask,
-}
-
-/// The axis-aligned box that is carved (the table-top workspace).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct CarvingRegion {
-    /// Lower corner.
-    pub min: Point3<f64>,
-    /// Upper corner.
-    pub max: Point3<f64>,
 }
 
 /// Carving options.
@@ -325,36 +320,6 @@ fn inside_cone(s: &Silhouette, borders: &[bool; 4], p: &Point3<f64>) -> bool {
         return outside.iter().zip(borders).any(|(&o, &b)| o && b);
     }
     s.mask.data[v as usize * intr.width as usize + u as usize] != 0
-}
-
-/// The fixed overview (carving) poses, in order: from above (tilted 6° towards −y), from the
-/// −y side at 12° elevation, from the +y side at 12°, and from −x at 35°; all `distance` from a
-/// point 5 cm above the region's floor centre. Returns up to 4 poses (`world_from_camera`).
-///
-/// Why these: two cones bound an object best when they are orthogonal, and a low side view
-/// bounds the height with nearly horizontal rays; measured on the asset objects, a 12° side
-/// view halves the 2-view size error of a 35° one (`sim_agent eval-localization`).
-pub fn overview_poses(
-    region: &CarvingRegion,
-    distance: f64,
-    count: usize,
-) -> Vec<nalgebra::Isometry3<f64>> {
-    let c = Point3::new(
-        0.5 * (region.min.x + region.max.x),
-        0.5 * (region.min.y + region.max.y),
-        region.min.z + 0.05,
-    );
-    let (low, mid) = (12f64.to_radians(), 35f64.to_radians());
-    let dirs = [
-        Vector3::new(0.0, -0.1, 1.0).normalize(),
-        Vector3::new(0.0, -low.cos(), low.sin()),
-        Vector3::new(0.0, low.cos(), low.sin()),
-        Vector3::new(-mid.cos(), 0.0, mid.sin()),
-    ];
-    dirs.iter()
-        .take(count.min(4))
-        .map(|d| protocol::geometry::look_at(&(c + d * distance), &c, None))
-        .collect()
 }
 
 /// Localizes the object from carving views (see the module documentation).

@@ -2,7 +2,8 @@
 //! reference images. Backends share the [`ProxyBackend`] trait:
 //! - [`HullProxy`] (built-in default): space carving from the carving and reference silhouettes
 //!   around the localized object, coloured by projecting the reference images onto the visible
-//!   surface (occlusion by the carved hull itself);
+//!   surface (occlusion by the carved hull itself); a reference without a mask (a robot that
+//!   could not segment it) colours but does not carve;
 //! - [`OracleProxy`] (simulation): the true mesh, optionally degraded by a seeded model of a
 //!   generative network's errors (smooth surface displacement, a missing part, blurred texture).
 //!
@@ -19,15 +20,17 @@ use crate::localization::{
     carve, CarvingConfig, CarvingRegion, Localization, LocalizationError, Silhouette, VoxelHull,
 };
 
-/// A posed reference capture with its object mask.
+/// A posed reference capture with its object mask, if any.
 #[derive(Clone, Debug)]
 pub struct PosedImage {
     /// Camera at capture.
     pub camera: Camera,
     /// The image.
     pub image: RgbImage,
-    /// Object mask.
-    pub mask: Mask,
+    /// Object mask; `None` for a reference capture the robot could not segment (its camera
+    /// gives no masks and no background was taken at that pose): it colours the hull but
+    /// does not carve it.
+    pub mask: Option<Mask>,
 }
 
 /// Everything a proxy backend may use.
@@ -115,9 +118,11 @@ impl ProxyBackend for HullProxy {
             ..CarvingConfig::default()
         };
         let mut silhouettes: Vec<Silhouette> = input.carving.to_vec();
-        silhouettes.extend(input.reference.iter().map(|r| Silhouette {
-            camera: r.camera,
-            mask: r.mask.clone(),
+        silhouettes.extend(input.reference.iter().filter_map(|r| {
+            Some(Silhouette {
+                camera: r.camera,
+                mask: r.mask.clone()?,
+            })
         }));
         let (hull, _) = carve(&silhouettes, &region, &config)?;
         let mut mesh = hull.mesh();
@@ -186,7 +191,9 @@ fn color_from_references(mesh: &mut Mesh, hull: &VoxelHull, reference: &[PosedIm
                 continue;
             }
             let (x, y) = (px.x as u32, px.y as u32);
-            if !r.mask.is_set(x, y) || occluded(hull, p, n, &eye) {
+            // Without a mask the hull and the occlusion test alone say what the pixel shows.
+            let off_mask = r.mask.as_ref().is_some_and(|m| !m.is_set(x, y));
+            if off_mask || occluded(hull, p, n, &eye) {
                 continue;
             }
             let Some(c) = r.image.get(x, y) else {

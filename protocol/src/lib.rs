@@ -11,6 +11,7 @@
 
 pub mod assets;
 pub mod camera;
+pub mod carving;
 pub mod client;
 pub mod dataset;
 pub mod geometry;

@@ -1,7 +1,8 @@
 //! `robot.toml`: everything one arm's agent needs, for a simulated and a real arm alike (they
 //! differ only by `driver`). Full commented examples: `config/robot-sim.toml` and
 //! `config/robot-ros2-ur5e.toml`. Relative paths in the file (password file, TLS CA, URDF,
-//! meshes, dataset folder) are resolved against the file's folder.
+//! meshes, dataset folder, background calibration folder) are resolved against the file's
+//! folder.
 //!
 //! Secrets never go into this file or onto the command line: the password is read from
 //! `server.password_file` or the environment variable [`PASSWORD_ENV`].
@@ -16,6 +17,7 @@ use crate::arm::{Arm, ArmConfig, ArmError, PoseConfig};
 use crate::cell::{Cell, CellConfig, CellError};
 use crate::robot::StopSignal;
 use crate::ros2::Ros2Config;
+use crate::segmentation::{Backgrounds, SegmentationConfig};
 use protocol::{Distortion, Intrinsics};
 
 /// The environment variable that holds the robot's password (it wins over `password_file`).
@@ -41,6 +43,10 @@ pub struct RobotConfig {
     /// Agent options.
     #[serde(default)]
     pub agent: AgentOptions,
+    /// Where the captures' object masks come from: the driver, or segmentation against the
+    /// empty-cell images of `robot_agent calibrate-background`.
+    #[serde(default)]
+    pub masks: MasksConfig,
     /// Which driver moves the arm and takes the pictures.
     pub driver: DriverKind,
     /// Options of `driver = "sim"` (all have defaults).
@@ -176,6 +182,55 @@ impl Default for AgentOptions {
     }
 }
 
+/// Where the captures' object masks come from (`[masks]`). Carving needs a mask on every
+/// carving capture; the datasets and the server's hull proxy use those of the reference and
+/// plan captures where there are some.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MasksConfig {
+    /// `"robot"`, `"backgrounds"` or `"auto"` (default); see [`MaskSource`].
+    #[serde(default)]
+    pub source: MaskSource,
+    /// The background calibration folder (`robot_agent calibrate-background` writes it;
+    /// layout in [`crate::segmentation`]); default `backgrounds` beside the config file.
+    #[serde(default = "default_backgrounds_dir")]
+    pub dir: PathBuf,
+    /// Thresholds of the segmentation (`[masks.segmentation]`; every key has a default).
+    #[serde(default)]
+    pub segmentation: SegmentationConfig,
+}
+
+fn default_backgrounds_dir() -> PathBuf {
+    PathBuf::from("backgrounds")
+}
+
+impl Default for MasksConfig {
+    fn default() -> Self {
+        Self {
+            source: MaskSource::default(),
+            dir: default_backgrounds_dir(),
+            segmentation: SegmentationConfig::default(),
+        }
+    }
+}
+
+/// Where masks come from. A mask the driver gives (the simulator's, a ROS 2 `mask_topic`) is
+/// always used as it is; segmentation only fills in captures that come without one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MaskSource {
+    /// The driver's masks only: the calibration folder is not read; a capture without a mask
+    /// stays without one.
+    Robot,
+    /// The driver's masks, else segmentation against the calibration folder, which must exist
+    /// and be valid when the agent starts.
+    Backgrounds,
+    /// As `backgrounds` when the folder holds a calibration (`backgrounds.json`; an invalid
+    /// one is an error), else as `robot`.
+    #[default]
+    Auto,
+}
+
 /// The driver behind the `Robot` trait.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -207,6 +262,14 @@ pub struct SimDriverConfig {
     /// worker); absent: nowhere.
     #[serde(default)]
     pub world_dir: Option<PathBuf>,
+    /// Whether captures carry the simulator's exact mask (default true); false emulates a
+    /// real camera, which gives none (the agent then segments, `[masks]`).
+    #[serde(default = "default_true")]
+    pub masks: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_object() -> String {
@@ -229,6 +292,7 @@ impl Default for SimDriverConfig {
             object_rpy: [0.0; 3],
             object_radius: default_object_radius(),
             world_dir: None,
+            masks: true,
         }
     }
 }
@@ -263,6 +327,9 @@ pub enum ConfigError {
     /// The cell cannot be built.
     #[error(transparent)]
     Cell(#[from] CellError),
+    /// The background calibration (`[masks]`) is required but missing, or unusable.
+    #[error("masks: {0}")]
+    Masks(String),
 }
 
 /// A loaded config with its paths resolved and its parts built.
@@ -327,6 +394,10 @@ impl RobotConfig {
                 "agent.safety_margin = {m} must be ≥ 1"
             )));
         }
+        self.masks
+            .segmentation
+            .check()
+            .map_err(|e| ConfigError::Invalid(format!("masks.segmentation.{e}")))?;
         for p in [
             self.server.password_file.as_mut(),
             self.server.tls_root_ca.as_mut(),
@@ -337,6 +408,7 @@ impl RobotConfig {
         {
             resolve(base, p);
         }
+        resolve(base, &mut self.masks.dir);
         if let crate::arm::ArmModelConfig::Urdf { path, .. } = &mut self.arm.model {
             resolve(base, path);
         }
@@ -402,6 +474,7 @@ impl RobotConfig {
             camera: CameraConfig::from_intrinsics(intrinsics),
             cell: CellConfig::default(),
             agent: AgentOptions::default(),
+            masks: MasksConfig::default(),
             driver: DriverKind::Sim,
             sim: Some(SimDriverConfig::default()),
             ros2: None,
@@ -419,7 +492,55 @@ impl LoadedRobot {
         agent.out = self.config.agent.dataset_dir.clone();
         agent.cell = self.cell.clone();
         agent.stop = stop;
+        agent.segmentation = self.config.masks.segmentation.clone();
         agent
+    }
+
+    /// The background calibration `[masks]` asks for: `None` with `source = "robot"`, or with
+    /// `"auto"` when the folder holds none. A calibration that is required but missing, that
+    /// does not read, holds no view, or whose images are not the camera's size is an error
+    /// (such backgrounds would never match a capture).
+    pub fn backgrounds(&self) -> Result<Option<Backgrounds>, ConfigError> {
+        let masks = &self.config.masks;
+        let dir = &masks.dir;
+        let index = dir.join(crate::segmentation::INDEX);
+        match masks.source {
+            MaskSource::Robot => return Ok(None),
+            MaskSource::Auto if !index.exists() => return Ok(None),
+            MaskSource::Auto | MaskSource::Backgrounds => {}
+        }
+        if !index.exists() {
+            return Err(ConfigError::Masks(format!(
+                "source = \"backgrounds\" but {} does not exist: take the empty-cell images \
+                 with `robot_agent calibrate-background --config ...`",
+                index.display()
+            )));
+        }
+        let backgrounds = Backgrounds::load(dir).map_err(|e| {
+            ConfigError::Masks(format!(
+                "{e} (calibrate again: `robot_agent calibrate-background`)"
+            ))
+        })?;
+        if backgrounds.views.is_empty() {
+            return Err(ConfigError::Masks(format!(
+                "{} holds no view",
+                index.display()
+            )));
+        }
+        let (w, h) = (self.intrinsics.width, self.intrinsics.height);
+        if let Some(v) = backgrounds
+            .views
+            .iter()
+            .find(|v| v.image.width != w || v.image.height != h)
+        {
+            return Err(ConfigError::Masks(format!(
+                "{}: the backgrounds are {}×{} px but [camera] is {w}×{h}: calibrate again",
+                dir.display(),
+                v.image.width,
+                v.image.height
+            )));
+        }
+        Ok(Some(backgrounds))
     }
 
     /// The Zenoh client configuration for the servers: `connect` (or the file's endpoints
@@ -547,6 +668,151 @@ mod tests {
         let distro = ros.replacen("distribution = \"humble\"", "distribution = \"iron\"", 1);
         let err = RobotConfig::parse(&distro, &ros_path).expect_err("iron");
         assert!(err.to_string().contains("iron"), "{err}");
+    }
+
+    /// The smallest valid file: every table but the required ones left out.
+    const MINIMAL: &str = r#"
+robot = "r1"
+driver = "sim"
+[arm]
+model = { kind = "ur", model = "ur5" }
+world_from_base = { xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }
+flange_from_camera = { xyz = [0.0, 0.0, 0.05], rpy = [0.0, 0.0, 0.0] }
+camera_radius = 0.04
+[camera]
+width = 64
+height = 48
+fx = 60.0
+fy = 60.0
+cx = 32.0
+cy = 24.0
+"#;
+
+    #[test]
+    fn masks_default_to_auto_beside_the_config_and_the_examples_show_the_defaults() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("robot.toml");
+        let loaded = RobotConfig::parse(MINIMAL, &path)
+            .expect("parses")
+            .build(dir.path())
+            .expect("builds");
+        let masks = &loaded.config.masks;
+        assert_eq!(masks.source, MaskSource::Auto);
+        assert_eq!(masks.dir, dir.path().join("backgrounds"));
+        assert_eq!(masks.segmentation, SegmentationConfig::default());
+        assert!(loaded.config.sim.as_ref().expect("[sim] defaults").masks);
+        assert_eq!(
+            loaded.agent_config(StopSignal::default()).segmentation,
+            SegmentationConfig::default()
+        );
+        // The examples write every key at its default (source and dir aside).
+        let sim = RobotConfig::load(&example("robot-sim.toml")).expect("robot-sim.toml");
+        assert_eq!(sim.config.masks.source, MaskSource::Auto);
+        assert_eq!(sim.config.masks.dir, example("").join("backgrounds"));
+        assert_eq!(sim.config.masks.segmentation, SegmentationConfig::default());
+        let ros = RobotConfig::load(&example("robot-ros2-ur5e.toml")).expect("robot-ros2");
+        assert_eq!(ros.config.masks.source, MaskSource::Backgrounds);
+        assert_eq!(ros.config.masks.segmentation, SegmentationConfig::default());
+        assert!(ros.config.masks.dir.starts_with(example("")));
+        // That example requires a calibration nobody took: a start error naming the command.
+        let err = ros.backgrounds().expect_err("no calibration");
+        assert!(err.to_string().contains("calibrate-background"), "{err}");
+    }
+
+    #[test]
+    fn masks_paths_resolve_like_the_others_and_bad_keys_are_refused() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("robot.toml");
+        let with = |extra: &str| format!("{MINIMAL}{extra}");
+        let build = |text: &str| RobotConfig::parse(text, &path).and_then(|c| c.build(dir.path()));
+        let relative = build(&with(
+            "[masks]\nsource = \"robot\"\ndir = \"calib/a\"\n[masks.segmentation]\nmin_threshold = 30.0\n",
+        ))
+        .expect("builds");
+        assert_eq!(relative.config.masks.source, MaskSource::Robot);
+        assert_eq!(relative.config.masks.dir, dir.path().join("calib/a"));
+        let seg = &relative.config.masks.segmentation;
+        assert_eq!(seg.min_threshold, 30.0);
+        assert_eq!(seg.noise_factor, SegmentationConfig::default().noise_factor);
+        let absolute = build(&with("[masks]\ndir = \"/srv/osvp/bg\"\n")).expect("builds");
+        assert_eq!(absolute.config.masks.dir, Path::new("/srv/osvp/bg"));
+        let no_masks = build(&with("[sim]\nmasks = false\n")).expect("builds");
+        assert!(!no_masks.config.sim.as_ref().expect("[sim]").masks);
+        for (extra, needle) in [
+            ("[masks]\nsorce = \"robot\"\n", "sorce"),
+            ("[masks]\nsource = \"sometimes\"\n", "sometimes"),
+            ("[masks.segmentation]\nnoise = 1.0\n", "noise"),
+            ("[sim]\nmask = false\n", "mask"),
+            (
+                "[masks.segmentation]\nmax_pose_offset = 0.0\n",
+                "max_pose_offset",
+            ),
+            (
+                "[masks.segmentation]\nkeep_fraction = 2.0\n",
+                "keep_fraction",
+            ),
+            (
+                "[masks.segmentation]\nnoise_factor = -1.0\n",
+                "noise_factor",
+            ),
+        ] {
+            let err = build(&with(extra)).expect_err(extra);
+            assert!(err.to_string().contains(needle), "{extra}: {err}");
+        }
+    }
+
+    #[test]
+    fn the_calibration_folder_is_read_as_the_source_says() {
+        use crate::segmentation::BackgroundView;
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("robot.toml");
+        let load = |source: &str| {
+            RobotConfig::parse(&format!("{MINIMAL}[masks]\nsource = \"{source}\"\n"), &path)
+                .and_then(|c| c.build(dir.path()))
+                .expect("builds")
+        };
+        // No folder: auto and robot go without, backgrounds refuses to start.
+        assert!(load("auto").backgrounds().expect("auto").is_none());
+        assert!(load("robot").backgrounds().expect("robot").is_none());
+        let err = load("backgrounds").backgrounds().expect_err("missing");
+        assert!(err.to_string().contains("calibrate-background"), "{err}");
+        // A folder of the wrong image size never matches a capture: an error.
+        let view = |w, h| BackgroundView {
+            world_from_camera: nalgebra::Isometry3::identity(),
+            image: protocol::RgbImage::new(w, h),
+            noise_sigma: [1.0; 3],
+        };
+        let folder = dir.path().join("backgrounds");
+        Backgrounds {
+            views: vec![view(32, 24)],
+        }
+        .save(&folder)
+        .expect("writes");
+        for source in ["auto", "backgrounds"] {
+            let err = load(source).backgrounds().expect_err("wrong size");
+            assert!(err.to_string().contains("64×48"), "{err}");
+        }
+        Backgrounds {
+            views: vec![view(64, 48), view(64, 48)],
+        }
+        .save(&folder)
+        .expect("writes");
+        for source in ["auto", "backgrounds"] {
+            let b = load(source).backgrounds().expect("reads").expect("some");
+            assert_eq!(b.views.len(), 2);
+        }
+        assert!(load("robot").backgrounds().expect("robot").is_none());
+        // A broken index is an error with auto too (the folder is there).
+        std::fs::write(folder.join(crate::segmentation::INDEX), b"{").expect("write");
+        assert!(load("auto").backgrounds().is_err());
+        // An earlier, larger calibration's views go when a smaller one is saved.
+        Backgrounds {
+            views: vec![view(64, 48)],
+        }
+        .save(&folder)
+        .expect("writes");
+        assert!(folder.join("view_000.png").is_file());
+        assert!(!folder.join("view_001.png").exists());
     }
 
     #[test]

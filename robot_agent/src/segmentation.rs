@@ -34,7 +34,7 @@ use serde::{Deserialize, Serialize};
 use crate::cell::Cell;
 use crate::collision::{CollisionChecker, Environment};
 use crate::motion::{MotionConfig, MotionPlanner};
-use crate::robot::{Capture, Robot};
+use crate::robot::{Capture, Robot, StopSignal};
 
 /// Thresholds of the background segmentation (see the module documentation).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -74,6 +74,37 @@ impl Default for SegmentationConfig {
     }
 }
 
+impl SegmentationConfig {
+    /// Checks the thresholds: the factors, threshold and tolerances finite and not negative,
+    /// the pose tolerances above 0 (else no background ever matches), `keep_fraction` in
+    /// [0, 1].
+    pub fn check(&self) -> Result<(), String> {
+        for (name, v) in [
+            ("noise_factor", self.noise_factor),
+            ("min_threshold", self.min_threshold),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!("{name} = {v} must be ≥ 0"));
+            }
+        }
+        for (name, v) in [
+            ("max_pose_offset", self.max_pose_offset),
+            ("max_pose_angle", self.max_pose_angle),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name} = {v} must be > 0"));
+            }
+        }
+        if !(0.0..=1.0).contains(&self.keep_fraction) {
+            return Err(format!(
+                "keep_fraction = {} must be in [0, 1]",
+                self.keep_fraction
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Why segmentation or calibration failed.
 #[derive(Debug, thiserror::Error)]
 pub enum SegmentationError {
@@ -100,6 +131,12 @@ pub enum SegmentationError {
     /// The arm could not take a background image.
     #[error("calibration: {0}")]
     Robot(String),
+    /// No calibration pose could be reached.
+    #[error("calibration: none of the {0} poses is reachable (nothing written)")]
+    NothingReachable(usize),
+    /// The calibration was stopped before its end.
+    #[error("calibration stopped after {0} of {1} poses (nothing written)")]
+    Stopped(usize, usize),
 }
 
 /// One background view of a calibration folder.
@@ -137,7 +174,8 @@ struct Index {
     views: Vec<IndexEntry>,
 }
 
-const INDEX: &str = "backgrounds.json";
+/// The calibration folder's index file.
+pub const INDEX: &str = "backgrounds.json";
 
 impl Backgrounds {
     /// Reads a calibration folder (layout in the module documentation).
@@ -242,7 +280,22 @@ impl Backgrounds {
             path: path.display().to_string(),
             reason: e.to_string(),
         })?;
-        std::fs::write(&path, json).map_err(io(&path))
+        std::fs::write(&path, json).map_err(io(&path))?;
+        // Views of an earlier, larger calibration are no longer in the index: removed after it
+        // is written, so a reader never meets an index naming a missing file.
+        let listing = std::fs::read_dir(dir).map_err(io(dir))?;
+        for entry in listing.flatten() {
+            let name = entry.file_name();
+            let Some(name) = name.to_str() else { continue };
+            let numbered = name
+                .strip_prefix("view_")
+                .and_then(|n| n.strip_suffix(".png"))
+                .and_then(|n| n.parse::<usize>().ok());
+            if numbered.is_some_and(|n| n >= self.views.len()) {
+                std::fs::remove_file(entry.path()).map_err(io(&entry.path()))?;
+            }
+        }
+        Ok(())
     }
 
     /// The background taken nearest `camera`'s pose, if within the configured offsets and of
@@ -525,10 +578,41 @@ fn fill_holes(src: &[bool], w: usize, h: usize) -> Vec<bool> {
         .collect()
 }
 
+/// What happened at one pose of a calibration ([`calibrate_background_with`]).
+#[derive(Debug)]
+pub enum CalibrationStep<'a> {
+    /// The background of pose `index` was taken.
+    Taken {
+        /// Index into the poses.
+        index: usize,
+        /// What was taken.
+        view: &'a BackgroundView,
+    },
+    /// Pose `index` was skipped: no collision-free motion reaches it.
+    Skipped {
+        /// Index into the poses.
+        index: usize,
+        /// The motion planner's reason.
+        reason: &'a str,
+    },
+}
+
+/// What a calibration wrote.
+#[derive(Clone, Debug)]
+pub struct Calibration {
+    /// The folder's views, in file order (`view_000.png`, ...).
+    pub backgrounds: Backgrounds,
+    /// For each view, the index of its pose in the poses asked for.
+    pub taken: Vec<usize>,
+    /// The poses skipped (index, reason): no collision-free motion reaches them.
+    pub skipped: Vec<(usize, String)>,
+}
+
 /// Takes the empty-cell images: moves the camera to each of `poses` (the carving and reference
 /// poses; the object must not be in the cell) with collision-free motions in `cell`, captures
 /// two frames (their difference gives the noise floor), and writes the calibration folder `dir`
-/// (layout in the module documentation). Returns what it wrote.
+/// (layout in the module documentation). A pose no motion reaches is skipped (logged); none
+/// reached is an error. Returns what it wrote.
 pub fn calibrate_background(
     robot: &mut dyn Robot,
     cell: &Cell,
@@ -536,7 +620,31 @@ pub fn calibrate_background(
     poses: &[Isometry3<f64>],
     dir: &Path,
 ) -> Result<Backgrounds, SegmentationError> {
+    let calibration = calibrate_background_with(
+        robot,
+        cell,
+        motion,
+        poses,
+        dir,
+        &StopSignal::default(),
+        &mut |_| {},
+    )?;
+    Ok(calibration.backgrounds)
+}
+
+/// [`calibrate_background`] with a stop signal (checked before each pose; a stop writes
+/// nothing) and a report of each pose as it is done.
+pub fn calibrate_background_with(
+    robot: &mut dyn Robot,
+    cell: &Cell,
+    motion: &MotionConfig,
+    poses: &[Isometry3<f64>],
+    dir: &Path,
+    stop: &StopSignal,
+    on_step: &mut dyn FnMut(CalibrationStep<'_>),
+) -> Result<Calibration, SegmentationError> {
     let err = |e: String| SegmentationError::Robot(e);
+    // The object is out of the cell: only the table and the fixtures are obstacles.
     let checker = CollisionChecker::new(
         robot.arm().clone(),
         &Environment {
@@ -548,11 +656,28 @@ pub fn calibrate_background(
     .map_err(|e| err(e.to_string()))?;
     let planner = MotionPlanner::new(&checker, motion.clone(), None);
     let mut views = Vec::new();
+    let mut taken = Vec::new();
+    let mut skipped = Vec::new();
     for (k, pose) in poses.iter().enumerate() {
+        if stop.stop_requested() {
+            return Err(SegmentationError::Stopped(k, poses.len()));
+        }
         let current = robot.joints().map_err(|e| err(e.to_string()))?;
-        let (_, m) = planner
-            .plan_to_camera_pose(&current, pose)
-            .map_err(|e| err(format!("pose {k}: {e}")))?;
+        let m = match planner.plan_to_camera_pose(&current, pose) {
+            Ok((_, m)) => m,
+            Err(e) => {
+                let reason = e.to_string();
+                tracing::warn!("calibration pose {k} skipped: {reason}");
+                on_step(CalibrationStep::Skipped {
+                    index: k,
+                    reason: &reason,
+                });
+                skipped.push((k, reason));
+                continue;
+            }
+        };
+        // A driver's refusal or fault is not an unreachable pose: the arm may not be where
+        // the next motion would start, so the calibration ends.
         robot
             .execute(&m.trajectory)
             .map_err(|e| err(format!("pose {k}: {e}")))?;
@@ -564,10 +689,21 @@ pub fn calibrate_background(
             image: first.image,
             noise_sigma: noise,
         });
+        taken.push(k);
+        if let Some(view) = views.last() {
+            on_step(CalibrationStep::Taken { index: k, view });
+        }
+    }
+    if views.is_empty() {
+        return Err(SegmentationError::NothingReachable(poses.len()));
     }
     let backgrounds = Backgrounds { views };
     backgrounds.save(dir)?;
-    Ok(backgrounds)
+    Ok(Calibration {
+        backgrounds,
+        taken,
+        skipped,
+    })
 }
 
 #[cfg(test)]

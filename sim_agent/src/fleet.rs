@@ -226,6 +226,7 @@ pub fn robot_config(
         object_rpy: placement.rpy,
         object_radius: placement.radius,
         world_dir: Some(config.out.join("world").join(robot)),
+        masks: true,
     });
     robot_config
 }

@@ -82,7 +82,7 @@ pub fn posed_images(
             PosedImage {
                 camera,
                 image: frame.image,
-                mask: frame.mask,
+                mask: Some(frame.mask),
             }
         })
         .collect()

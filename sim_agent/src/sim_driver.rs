@@ -24,7 +24,18 @@ pub fn sim_workcell(loaded: &LoadedRobot) -> Result<Workcell, WorkcellError> {
     Workcell::new(config)
 }
 
-/// The simulated arm of a work cell with the config's camera.
+/// The simulated arm of a work cell with the config's camera; its captures carry masks
+/// unless `[sim] masks = false`.
 pub fn sim_arm(cell: &Workcell, loaded: &LoadedRobot) -> SimArm {
-    cell.sim_arm(loaded.intrinsics)
+    let mut arm = cell.sim_arm(loaded.intrinsics);
+    arm.masks = loaded.config.sim.as_ref().is_none_or(|s| s.masks);
+    arm
+}
+
+/// The simulated arm of a work cell with the object taken out, for background calibration:
+/// it renders the empty cell, and only the table and the fixtures stop its motions.
+pub fn empty_cell_sim_arm(cell: &Workcell, loaded: &LoadedRobot) -> Result<SimArm, WorkcellError> {
+    let mut arm = cell.empty_sim_arm(loaded.intrinsics)?;
+    arm.masks = loaded.config.sim.as_ref().is_none_or(|s| s.masks);
+    Ok(arm)
 }

@@ -164,4 +164,27 @@ impl Workcell {
         )
         .with_empty_cell(Arc::new(self.scene.empty_renderer()))
     }
+
+    /// A simulated arm in this cell with the object taken out (background calibration): it
+    /// renders the empty cell and refuses only trajectories that hit the table or a fixture,
+    /// since motions planned for the empty cell may pass where the object stood.
+    pub fn empty_sim_arm(&self, intrinsics: Intrinsics) -> Result<SimArm, WorkcellError> {
+        let empty = CollisionChecker::new(
+            self.arm.clone(),
+            &Environment {
+                table: Some(self.config.cell.table),
+                object: None,
+                fixtures: self.config.cell.fixtures.clone(),
+            },
+        )?;
+        let mut arm = SimArm::new(
+            self.arm.clone(),
+            self.renderer.clone(),
+            intrinsics,
+            Some(Arc::new(empty)),
+        )
+        .with_empty_cell(Arc::new(self.scene.empty_renderer()));
+        arm.object_present = false;
+        Ok(arm)
+    }
 }

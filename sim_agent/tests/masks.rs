@@ -5,6 +5,8 @@
 //!    segmented against it, and localization from those masks stays within the README's
 //!    2-view localization figures and close to localization from the simulator's masks.
 //! 2. An elongated box turned in the world: the reference axes follow its long side.
+//! 3. Calibration skips the poses no motion reaches, fails when none is, and writes nothing
+//!    when stopped.
 
 use nalgebra::{Isometry3, Vector3};
 use planner_server::localization::{localize, CarvingConfig, Silhouette};
@@ -203,4 +205,105 @@ fn reference_axes_follow_a_turned_elongated_object() {
         .collect();
     let world = robot_agent::agent::reference_axes(&bare, &center, size, 0.0);
     assert_eq!(world[0], Vector3::x());
+}
+
+#[test]
+fn calibration_skips_unreachable_poses_and_stops_when_asked() {
+    use robot_agent::segmentation::{calibrate_background_with, CalibrationStep};
+    use robot_agent::StopSignal;
+    use std::cell::RefCell;
+    let intrinsics = Intrinsics::default().scaled_to(80, 60);
+    let cell = Workcell::new(WorkcellConfig::ur5_default("generated")).expect("cell");
+    let mut arm = cell
+        .empty_sim_arm(intrinsics)
+        .expect("the empty cell's arm");
+    let region = table_region([0.5, 0.0], 0.22, 0.35);
+    let reachable = overview_cameras(&region, 0.45, 1, intrinsics)[0].world_from_camera;
+    let far = Isometry3::from_parts(
+        nalgebra::Translation3::new(5.0, 0.0, 1.0),
+        reachable.rotation,
+    );
+    let dir = tempfile::tempdir().expect("tempdir");
+    let steps = RefCell::new(Vec::new());
+    let calib = calibrate_background_with(
+        &mut arm,
+        &robot_agent::cell::Cell::default(),
+        &MotionConfig::default(),
+        &[far, reachable],
+        dir.path(),
+        &StopSignal::default(),
+        &mut |step| {
+            steps.borrow_mut().push(match step {
+                CalibrationStep::Taken { index, .. } => (index, true),
+                CalibrationStep::Skipped { index, .. } => (index, false),
+            })
+        },
+    )
+    .expect("one pose is reachable");
+    assert_eq!(steps.into_inner(), vec![(0, false), (1, true)]);
+    assert_eq!(calib.taken, vec![1]);
+    assert_eq!(calib.skipped.len(), 1);
+    assert_eq!(calib.skipped[0].0, 0);
+    assert_eq!(
+        Backgrounds::load(dir.path()).expect("written").views.len(),
+        1
+    );
+    // The background is the empty cell: the object, back in, is found against it.
+    let mut with_object = cell.sim_arm(intrinsics);
+    let current = with_object.joints().expect("joints");
+    let checker = CollisionChecker::new(
+        cell.arm.clone(),
+        &Environment {
+            table: Some(Table::default()),
+            object: None,
+            fixtures: Vec::new(),
+        },
+    )
+    .expect("checker");
+    let planner = MotionPlanner::new(&checker, MotionConfig::default(), None);
+    let (_, motion) = planner
+        .plan_to_camera_pose(&current, &reachable)
+        .expect("reachable");
+    with_object.execute(&motion.trajectory).expect("executes");
+    let truth = with_object
+        .capture()
+        .expect("captures")
+        .mask
+        .expect("sim mask");
+    with_object.masks = false;
+    let capture = with_object.capture().expect("captures");
+    let mask = calib
+        .backgrounds
+        .mask_for(&capture, &SegmentationConfig::default())
+        .expect("a background at this pose")
+        .expect("segments");
+    assert!(iou(&mask, &truth) > 0.9, "IoU {}", iou(&mask, &truth));
+
+    // Nothing reachable, or a stop: an error, nothing written.
+    let empty = tempfile::tempdir().expect("tempdir");
+    let err = calibrate_background_with(
+        &mut arm,
+        &robot_agent::cell::Cell::default(),
+        &MotionConfig::default(),
+        &[far],
+        empty.path(),
+        &StopSignal::default(),
+        &mut |_| {},
+    )
+    .expect_err("unreachable");
+    assert!(err.to_string().contains("none of the 1 poses"), "{err}");
+    let stop = StopSignal::default();
+    stop.request_stop();
+    let err = calibrate_background_with(
+        &mut arm,
+        &robot_agent::cell::Cell::default(),
+        &MotionConfig::default(),
+        &[reachable, far],
+        empty.path(),
+        &stop,
+        &mut |_| {},
+    )
+    .expect_err("stopped");
+    assert!(err.to_string().contains("stopped after 0 of 2"), "{err}");
+    assert!(!empty.path().join("backgrounds.json").exists());
 }

@@ -582,22 +582,20 @@ pub fn build_proxy(config: &WorkerConfig, ctx: &JobContext<'_>) -> Result<(Mesh,
     Ok((mesh, iou))
 }
 
-/// The reference captures as registration views (each needs its mask).
+/// The reference captures with masks as registration views (registration measures
+/// silhouettes; a robot that could not segment a reference sends it without a mask). None
+/// with a mask is an error: the server then falls back to its own proxy.
 pub fn reference_views(references: &[PosedCapture]) -> Result<Vec<RefView>, String> {
-    references
+    let views: Vec<RefView> = references
         .iter()
         .enumerate()
-        .map(|(i, c)| {
+        .filter_map(|(i, c)| c.mask.as_ref().map(|m| (i, c, m)))
+        .map(|(i, c, m)| {
             let world_from_camera = c
                 .world_from_camera
                 .isometry()
                 .ok_or(format!("reference {i}: invalid pose"))?;
-            let mask = c
-                .mask
-                .as_ref()
-                .ok_or(format!("reference {i} has no mask"))?
-                .to_mask()
-                .map_err(|e| format!("reference {i}: {e}"))?;
+            let mask = m.to_mask().map_err(|e| format!("reference {i}: {e}"))?;
             Ok(RefView {
                 camera: protocol::Camera {
                     intrinsics: c.intrinsics,
@@ -606,7 +604,11 @@ pub fn reference_views(references: &[PosedCapture]) -> Result<Vec<RefView>, Stri
                 mask,
             })
         })
-        .collect()
+        .collect::<Result<_, String>>()?;
+    if views.is_empty() && !references.is_empty() {
+        return Err("no reference capture has a mask to register against".into());
+    }
+    Ok(views)
 }
 
 /// Parses a duration such as `1800s`, `30m`, `2h`, `500ms` or a plain number of seconds.

@@ -140,18 +140,15 @@ pub fn new_job(stored: StoredRecord, region: CarvingRegion, now: Instant) -> Job
     }
 }
 
-/// A capture as the pipeline takes it (decoded image and mask).
+/// A capture as the pipeline takes it (decoded image, and mask if any: a reference capture
+/// may come without one, a carving capture may not, see [`silhouettes`]).
 pub fn capture_to_posed(c: &PosedCapture) -> Result<PosedImage, String> {
     let world_from_camera = c
         .world_from_camera
         .isometry()
         .ok_or("invalid capture pose")?;
     let image = c.image.to_rgb()?;
-    let mask = c
-        .mask
-        .as_ref()
-        .ok_or("capture without a mask (segment the image first)")?
-        .to_mask()?;
+    let mask = c.mask.as_ref().map(|m| m.to_mask()).transpose()?;
     Ok(PosedImage {
         camera: Camera {
             intrinsics: c.intrinsics,
@@ -162,14 +159,18 @@ pub fn capture_to_posed(c: &PosedCapture) -> Result<PosedImage, String> {
     })
 }
 
-/// The carving silhouettes of some captures.
+/// The carving silhouettes of some captures (each needs its mask: carving is where the
+/// object's place comes from).
 pub fn silhouettes(captures: &[PosedCapture]) -> Result<Vec<Silhouette>, String> {
     captures
         .iter()
         .map(|c| {
-            capture_to_posed(c).map(|p| Silhouette {
+            let p = capture_to_posed(c)?;
+            Ok(Silhouette {
                 camera: p.camera,
-                mask: p.mask,
+                mask: p
+                    .mask
+                    .ok_or("carving capture without a mask (segment the image first)")?,
             })
         })
         .collect()

@@ -22,7 +22,7 @@ mod uplink;
 use std::collections::{BTreeSet, HashMap, HashSet, VecDeque};
 use std::time::{Duration, Instant};
 
-use nalgebra::{Isometry3, Point3};
+use nalgebra::Isometry3;
 use protocol::messages::{ErrorKind, JobStage, Message};
 use protocol::monitoring::ProxyRetries;
 
@@ -473,12 +473,12 @@ impl Core {
 
     /// The carving region of a robot: the configured box in front of its base.
     pub(crate) fn region(&self, world_from_base: &Isometry3<f64>) -> CarvingRegion {
-        let c = world_from_base * Point3::from(self.config.region_center_in_base);
-        let (h, z) = (self.config.region_half, self.config.region_height);
-        CarvingRegion {
-            min: Point3::new(c.x - h, c.y - h, c.z),
-            max: Point3::new(c.x + h, c.y + h, c.z + z),
-        }
+        CarvingRegion::in_front_of(
+            world_from_base,
+            self.config.region_center_in_base,
+            self.config.region_half,
+            self.config.region_height,
+        )
     }
 
     fn on_robot_lost(&mut self, robot: &str, _now: Instant) {

@@ -334,6 +334,48 @@ fn a_job_runs_from_hello_to_a_durable_done() {
 }
 
 #[test]
+fn references_without_masks_are_planned_but_carving_needs_them() {
+    // A camera that gives no masks, with backgrounds only at the carving poses: the agent
+    // sends its references unsegmented; the hull proxy carves from the carving views alone.
+    let mut h = Harness::new();
+    let (job, candidates) = h.reach_reference("r1");
+    let mut reach = h.reachability(&job, &candidates);
+    if let Message::Reachability { captures, .. } = &mut reach {
+        for c in captures.iter_mut() {
+            c.mask = None;
+        }
+    }
+    h.send("r1", &reach);
+    let sent = h.take_sent();
+    assert!(
+        matches!(sent.as_slice(), [(_, Message::Plan { .. })]),
+        "{sent:?}"
+    );
+    assert_eq!(h.stage(&job), Some(JobStage::Executing));
+    let (job, poses) = h.start_job("r2");
+    let captures = poses
+        .iter()
+        .map(|p| PosedCapture {
+            mask: None,
+            ..h.capture(p)
+        })
+        .collect();
+    h.send(
+        "r2",
+        &Message::CarvingCapture {
+            job: job.clone(),
+            captures,
+        },
+    );
+    let sent = h.take_sent();
+    assert_eq!(error_kinds(&sent), vec![ErrorKind::BadMessage], "{sent:?}");
+    let Some((_, Message::Error { message, .. })) = sent.first() else {
+        panic!("no error");
+    };
+    assert!(message.contains("without a mask"), "{message}");
+}
+
+#[test]
 fn an_archive_failure_fails_the_job_with_its_reason() {
     let mut h = Harness::new();
     let (job, candidates, path) = h.reach_executing("r1");
