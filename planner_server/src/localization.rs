@@ -22,6 +22,10 @@ use protocol::{Camera, Mask, Mesh};
 use rayon::prelude::*;
 use serde::Serialize;
 
+/// The carving region and the overview poses are shared with the agents (their background
+/// calibration looks from the same poses).
+pub use protocol::carving::{base_heading, overview_poses, CarvingRegion};
+
 /// One carving view: the camera and the object's silhouette in its image.
 #[derive(Clone, Debug)]
 pub struct Silhouette {
@@ -29,15 +33,6 @@ pub struct Silhouette {
     pub camera: Camera,
     /// Object mask.
     pub mask: Mask,
-}
-
-/// The axis-aligned box that is carved (the table-top workspace).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct CarvingRegion {
-    /// Lower corner.
-    pub min: Point3<f64>,
-    /// Upper corner.
-    pub max: Point3<f64>,
 }
 
 /// Carving options.
@@ -325,49 +320,6 @@ fn inside_cone(s: &Silhouette, borders: &[bool; 4], p: &Point3<f64>) -> bool {
         return outside.iter().zip(borders).any(|(&o, &b)| o && b);
     }
     s.mask.data[v as usize * intr.width as usize + u as usize] != 0
-}
-
-/// The fixed overview (carving) poses, in order: from above (tilted 6° towards the base's −y),
-/// from the base's −y side at 12° elevation, from its +y side at 12°, and from its −x side (the
-/// arm's) at 35°; all `distance` from a point 5 cm above the region's floor centre, the sides
-/// those of a base turned by `heading` ([`base_heading`]) about the world's z. Returns up to 4
-/// poses (`world_from_camera`).
-///
-/// Why these: two cones bound an object best when they are orthogonal, and a low side view
-/// bounds the height with nearly horizontal rays; measured on the asset objects, a 12° side
-/// view halves the 2-view size error of a 35° one (`sim_agent eval-localization`). Why turned
-/// with the base: the region lies in front of the base, so the world's −y side of it can be
-/// where a turned arm itself stands.
-pub fn overview_poses(
-    region: &CarvingRegion,
-    heading: f64,
-    distance: f64,
-    count: usize,
-) -> Vec<nalgebra::Isometry3<f64>> {
-    let c = Point3::new(
-        0.5 * (region.min.x + region.max.x),
-        0.5 * (region.min.y + region.max.y),
-        region.min.z + 0.05,
-    );
-    let (low, mid) = (12f64.to_radians(), 35f64.to_radians());
-    let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), heading);
-    let dirs = [
-        Vector3::new(0.0, -0.1, 1.0).normalize(),
-        Vector3::new(0.0, -low.cos(), low.sin()),
-        Vector3::new(0.0, low.cos(), low.sin()),
-        Vector3::new(-mid.cos(), 0.0, mid.sin()),
-    ];
-    dirs.iter()
-        .take(count.min(4))
-        .map(|d| protocol::geometry::look_at(&(c + turn * d * distance), &c, None))
-        .collect()
-}
-
-/// The direction the base's x axis points in the world's xy plane (rad from the world's x
-/// axis): the turn of a base standing on a horizontal floor.
-pub fn base_heading(world_from_base: &nalgebra::Isometry3<f64>) -> f64 {
-    let x = world_from_base.rotation * Vector3::x();
-    x.y.atan2(x.x)
 }
 
 /// Localizes the object from carving views (see the module documentation).
