@@ -156,8 +156,10 @@ impl Core {
         let failed: BTreeSet<u32> = j.record().unreachable.iter().copied().collect();
         let (mut new_path, mut new_poses, mut new_cost) =
             (path[..done].to_vec(), poses[..done].to_vec(), cost);
+        // The report of the plan the robot now follows (a re-plan's own gaps, β and times).
+        let mut new_report = None;
         match result {
-            Ok((rest, rest_cost, _report)) => {
+            Ok((rest, rest_cost, report)) => {
                 let start = path[..done]
                     .iter()
                     .rev()
@@ -182,6 +184,7 @@ impl Core {
                     );
                     new_path.extend(rest);
                     new_cost = rest_cost;
+                    new_report = Some(report);
                 }
             }
             Err(e) => {
@@ -196,8 +199,16 @@ impl Core {
         record.replans += 1;
         record.planned_views = new_path.len();
         record.movement_cost = new_cost;
+        if let Some(report) = &new_report {
+            record.plan = Some((**report).clone());
+        }
         j.plan = Some((new_path, new_poses, new_cost));
         let robot = j.record().robot.clone();
+        if let Some(report) = new_report {
+            self.latencies
+                .record("covering", report.timings_ms.covering);
+            self.latencies.record("path", report.timings_ms.path);
+        }
         self.store_and_send_revision(&robot, job_id);
     }
 

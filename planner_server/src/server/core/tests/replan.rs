@@ -3,7 +3,7 @@
 use protocol::messages::{JobStage, Message};
 
 use super::Harness;
-use crate::server::core::{Effect, Event, Work};
+use crate::server::core::{Effect, Event, Work, WorkDone};
 
 fn replan_request(job: &str, revision: u32, attempted: u32, failed: Vec<u32>) -> Message {
     Message::ReplanRequest {
@@ -59,7 +59,32 @@ fn failed_views_are_replanned_with_them_excluded_and_the_captures_fixed() {
     assert!(h.held.iter().all(|e| !matches!(e, Effect::Work(_))));
     assert!(h.take_sent().is_empty());
 
-    h.feed(Event::Done(work.run()));
+    let first_report = h
+        .core
+        .job(&job)
+        .and_then(|j| j.record().plan.clone())
+        .expect("the first plan's report");
+    let covering_runs = h.core.status(h.now).latency["covering"].count;
+    let done = work.run();
+    let replan_report = match &done {
+        WorkDone::Planned {
+            result: Some(Ok((_, _, report))),
+            ..
+        } => (**report).clone(),
+        _ => panic!("the re-plan failed"),
+    };
+    assert_ne!(replan_report, first_report);
+    h.feed(Event::Done(done));
+    // The record and the status describe the plan the robot follows now.
+    assert_eq!(
+        h.core.job(&job).and_then(|j| j.record().plan.clone()),
+        Some(replan_report),
+        "the record keeps the first plan's report"
+    );
+    assert_eq!(
+        h.core.status(h.now).latency["covering"].count,
+        covering_runs + 1
+    );
     let sent = h.take_sent();
     let (new_path, poses) = match sent.as_slice() {
         [(
