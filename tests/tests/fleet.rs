@@ -78,7 +78,9 @@ fn three_robots_complete_their_jobs() {
     assert_eq!(status.completed, 3);
     assert_eq!(status.latency["job"].count, 3);
     assert!(status.latency["job"].p99_ms >= status.latency["job"].p50_ms);
-    assert_eq!(status.latency["covering"].count, 3);
+    // One covering per job and one per re-plan after failed views.
+    let replans: usize = jobs.iter().map(|j| j.replans as usize).sum();
+    assert_eq!(status.latency["covering"].count, 3 + replans);
     assert_eq!(
         status.unproven_plans,
         jobs.iter()
