@@ -221,6 +221,63 @@ pub fn check_done_job(
     t
 }
 
+/// The head of a test `robot.toml`: the id, the driver, `[server]` (one endpoint), a UR5
+/// `[arm]` at the world origin with the camera 5 cm along the flange, and a 200×150 `[camera]`
+/// — the last table, so a caller may add camera keys right after it.
+pub fn robot_toml_head(robot: &str, driver: &str, server: &str) -> String {
+    format!(
+        r#"
+robot = "{robot}"
+driver = "{driver}"
+
+[server]
+connect = ["{server}"]
+reply_timeout_s = 120.0
+
+[arm]
+model = {{ kind = "ur", model = "ur5" }}
+world_from_base = {{ xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }}
+flange_from_camera = {{ xyz = [0.0, 0.0, 0.05], rpy = [0.0, 0.0, 0.0] }}
+camera_radius = 0.04
+home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+
+[camera]
+width = 200
+height = 150
+fx = 190.75
+fy = 190.28
+cx = 101.49
+cy = 77.61
+"#
+    )
+}
+
+/// Waits (up to 240 s) until a job of the server `server_id` is executing with at least one
+/// capture stored, and returns its id; `None` when `running` (the robot's thread) finished
+/// first, so the caller can say how the robot ended.
+pub fn wait_executing_on<T>(
+    session: &zenoh::Session,
+    server_id: &str,
+    running: &std::thread::JoinHandle<T>,
+) -> Option<String> {
+    let suffix = format!(".{server_id}");
+    wait_until(
+        Duration::from_secs(240),
+        "the robot's job executing with a capture (or the robot ending)",
+        || {
+            let executing = query_jobs(session).into_iter().find(|j| {
+                j.job.ends_with(&suffix)
+                    && j.stage == protocol::messages::JobStage::Executing
+                    && j.captured >= 1
+            });
+            match executing {
+                Some(j) => Some(Some(j.job)),
+                None => running.is_finished().then_some(None),
+            }
+        },
+    )
+}
+
 /// Polls `probe` every 100 ms until it returns `Some`, or panics after `limit` naming `what`.
 pub fn wait_until<T>(limit: Duration, what: &str, mut probe: impl FnMut() -> Option<T>) -> T {
     let deadline = Instant::now() + limit;

@@ -22,30 +22,9 @@ use robot_agent::config::RobotConfig;
 use robot_agent::segmentation::Backgrounds;
 
 fn robot_toml(server: &str, dataset: &str) -> String {
+    let head = osvp_tests::robot_toml_head("cell-seg", "sim", server);
     format!(
-        r#"
-robot = "cell-seg"
-driver = "sim"
-
-[server]
-connect = ["{server}"]
-reply_timeout_s = 120.0
-
-[arm]
-model = {{ kind = "ur", model = "ur5" }}
-world_from_base = {{ xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }}
-flange_from_camera = {{ xyz = [0.0, 0.0, 0.05], rpy = [0.0, 0.0, 0.0] }}
-camera_radius = 0.04
-home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
-
-[camera]
-width = 200
-height = 150
-fx = 190.75
-fy = 190.28
-cx = 101.49
-cy = 77.61
-
+        r#"{head}
 [agent]
 dataset_dir = "{dataset}"
 jobs = 1

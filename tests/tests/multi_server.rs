@@ -242,20 +242,7 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
             sim_agent::fleet::run_robot(&config, &robot, "generated", placement)
         })
     };
-    let suffix_a = format!(".{id_a}");
-    let job = wait_until(
-        Duration::from_secs(240),
-        "the robot's job executing on A with a capture (or the robot ending)",
-        || {
-            let executing = query_jobs(&watch).into_iter().find(|j| {
-                j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
-            });
-            match executing {
-                Some(j) => Some(Some(j.job)),
-                None => run.is_finished().then_some(None),
-            }
-        },
-    );
+    let job = osvp_tests::wait_executing_on(&watch, &id_a, &run);
     let Some(job) = job else {
         let summary = run.join().expect("robot thread");
         panic!(

@@ -6,7 +6,7 @@
 
 use std::time::{Duration, Instant};
 
-use osvp_tests::{client, query_jobs, wait_until, Node};
+use osvp_tests::{client, wait_until, Node};
 use protocol::keys;
 use protocol::messages::JobStage;
 use protocol::monitoring::JobRecord;
@@ -107,20 +107,7 @@ fn after_a_partition_heals_the_job_is_active_on_one_server_only() {
     let mut fleet = osvp_tests::test_fleet_config(&ep_r, 1, &dir.path().join("fleet"));
     fleet.connect = vec![ep_r.clone(), ep_b.clone()];
     let run = std::thread::spawn(move || sim_agent::fleet::run_fleet(&fleet));
-    let suffix_a = format!(".{id_a}");
-    let job = wait_until(
-        Duration::from_secs(240),
-        "the robot's job executing on A with a capture (or the robot ending)",
-        || {
-            let executing = query_jobs(&watch).into_iter().find(|j| {
-                j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
-            });
-            match executing {
-                Some(j) => Some(Some(j.job)),
-                None => run.is_finished().then_some(None),
-            }
-        },
-    );
+    let job = osvp_tests::wait_executing_on(&watch, &id_a, &run);
     let Some(job) = job else {
         let results = run.join().expect("fleet thread");
         let ended: Vec<_> = results

@@ -14,30 +14,9 @@ use protocol::messages::JobStage;
 use robot_agent::config::RobotConfig;
 
 fn robot_toml(server: &str, bridge: &str, dataset: &Path) -> String {
+    let head = osvp_tests::robot_toml_head("ur5-ros", "ros2", server);
     format!(
-        r#"
-robot = "ur5-ros"
-driver = "ros2"
-
-[server]
-connect = ["{server}"]
-reply_timeout_s = 120.0
-
-[arm]
-model = {{ kind = "ur", model = "ur5" }}
-world_from_base = {{ xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }}
-flange_from_camera = {{ xyz = [0.0, 0.0, 0.05], rpy = [0.0, 0.0, 0.0] }}
-camera_radius = 0.04
-home = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
-
-[camera]
-width = 200
-height = 150
-fx = 190.75
-fy = 190.28
-cx = 101.49
-cy = 77.61
-distortion = {{ k1 = -0.05, k2 = 0.01, p1 = 0.0, p2 = 0.0, k3 = 0.0 }}
+        r#"{head}distortion = {{ k1 = -0.05, k2 = 0.01, p1 = 0.0, p2 = 0.0, k3 = 0.0 }}
 
 [agent]
 dataset_dir = "{dataset}"
