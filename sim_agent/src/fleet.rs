@@ -61,6 +61,9 @@ pub struct FleetConfig {
     /// Fault injection: these motions of every arm (0 = its first) stop halfway with a
     /// fault, so the views they go to fail and the plan is re-planned.
     pub failing_motions: Vec<usize>,
+    /// Wall-clock seconds per simulated second of motion (0: at once; tests that act while
+    /// arms move use a fraction).
+    pub motion_pace: f64,
 }
 
 impl FleetConfig {
@@ -80,6 +83,7 @@ impl FleetConfig {
             upload_drop_rate: 0.0,
             tls_root_ca: None,
             failing_motions: Vec::new(),
+            motion_pace: 0.0,
         }
     }
 }
@@ -260,6 +264,7 @@ fn run_robot_inner(
     let intrinsics = loaded.intrinsics;
     let mut arm = sim_arm(&cell, &loaded);
     arm.failing_motions = config.failing_motions.iter().copied().collect();
+    arm.pace = config.motion_pace;
     let credentials = config
         .passwords
         .get(robot)

@@ -48,6 +48,9 @@ pub struct SimArm {
     /// Fault injection: these motions (0 = the first trajectory executed) stop halfway with a
     /// fault, as a real arm's protective stop does.
     pub failing_motions: std::collections::BTreeSet<usize>,
+    /// Wall-clock seconds each simulated second of motion takes (0: at once), so that a test
+    /// can act while an arm is on its way.
+    pub pace: f64,
     motions: usize,
     captures: u64,
 }
@@ -73,6 +76,7 @@ impl SimArm {
             masks: true,
             noise: None,
             failing_motions: Default::default(),
+            pace: 0.0,
             motions: 0,
             captures: 0,
         }
@@ -205,6 +209,12 @@ impl Robot for SimArm {
             return Err(RobotError::Fault(format!(
                 "injected fault: motion {motion} stopped halfway"
             )));
+        }
+        if self.pace > 0.0 {
+            let wall = trajectory.duration() * self.pace;
+            if wall.is_finite() {
+                std::thread::sleep(std::time::Duration::from_secs_f64(wall));
+            }
         }
         if let Some(last) = trajectory.waypoints.last() {
             self.joints = last.clone();

@@ -107,18 +107,23 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
     // Every robot connects through A first: A's death also moves their sessions.
     let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &dir.path().join("fleet"));
     fleet.connect = vec![ep_a.clone(), ep_b.clone()];
+    // The arms move at a fifth of their speed, so A is killed while its jobs execute.
+    fleet.motion_pace = 0.2;
     let fleet_out = fleet.out.clone();
     let run = std::thread::spawn(move || sim_agent::fleet::run_fleet(&fleet));
     let suffix_a = format!(".{id_a}");
-    wait_until(
-        Duration::from_secs(240),
-        "a job of server A executing with a capture",
-        || {
-            query_jobs(&watch).into_iter().find(|j| {
-                j.job.ends_with(&suffix_a) && j.stage == JobStage::Executing && j.captured >= 1
-            })
-        },
-    );
+    if osvp_tests::wait_executing_on(&watch, &id_a, &run).is_none() {
+        let results = run.join().expect("fleet thread");
+        let ended: Vec<_> = results
+            .iter()
+            .map(|r| (&r.robot, &r.job, &r.state, &r.error))
+            .collect();
+        panic!(
+            "the robots ended before a job of A executed: {ended:?}; A: {}; B: {}",
+            server_a.log_tail(),
+            server_b.log_tail()
+        );
+    }
     let on_a: Vec<String> = query_jobs(&watch)
         .into_iter()
         .filter(|j| j.job.ends_with(&suffix_a) && j.stage != JobStage::Done)
