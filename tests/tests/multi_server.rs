@@ -105,25 +105,34 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
     );
 
     // Every robot connects through A first: A's death also moves their sessions.
-    let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &dir.path().join("fleet"));
-    fleet.connect = vec![ep_a.clone(), ep_b.clone()];
-    // The arms move at a fifth of their speed, so A is killed while its jobs execute.
-    fleet.motion_pace = 0.2;
-    let fleet_out = fleet.out.clone();
-    let run = std::thread::spawn(move || sim_agent::fleet::run_fleet(&fleet));
-    let suffix_a = format!(".{id_a}");
-    if osvp_tests::wait_executing_on(&watch, &id_a, &run).is_none() {
+    // A robot that has heard of one server only places its job there: when every job of a run
+    // lands on B, nothing of A is tested, and the fleet runs again.
+    let mut attempt = 0;
+    let (fleet_out, run) = loop {
+        let out = dir.path().join(format!("fleet{attempt}"));
+        let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &out);
+        fleet.connect = vec![ep_a.clone(), ep_b.clone()];
+        // The arms move at a fifth of their speed, so A is killed while its jobs execute.
+        fleet.motion_pace = 0.2;
+        let run = std::thread::spawn(move || sim_agent::fleet::run_fleet(&fleet));
+        if osvp_tests::wait_executing_on(&watch, &id_a, &run).is_some() {
+            break (out, run);
+        }
         let results = run.join().expect("fleet thread");
         let ended: Vec<_> = results
             .iter()
             .map(|r| (&r.robot, &r.job, &r.state, &r.error))
             .collect();
-        panic!(
-            "the robots ended before a job of A executed: {ended:?}; A: {}; B: {}",
+        attempt += 1;
+        assert!(
+            attempt < 3,
+            "the robots ended before a job of A executed, {attempt} times: {ended:?}; A: {}; B: {}",
             server_a.log_tail(),
             server_b.log_tail()
         );
-    }
+        eprintln!("every job of run {attempt} went to B ({ended:?}); running the fleet again");
+    };
+    let suffix_a = format!(".{id_a}");
     let on_a: Vec<String> = query_jobs(&watch)
         .into_iter()
         .filter(|j| j.job.ends_with(&suffix_a) && j.stage != JobStage::Done)
