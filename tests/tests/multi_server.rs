@@ -109,7 +109,8 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
     // lands on B, nothing of A is tested, and the fleet runs again.
     let mut attempt = 0;
     let (fleet_out, run) = loop {
-        let out = dir.path().join(format!("fleet{attempt}"));
+        // The worker reads the objects of the fleet's world under this folder.
+        let out = dir.path().join("fleet");
         let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &out);
         fleet.connect = vec![ep_a.clone(), ep_b.clone()];
         // The arms move at a fifth of their speed, so A is killed while its jobs execute.
