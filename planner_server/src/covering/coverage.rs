@@ -165,7 +165,13 @@ impl CoveringProblem {
                 pb.add_row(1.0.., &terms);
             }
             calls += 1;
-            match super::run_mip(pb, self.n_views, &greedy, time_limit)? {
+            match super::run_mip(
+                pb,
+                self.n_views,
+                &greedy,
+                time_limit,
+                super::MipGoal::Search,
+            )? {
                 HighsOutcome::Solved(s) if s.len() <= greedy.len() => {
                     let k = s.len() as f64;
                     (s, true, k)
@@ -215,9 +221,9 @@ impl CoveringProblem {
     ) -> Result<CoverageOutcome, CoveringError> {
         let n = self.n_views;
         let k = start.selection.len();
-        // A count of views that no selection can undercut needs no solve: the covering optimum
-        // alone is a lower bound, so an empty extra set is minimal.
-        if start.extra.is_empty() || k == 0 {
+        // A count of views that no selection can undercut needs no solve: the covering views
+        // alone need `x_floor`, so no extra view on top of that many is minimal.
+        if (start.extra.is_empty() && k <= x_floor) || k == 0 {
             return Ok(start);
         }
         let (on, _) = forced;
@@ -246,25 +252,14 @@ impl CoveringProblem {
         pb.add_row(..=(k - 1) as f64, &total);
         let covering: Vec<(highs::Col, f64)> = x.iter().map(|&c| (c, 1.0)).collect();
         pb.add_row(x_floor as f64.., &covering);
-        // The warm start in the model's column order: x, then the y columns that exist.
-        let extra = selection_bits(self.words, &start.extra);
-        let mut warm: Vec<usize> = start
-            .selection
-            .iter()
-            .copied()
-            .filter(|&v| !bit(&extra, v))
-            .collect();
+        // The cap is one below the start's count, so the start is no warm start; y columns
+        // follow the x columns in view order.
         let mut y_index = vec![usize::MAX; n];
         let mut next = n;
         for (v, c) in y.iter().enumerate() {
             if c.is_some() {
                 y_index[v] = next;
                 next += 1;
-            }
-        }
-        for &v in &start.extra {
-            if y_index[v] != usize::MAX {
-                warm.push(y_index[v]);
             }
         }
         let read = |cols: &[usize]| -> (Vec<usize>, Vec<usize>) {
@@ -282,50 +277,52 @@ impl CoveringProblem {
             sel.extend(extra.iter().copied());
             (sel, extra)
         };
-        Ok(match super::run_mip(pb, next, &warm, time_limit)? {
-            HighsOutcome::Infeasible => CoverageOutcome {
-                optimal: true,
-                bound: k as f64,
-                solver_calls: start.solver_calls + 1,
-                ..start
-            },
-            HighsOutcome::Solved(cols) => {
-                let (selection, extra) = read(&cols);
-                CoverageOutcome {
-                    bound: selection.len() as f64,
-                    selection,
-                    extra,
+        Ok(
+            match super::run_mip(pb, next, &[], time_limit, super::MipGoal::Proof)? {
+                HighsOutcome::Infeasible => CoverageOutcome {
                     optimal: true,
+                    bound: k as f64,
                     solver_calls: start.solver_calls + 1,
+                    ..start
+                },
+                HighsOutcome::Solved(cols) => {
+                    let (selection, extra) = read(&cols);
+                    CoverageOutcome {
+                        bound: selection.len() as f64,
+                        selection,
+                        extra,
+                        optimal: true,
+                        solver_calls: start.solver_calls + 1,
+                    }
                 }
-            }
-            HighsOutcome::TimeLimit { selection, bound } => {
-                tracing::warn!(
-                    beta,
-                    views = k,
-                    time_limit_s = time_limit,
-                    "covering: the joint proof hit the time limit; the selection has a gap"
-                );
-                match selection {
-                    Some(cols) if cols.len() < k => {
-                        let (selection, extra) = read(&cols);
-                        CoverageOutcome {
-                            selection,
-                            extra,
+                HighsOutcome::TimeLimit { selection, bound } => {
+                    tracing::warn!(
+                        beta,
+                        views = k,
+                        time_limit_s = time_limit,
+                        "covering: the joint proof hit the time limit; the selection has a gap"
+                    );
+                    match selection {
+                        Some(cols) if cols.len() < k => {
+                            let (selection, extra) = read(&cols);
+                            CoverageOutcome {
+                                selection,
+                                extra,
+                                optimal: false,
+                                bound,
+                                solver_calls: start.solver_calls + 1,
+                            }
+                        }
+                        _ => CoverageOutcome {
                             optimal: false,
                             bound,
                             solver_calls: start.solver_calls + 1,
-                        }
+                            ..start
+                        },
                     }
-                    _ => CoverageOutcome {
-                        optimal: false,
-                        bound,
-                        solver_calls: start.solver_calls + 1,
-                        ..start
-                    },
                 }
-            }
-        })
+            },
+        )
     }
 }
 

@@ -26,16 +26,17 @@
 //!    clique inequalities of the conflict graph (a much tighter relaxation than pairwise rows)
 //!    and the rows left after applying the propagated fixings.
 //! 5. At β*, the local search shrinks the incumbent down to the LP bound ⌈LP⌉ (reaching it
-//!    proves optimality without a MIP), then more local searches with other seeds try. Every
-//!    search is bounded by a number of moves, never by time, so the selection does not depend
-//!    on the machine's speed or load. Otherwise the final model minimises Σx with the
-//!    incumbent as a warm start and the cut `Σx ≤ k − 1`: infeasibility proves the incumbent
-//!    optimal. HiGHS runs on one thread with a fixed seed (deterministic); its time limit is
-//!    only a safety net, and a hit is reported as a gap.
+//!    proves optimality without a MIP), then one more local search with another seed tries.
+//!    Every search is bounded by a number of moves, never by time, so the selection does not
+//!    depend on the machine's speed or load. Otherwise the final model minimises Σx under the
+//!    cut `Σx ≤ k − 1` (HiGHS without primal heuristics: a proof): infeasibility proves the
+//!    incumbent optimal. HiGHS runs on one thread with a fixed seed (deterministic); its time
+//!    limit is only a safety net, and a hit is reported as a gap.
 //! 6. The points without a row that some allowed candidate sees get coverage-only rows
 //!    ([`coverage`]), met by extra views the distance rule does not apply to, so they cannot
 //!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof
-//!    of step 5: the joint minimisation proves the total minimal by itself.
+//!    of step 5: the joint minimisation proves the total minimal by itself; one that meets them
+//!    all stays a candidate start for it when step 5 finds fewer covering views.
 
 use std::time::Instant;
 
@@ -53,8 +54,8 @@ pub use coverage::CoverageRule;
 use local_search::LocalSearch;
 
 /// Local searches (other seeds) run before the final HiGHS call when the first one stopped
-/// above the LP bound.
-const EXTRA_SEARCHES: u64 = 2;
+/// above the LP bound (a second one cost more where the first was optimal than it saved).
+const EXTRA_SEARCHES: u64 = 1;
 
 /// Moves per size of the local search before the final model: the last size tried usually
 /// has no solution, so this is mostly spent in vain where the incumbent is already optimal.
@@ -853,23 +854,25 @@ impl CoveringProblem {
         })
     }
 
-    /// Solves the model at `beta` with HiGHS. `minimise` selects the objective (else pure
-    /// feasibility); `cap` adds `Σx ≤ cap`; `start` is a warm start.
+    /// Solves the model at `beta` with HiGHS: without `cap`, a pure feasibility search; with
+    /// it, the minimisation of Σx under `Σx ≤ cap` as a proof (a cap one below the best known
+    /// count, so a warm start would violate it and is not given).
     fn solve_highs(
         &self,
         beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
-        minimise: bool,
         cap: Option<usize>,
-        start: Option<&[usize]>,
         time_limit: f64,
     ) -> Result<HighsOutcome, CoveringError> {
-        let pb = self.model(beta, forced, true, if minimise { 1.0 } else { 0.0 }, cap);
+        let (cost, goal) = match cap {
+            Some(_) => (1.0, MipGoal::Proof),
+            None => (0.0, MipGoal::Search),
+        };
+        let pb = self.model(beta, forced, true, cost, cap);
         let t_solve = Instant::now();
-        let outcome = run_mip(pb, self.n_views, start.unwrap_or(&[]), time_limit)?;
+        let outcome = run_mip(pb, self.n_views, &[], time_limit, goal)?;
         tracing::debug!(
             beta,
-            minimise,
             ?cap,
             ms = t_solve.elapsed().as_secs_f64() * 1e3,
             "HiGHS"
@@ -898,7 +901,7 @@ impl CoveringProblem {
             };
         if best.is_none() {
             calls += 1;
-            match self.solve_highs(0.0, &forced0, false, None, None, params.limit_s())? {
+            match self.solve_highs(0.0, &forced0, None, params.limit_s())? {
                 HighsOutcome::Solved(s) => best = Some(s),
                 _ => return Err(CoveringError::Infeasible),
             }
@@ -1037,8 +1040,7 @@ impl CoveringProblem {
                 continue;
             }
             calls += 1;
-            let outcome =
-                self.solve_highs(grid[mid], &forced, false, None, None, params.limit_s())?;
+            let outcome = self.solve_highs(grid[mid], &forced, None, params.limit_s())?;
             let (feasible, method, selection) = match outcome {
                 HighsOutcome::Solved(s) => (true, ProbeMethod::Highs, Some(s)),
                 HighsOutcome::TimeLimit {
@@ -1163,19 +1165,17 @@ impl CoveringProblem {
         // proving the covering views alone minimal first would only raise that model's floor on
         // the covering views from the LP bound by a view, and that proof is the slowest solve of
         // the hard cases (mug at α = 6).
-        let joint_decides = params.coverage == CoverageRule::Joint && !self.holes(&best).is_empty();
+        let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
+        let joint_decides = joint && !self.holes(&best).is_empty();
+        // An incumbent that meets every coverage row is a joint selection too: when the proof
+        // below finds fewer covering views that leave rows unmet, it may still be the smaller
+        // total, and the joint minimisation then starts from it.
+        let mut joint_incumbent = (joint && !optimal && !joint_decides).then(|| best.clone());
         if !optimal && !joint_decides {
             calls += 1;
-            // Measured on the duck, mug and soccer ball: the cap plus the warm start is fastest;
-            // without the cap the proof takes 1.7–8× longer.
-            match self.solve_highs(
-                beta,
-                &forced,
-                true,
-                Some(best.len() - 1),
-                Some(&best),
-                params.limit_s(),
-            )? {
+            // Measured on the duck, mug and soccer ball: with the cap the proof is far faster
+            // than a minimisation from the incumbent.
+            match self.solve_highs(beta, &forced, Some(best.len() - 1), params.limit_s())? {
                 HighsOutcome::Infeasible => optimal = true,
                 HighsOutcome::Solved(s) => {
                     best = s;
@@ -1216,8 +1216,22 @@ impl CoveringProblem {
             let t_cov = Instant::now();
             let main_optimal = optimal;
             let mut out = self.cover_holes(&best, params.limit_s())?;
-            let needed_extra = !out.extra.is_empty();
-            if params.coverage == CoverageRule::Joint && needed_extra {
+            if let Some(earlier) = joint_incumbent
+                .take()
+                .filter(|s| s.len() < out.selection.len())
+            {
+                out = coverage::CoverageOutcome {
+                    selection: earlier,
+                    extra: Vec::new(),
+                    optimal: false,
+                    bound: 0.0,
+                    solver_calls: out.solver_calls,
+                };
+            }
+            let needed_extra = out.selection.len() > best.len();
+            if params.coverage == CoverageRule::Joint
+                && (!out.extra.is_empty() || (main_optimal && needed_extra))
+            {
                 let x_floor = if main_optimal { best.len() } else { floor };
                 out = self.solve_joint(beta, &forced, out, x_floor, params.limit_s())?;
                 optimal = out.optimal;
@@ -1302,7 +1316,11 @@ fn without_dominated(rows: Vec<CoverRow>) -> Vec<CoverRow> {
 
 /// The covering stage's HiGHS settings: exact gaps, one thread, a fixed seed (so a solve is
 /// deterministic: the time limit is only a safety net), no feasibility jump, no presolve.
-fn set_mip_options(model: &mut highs::Model, time_limit: f64) -> Result<(), CoveringError> {
+fn set_mip_options(
+    model: &mut highs::Model,
+    time_limit: f64,
+    goal: MipGoal,
+) -> Result<(), CoveringError> {
     for (name, value) in [
         ("mip_rel_gap", 0.0),
         ("mip_abs_gap", 0.0),
@@ -1315,14 +1333,33 @@ fn set_mip_options(model: &mut highs::Model, time_limit: f64) -> Result<(), Cove
     let _ = model.try_set_option("threads", 1);
     let _ = model.try_set_option("random_seed", 0);
     // HiGHS is called where the local search found nothing, so mostly to prove
-    // infeasibility: its feasibility-jump heuristic then only costs time (measured on the
-    // duck: 90 → 50 ms for the β = 2.0 proof, 152 → 103 ms for the final one).
+    // infeasibility: its feasibility-jump heuristic then only costs time.
     let _ = model.try_set_option("mip_heuristic_run_feasibility_jump", false);
-    // Presolve finds little in these models (duck: 12 of 144 columns, no rows) but takes
-    // 40 ms; measured off against on, interleaved: the one HiGHS probe left in the asset
-    // sweep 52 vs 81–128 ms, final proofs equal or faster (tray α = 6: 73–99 vs 151–182 ms).
+    // Presolve finds little in these models (a few fixed columns, no rows) and costs more
+    // than it saves (README, covering stage).
     let _ = model.try_set_option("presolve", "off");
+    if goal == MipGoal::Proof {
+        // A proof starts from the best selection known: primal heuristics (sub-MIPs at the
+        // root) mostly search for what the cap rules out, and branching finds a better
+        // selection where one exists.
+        let _ = model.try_set_option("mip_heuristic_effort", 0.0);
+        for name in [
+            "mip_heuristic_run_rins",
+            "mip_heuristic_run_rens",
+            "mip_heuristic_run_root_reduced_cost",
+        ] {
+            let _ = model.try_set_option(name, false);
+        }
+    }
     Ok(())
+}
+
+/// What a HiGHS call is for: `Search` finds a feasible selection (β probes, small covers),
+/// `Proof` shows that nothing beats a known selection (a cap of one view fewer).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum MipGoal {
+    Search,
+    Proof,
 }
 
 /// What the heuristic learned about one β.
@@ -1349,9 +1386,10 @@ fn run_mip(
     columns: usize,
     start: &[usize],
     time_limit: f64,
+    goal: MipGoal,
 ) -> Result<HighsOutcome, CoveringError> {
     let mut model = pb.optimise(Sense::Minimise);
-    set_mip_options(&mut model, time_limit)?;
+    set_mip_options(&mut model, time_limit, goal)?;
     if !start.is_empty() {
         let mut x = vec![0.0; columns];
         for &c in start {
