@@ -81,17 +81,23 @@ impl Core {
         let Some(j) = self.jobs.get_mut(job_id) else {
             return;
         };
-        if j.record().stage != JobStage::Executing || j.archiving {
+        let executing = j.record().stage == JobStage::Executing && !j.archiving;
+        if revision < j.revision {
+            // Answered already: the agent's journal replays it on every resume, also while the
+            // archive is written and after the job ended. Still executing, it gets the current
+            // revision; otherwise there is nothing to answer.
+            if executing {
+                self.send_revision(robot, job_id);
+            }
+            return;
+        }
+        if !executing {
             let message = format!("{job_id} is {:?}, not executing", j.record().stage);
             return self.reply_error(robot, Some(job_id.into()), ErrorKind::WrongState, message);
         }
         let Some(path) = j.plan.as_ref().map(|(path, _, _)| path.clone()) else {
             return;
         };
-        if revision < j.revision {
-            // Answered already (the request replayed after a resume): the current revision.
-            return self.send_revision(robot, job_id);
-        }
         if j.replanning.is_some() {
             return;
         }

@@ -175,6 +175,7 @@ fn failed_views_are_replanned_with_them_excluded_and_the_captures_fixed() {
         super::error_kinds(&h.take_sent()).is_empty(),
         "uploads of the re-planned path refused"
     );
+    h.run_work = false;
     h.send(
         "r1",
         &Message::ExecutionDone {
@@ -183,8 +184,21 @@ fn failed_views_are_replanned_with_them_excluded_and_the_captures_fixed() {
             unreachable: vec![path[1]],
         },
     );
+    // The agent's journal replays its answered request on every resume: while the archive is
+    // written, and once the job is Done, that is no error (the agent would fail the job).
+    h.send("r1", &request);
+    assert!(
+        super::error_kinds(&h.take_sent()).is_empty(),
+        "a replayed re-plan request refused while archiving"
+    );
     h.run_held();
     assert_eq!(h.stage(&job), Some(JobStage::Done));
+    h.take_sent();
+    h.send("r1", &request);
+    assert!(
+        super::error_kinds(&h.take_sent()).is_empty(),
+        "a replayed re-plan request refused once Done"
+    );
     let record = h.core.job(&job).expect("job").record().clone();
     assert_eq!(record.captured, new_path.len() - 1);
     let dataset = record.dataset.expect("archived");
