@@ -1224,7 +1224,8 @@ impl CoveringProblem {
                     selection: earlier,
                     extra: Vec::new(),
                     optimal: false,
-                    bound: 0.0,
+                    // The covering views' lower bound is one on the total too.
+                    bound: floor as f64,
                     solver_calls: out.solver_calls,
                 };
             }
