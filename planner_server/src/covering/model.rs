@@ -1,0 +1,269 @@
+//! The covering model in HiGHS: clique inequalities of the conflict graph, the MIP and LP
+//! relaxation at one β, and the solver settings (deterministic; proofs without primal
+//! heuristics).
+
+use std::time::Instant;
+
+use highs::{HighsModelStatus, RowProblem, Sense};
+
+use super::{bit, ones, CoveringError, CoveringProblem};
+
+impl CoveringProblem {
+    /// Greedy clique cover of the conflict graph's edges among views not forced off.
+    pub(super) fn conflict_cliques(&self, beta: f64, off: &[u64]) -> Vec<Vec<usize>> {
+        let n = self.n_views;
+        let free: Vec<usize> = (0..n).filter(|&v| !bit(off, v)).collect();
+        let mut covered = vec![false; n * n];
+        let mut cliques = Vec::new();
+        for (ia, &a) in free.iter().enumerate() {
+            for &b in &free[ia + 1..] {
+                if covered[a * n + b] || !self.conflict(a, b, beta) {
+                    continue;
+                }
+                let mut clique = vec![a, b];
+                // Grow with common neighbours, closest first (cliques are small caps).
+                let mut cands: Vec<usize> = free
+                    .iter()
+                    .copied()
+                    .filter(|&c| {
+                        c != a && c != b && self.conflict(a, c, beta) && self.conflict(b, c, beta)
+                    })
+                    .collect();
+                cands.sort_by(|&x, &y| {
+                    (self.distance(a, x) + self.distance(b, x))
+                        .total_cmp(&(self.distance(a, y) + self.distance(b, y)))
+                });
+                for c in cands {
+                    if clique.iter().all(|&m| self.conflict(m, c, beta)) {
+                        clique.push(c);
+                    }
+                }
+                for (i, &x) in clique.iter().enumerate() {
+                    for &y in &clique[i + 1..] {
+                        covered[x * n + y] = true;
+                        covered[y * n + x] = true;
+                    }
+                }
+                cliques.push(clique);
+            }
+        }
+        cliques
+    }
+
+    /// The model at `beta` as HiGHS rows: covering rows over views not forced off, the distance
+    /// rule as clique inequalities, and optionally `Σx ≤ cap`.
+    pub(super) fn model(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        integer: bool,
+        cost: f64,
+        cap: Option<usize>,
+    ) -> RowProblem {
+        self.model_with_columns(beta, forced, integer, cost, cap).0
+    }
+
+    /// [`Self::model`] with its columns (one per view, in view order), for callers that add
+    /// columns and rows of their own.
+    pub(super) fn model_with_columns(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        integer: bool,
+        cost: f64,
+        cap: Option<usize>,
+    ) -> (RowProblem, Vec<highs::Col>) {
+        let (on, off) = forced;
+        let mut pb = RowProblem::default();
+        let cols: Vec<highs::Col> = (0..self.n_views)
+            .map(|v| {
+                let bounds = if bit(on, v) {
+                    1.0..=1.0
+                } else if bit(off, v) {
+                    0.0..=0.0
+                } else {
+                    0.0..=1.0
+                };
+                if integer {
+                    pb.add_integer_column(cost, bounds)
+                } else {
+                    pb.add_column(cost, bounds)
+                }
+            })
+            .collect();
+        for r in self.residual_rows(forced) {
+            let terms: Vec<(highs::Col, f64)> = ones(&r.views).map(|v| (cols[v], 1.0)).collect();
+            pb.add_row(f64::from(r.need).., &terms);
+        }
+        for clique in self.conflict_cliques(beta, off) {
+            let terms: Vec<(highs::Col, f64)> = clique.iter().map(|&v| (cols[v], 1.0)).collect();
+            pb.add_row(..=1.0, &terms);
+        }
+        if let Some(cap) = cap {
+            let terms: Vec<(highs::Col, f64)> = cols.iter().map(|&c| (c, 1.0)).collect();
+            pb.add_row(..=cap as f64, &terms);
+        }
+        (pb, cols)
+    }
+
+    /// LP relaxation at `beta` minimising Σx: the fractional solution, or `None` when even the
+    /// relaxation is infeasible (which proves the β infeasible).
+    pub(super) fn solve_lp(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+    ) -> Result<Option<Vec<f64>>, CoveringError> {
+        let mut model = self
+            .model(beta, forced, false, 1.0, None)
+            .optimise(Sense::Minimise);
+        let _ = model.try_set_option("threads", 1);
+        // Measured on the duck: 6–16 ms per relaxation without presolve, 10–18 ms with it.
+        let _ = model.try_set_option("presolve", "off");
+        let solved = model
+            .try_solve()
+            .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
+        Ok(match solved.status() {
+            HighsModelStatus::Optimal => Some(solved.get_solution().columns().to_vec()),
+            HighsModelStatus::Infeasible => None,
+            other => {
+                return Err(CoveringError::Solver(format!(
+                    "LP relaxation: unexpected status {other:?}"
+                )))
+            }
+        })
+    }
+
+    /// Solves the model at `beta` with HiGHS: without `cap`, a pure feasibility search; with
+    /// it, the minimisation of Σx under `Σx ≤ cap` as a proof (a cap one below the best known
+    /// count, so a warm start would violate it and is not given).
+    pub(super) fn solve_highs(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        cap: Option<usize>,
+        time_limit: f64,
+    ) -> Result<HighsOutcome, CoveringError> {
+        let (cost, goal) = match cap {
+            Some(_) => (1.0, MipGoal::Proof),
+            None => (0.0, MipGoal::Search),
+        };
+        let pb = self.model(beta, forced, true, cost, cap);
+        let t_solve = Instant::now();
+        let outcome = run_mip(pb, self.n_views, &[], time_limit, goal)?;
+        tracing::debug!(
+            beta,
+            ?cap,
+            ms = t_solve.elapsed().as_secs_f64() * 1e3,
+            "HiGHS"
+        );
+        Ok(outcome)
+    }
+}
+
+/// The covering stage's HiGHS settings: exact gaps, one thread, a fixed seed (so a solve is
+/// deterministic: the time limit is only a safety net), no feasibility jump, no presolve.
+pub(super) fn set_mip_options(
+    model: &mut highs::Model,
+    time_limit: f64,
+    goal: MipGoal,
+) -> Result<(), CoveringError> {
+    for (name, value) in [
+        ("mip_rel_gap", 0.0),
+        ("mip_abs_gap", 0.0),
+        ("time_limit", time_limit.max(0.001)),
+    ] {
+        model
+            .try_set_option(name, value)
+            .map_err(|e| CoveringError::Solver(format!("{name}: {e:?}")))?;
+    }
+    let _ = model.try_set_option("threads", 1);
+    let _ = model.try_set_option("random_seed", 0);
+    // HiGHS is called where the local search found nothing, so mostly to prove
+    // infeasibility: its feasibility-jump heuristic then only costs time.
+    let _ = model.try_set_option("mip_heuristic_run_feasibility_jump", false);
+    // Presolve finds little in these models (a few fixed columns, no rows) and costs more
+    // than it saves (README, covering stage).
+    let _ = model.try_set_option("presolve", "off");
+    if goal == MipGoal::Proof {
+        // A proof starts from the best selection known: primal heuristics (sub-MIPs at the
+        // root) mostly search for what the cap rules out, and branching finds a better
+        // selection where one exists.
+        let _ = model.try_set_option("mip_heuristic_effort", 0.0);
+        for name in [
+            "mip_heuristic_run_rins",
+            "mip_heuristic_run_rens",
+            "mip_heuristic_run_root_reduced_cost",
+        ] {
+            let _ = model.try_set_option(name, false);
+        }
+    }
+    Ok(())
+}
+
+/// What a HiGHS call is for: `Search` finds a feasible selection (β probes, small covers),
+/// `Proof` shows that nothing beats a known selection (a cap of one view fewer).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum MipGoal {
+    Search,
+    Proof,
+}
+
+pub(super) enum HighsOutcome {
+    /// Optimal; the columns at 1.
+    Solved(Vec<usize>),
+    Infeasible,
+    TimeLimit {
+        selection: Option<Vec<usize>>,
+        bound: f64,
+    },
+}
+
+/// Solves a MIP with the covering stage's HiGHS settings, `start` (columns at 1, none: no warm
+/// start) as warm start; `columns` is the model's column count.
+pub(super) fn run_mip(
+    pb: RowProblem,
+    columns: usize,
+    start: &[usize],
+    time_limit: f64,
+    goal: MipGoal,
+) -> Result<HighsOutcome, CoveringError> {
+    let mut model = pb.optimise(Sense::Minimise);
+    set_mip_options(&mut model, time_limit, goal)?;
+    if !start.is_empty() {
+        let mut x = vec![0.0; columns];
+        for &c in start {
+            x[c] = 1.0;
+        }
+        // A rejected warm start only costs time.
+        let _ = model.try_set_solution(Some(&x), None, None, None);
+    }
+    let solved = model
+        .try_solve()
+        .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
+    let ones = |s: &highs::SolvedModel| -> Vec<usize> {
+        s.get_solution()
+            .columns()
+            .iter()
+            .enumerate()
+            .filter(|(_, &v)| v > 0.5)
+            .map(|(c, _)| c)
+            .collect()
+    };
+    Ok(match solved.status() {
+        HighsModelStatus::Optimal => HighsOutcome::Solved(ones(&solved)),
+        HighsModelStatus::Infeasible => HighsOutcome::Infeasible,
+        HighsModelStatus::ReachedTimeLimit => {
+            let has_solution =
+                solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
+            HighsOutcome::TimeLimit {
+                selection: has_solution.then(|| ones(&solved)),
+                bound: solved.double_info_value(c"mip_dual_bound").unwrap_or(0.0),
+            }
+        }
+        other => {
+            return Err(CoveringError::Solver(format!(
+                "unexpected status {other:?}"
+            )))
+        }
+    })
+}

@@ -1,0 +1,152 @@
+//! Tests of the covering stage (instances shared with its submodules' tests).
+
+use super::*;
+use nalgebra::{Point3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::visibility::Visibility;
+
+/// Random instance: `n` views on a ring, `m` points each seen by a random arc of views.
+pub(super) fn instance(n: usize, m: usize, seed: u64) -> (Visibility, Vec<u32>, Vec<Point3<f64>>) {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let positions: Vec<Point3<f64>> = (0..n)
+        .map(|i| {
+            // Slightly uneven spacing so nearest distances differ between views.
+            let a = (i as f64 + 0.3 * rng.random::<f64>()) / n as f64 * std::f64::consts::TAU;
+            Point3::from(Vector3::new(a.cos(), a.sin(), 0.2 * rng.random::<f64>()) * 3.0)
+        })
+        .collect();
+    let mut vis = Visibility::new(m, n);
+    let mut reqs = Vec::new();
+    for p in 0..m {
+        let start = rng.random_range(0..n);
+        let len = rng.random_range(2..=n / 2);
+        for k in 0..len {
+            if rng.random::<f64>() < 0.85 {
+                vis.set(p, (start + k) % n);
+            }
+        }
+        reqs.push(rng.random_range(1..=3));
+    }
+    (vis, reqs, positions)
+}
+
+pub(super) fn brute_force(problem: &CoveringProblem, grid: &[f64]) -> (f64, usize) {
+    let n = problem.n_views;
+    let mut best = (0.0, usize::MAX);
+    for &beta in grid {
+        let mut min_count = usize::MAX;
+        for mask in 0u32..(1 << n) {
+            let sel: Vec<usize> = (0..n).filter(|&v| mask & (1 << v) != 0).collect();
+            if sel.len() < min_count && problem.is_feasible(&sel, beta) {
+                min_count = sel.len();
+            }
+        }
+        if min_count == usize::MAX {
+            break;
+        }
+        best = (beta, min_count);
+    }
+    best
+}
+
+/// A random instance of 10–13 views and 25 points; every third seed fixes view `fixed`.
+pub(super) fn seeded_problem(seed: u64, fixed: usize) -> (CoveringProblem, Vec<usize>) {
+    let n = 10 + (seed as usize % 4);
+    let (vis, reqs, positions) = instance(n, 25, seed);
+    let fixed: Vec<usize> = if seed % 3 == 0 { vec![fixed] } else { vec![] };
+    let problem =
+        CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &fixed, 0).expect("valid");
+    (problem, fixed)
+}
+
+#[test]
+fn beta_search_and_optimum_match_brute_force() {
+    let grid = beta_grid();
+    for seed in 0..12u64 {
+        let (problem, fixed) = seeded_problem(seed, 0);
+        let sol = problem
+            .solve(&CoveringParams {
+                min_views: 0,
+                ..Default::default()
+            })
+            .expect("solves");
+        let (beta, count) = brute_force(&problem, &grid);
+        assert!(
+            (sol.beta - beta).abs() < 1e-12,
+            "seed {seed}: β {} vs brute force {}",
+            sol.beta,
+            beta
+        );
+        assert_eq!(sol.selected.len(), count, "seed {seed}: views");
+        assert!(sol.optimal && sol.gap == 0.0);
+        assert!(problem.is_feasible(&sol.selected, sol.beta));
+        for &f in &fixed {
+            assert!(sol.selected.contains(&f));
+        }
+        // Without distance constraints: the plain minimum cover.
+        let raw = problem
+            .solve(&CoveringParams {
+                min_views: 0,
+                distance_constraints: false,
+                ..Default::default()
+            })
+            .expect("solves");
+        assert_eq!(raw.beta, 0.0);
+        assert_eq!(
+            raw.selected.len(),
+            brute_force(&problem, &[0.0]).1,
+            "seed {seed}: setraw"
+        );
+    }
+}
+
+#[test]
+fn probe_method_names_are_the_serde_names() {
+    for m in [
+        ProbeMethod::Propagation,
+        ProbeMethod::Heuristic,
+        ProbeMethod::LocalSearch,
+        ProbeMethod::Relaxation,
+        ProbeMethod::Highs,
+        ProbeMethod::TimeLimit,
+    ] {
+        assert_eq!(
+            serde_json::to_value(m).expect("serialises"),
+            serde_json::Value::String(m.name().into())
+        );
+    }
+}
+
+#[test]
+fn exclusion_and_the_view_filter() {
+    // Point 0 seen by 2 views needs 3: excluded. Point 1 seen by 3 views needs 1: kept unless
+    // the filter asks for more than 3 views.
+    let mut vis = Visibility::new(2, 4);
+    vis.set(0, 0);
+    vis.set(0, 1);
+    for v in 0..3 {
+        vis.set(1, v);
+    }
+    let positions: Vec<Point3<f64>> = (0..4)
+        .map(|i| Point3::new(f64::from(i), 0.0, 0.0))
+        .collect();
+    let p = CoveringProblem::new(&vis, &[3, 1], &positions, &[true; 4], &[], 0).expect("valid");
+    assert_eq!(p.constrained_points, vec![1]);
+    let p = CoveringProblem::new(&vis, &[3, 1], &positions, &[true; 4], &[], 3).expect("valid");
+    assert!(p.constrained_points.is_empty());
+    // Unreachable views do not count towards the filter.
+    let p = CoveringProblem::new(
+        &vis,
+        &[3, 1],
+        &positions,
+        &[true, false, true, true],
+        &[],
+        2,
+    )
+    .expect("valid");
+    assert!(p.constrained_points.is_empty());
+    assert!(CoveringProblem::new(&vis, &[1], &positions, &[true; 4], &[], 0).is_err());
+    assert!(CoveringProblem::new(&vis, &[1, 1], &positions, &[true; 4], &[9], 0).is_err());
+}
