@@ -137,7 +137,9 @@ fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 
 #[inline]
 fn bin5(value: f64) -> u8 {
-    (5.0 * value).floor().clamp(0.0, 4.0) as u8
+    // The floor then clamped to 0..=4, without libm's floor: clamping first and truncating
+    // gives the same bin for every value (NaN included: 0).
+    (5.0 * value).clamp(0.0, 4.0) as u8
 }
 
 /// PCL's pair bins for the ordered pair `(a, b)`: `(geometric bin, colour bin − 125)`, or `None`
@@ -234,11 +236,17 @@ impl PairCache {
         }
     }
 
-    fn slot(&self, a: usize, off: [i64; 3]) -> usize {
-        let s = self.side;
-        let r = self.reach;
-        let at = ((off[0] + r) as usize * s + (off[1] + r) as usize) * s + (off[2] + r) as usize;
-        a * self.slots + self.slot_of[at] as usize
+    /// A voxel key's code on the enclosing cube's strides: the cube index of the offset
+    /// `kb − ka` is `code(kb) − code(ka) + centre()`, one subtraction per pair.
+    fn code(&self, key: [u32; 3]) -> i64 {
+        let s = self.side as i64;
+        (i64::from(key[0]) * s + i64::from(key[1])) * s + i64::from(key[2])
+    }
+
+    /// The cube index of the zero offset.
+    fn centre(&self) -> i64 {
+        let s = self.side as i64;
+        (self.reach * s + self.reach) * s + self.reach
     }
 }
 
@@ -251,6 +259,8 @@ struct Pfhrgb<'a> {
     offsets: Vec<[i64; 3]>,
     cache: PairCache,
     neighbours: Vec<usize>,
+    /// The neighbours' key codes ([`PairCache::code`]).
+    codes: Vec<i64>,
 }
 
 impl<'a> Pfhrgb<'a> {
@@ -273,6 +283,7 @@ impl<'a> Pfhrgb<'a> {
             cache: PairCache::new(surface.len(), &offsets),
             offsets,
             neighbours: Vec::new(),
+            codes: Vec::new(),
         }
     }
 
@@ -288,15 +299,22 @@ impl<'a> Pfhrgb<'a> {
         let normals = self.normals;
         self.neighbours.retain(|&j| finite(&normals[j]));
         let points = &self.surface.points;
-        for &a in &self.neighbours {
-            let ka = points[a].key;
-            for &b in &self.neighbours {
+        self.codes.clear();
+        self.codes.extend(
+            self.neighbours
+                .iter()
+                .map(|&j| self.cache.code(points[j].key)),
+        );
+        let centre = self.cache.centre();
+        let slots = self.cache.slots;
+        for (&a, &code_a) in self.neighbours.iter().zip(&self.codes) {
+            let row = a * slots;
+            for (&b, &code_b) in self.neighbours.iter().zip(&self.codes) {
                 if a == b {
                     continue;
                 }
-                let kb = points[b].key;
-                let off = [0, 1, 2].map(|i| i64::from(kb[i]) - i64::from(ka[i]));
-                let slot = self.cache.slot(a, off);
+                let at = (code_b - code_a + centre) as usize;
+                let slot = row + self.cache.slot_of[at] as usize;
                 let mut entry = self.cache.entries[slot];
                 if entry == NOT_COMPUTED {
                     entry = match pair_bins(
@@ -503,6 +521,19 @@ mod tests {
             [1; 3]
         )
         .is_none());
+    }
+
+    #[test]
+    fn bins_are_the_clamped_floor() {
+        for value in [
+            -3.0f64, -0.5, -0.0, 0.0, 0.1999, 0.2, 0.5, 0.7999, 0.8, 0.99, 1.0, 1.2, 9.0,
+        ] {
+            let expected = (5.0 * value).floor().clamp(0.0, 4.0) as u8;
+            assert_eq!(bin5(value), expected, "{value}");
+        }
+        assert_eq!(bin5(f64::NAN), 0);
+        assert_eq!(bin5(f64::INFINITY), 4);
+        assert_eq!(bin5(f64::NEG_INFINITY), 0);
     }
 
     #[test]

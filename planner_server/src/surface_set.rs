@@ -158,7 +158,6 @@ impl SurfaceSet {
             return Err(SurfaceError::BadSize(size));
         }
         let grid = VoxelGrid::cube(center, size, params.grid);
-        let samples = mesh.sample_surface(params.samples.max(1), params.seed);
         let mut index = vec![u32::MAX; grid.len()];
         struct Acc {
             key: [u32; 3],
@@ -168,7 +167,8 @@ impl SurfaceSet {
         }
         let mut acc: Vec<Acc> = Vec::new();
         let mut clipped_samples = 0;
-        for s in &samples {
+        // Voxelised as they are drawn: the samples are never held all at once.
+        mesh.for_each_surface_sample(params.samples.max(1), params.seed, |s| {
             // Samples exactly on the cube's far faces belong to the last voxel.
             let Some(key) = grid.key_of(&s.position).or_else(|| {
                 let inside = (0..3).all(|a| {
@@ -179,7 +179,7 @@ impl SurfaceSet {
                 inside.then(|| grid.key_clamped(&s.position))
             }) else {
                 clipped_samples += 1;
-                continue;
+                return;
             };
             let li = grid.linear(key);
             let slot = if index[li] == u32::MAX {
@@ -200,7 +200,7 @@ impl SurfaceSet {
             }
             a.normal += s.normal;
             a.count += 1;
-        }
+        });
         if acc.is_empty() {
             return Err(SurfaceError::Empty);
         }

@@ -361,8 +361,18 @@ impl Mesh {
     /// Colour at barycentric coordinates `bary` (weights of the three corners) of a triangle,
     /// following the precedence in the module documentation.
     pub fn color_at(&self, triangle: usize, bary: [f64; 3]) -> [f32; 3] {
+        self.color_with(&self.triangle_color_rule(triangle), triangle, bary)
+    }
+
+    /// [`Mesh::color_at`] with the triangle's colour rule already looked up.
+    fn color_with(
+        &self,
+        rule: &TriangleColorRule<'_>,
+        triangle: usize,
+        bary: [f64; 3],
+    ) -> [f32; 3] {
         let tri = self.triangles[triangle];
-        match self.triangle_color_rule(triangle) {
+        match *rule {
             TriangleColorRule::Texture(texture) => {
                 let mut uv = [0.0f32; 2];
                 for (k, &i) in tri.iter().enumerate() {
@@ -503,6 +513,20 @@ impl Mesh {
     /// Draws `count` points uniformly over the surface (area-weighted), deterministically for a
     /// given seed, each with its face normal and colour.
     pub fn sample_surface(&self, count: usize, seed: u64) -> Vec<SurfaceSample> {
+        let mut out = Vec::with_capacity(count);
+        self.for_each_surface_sample(count, seed, |s| out.push(*s));
+        out
+    }
+
+    /// The samples of [`Mesh::sample_surface`], in the same order, handed to `visit` one at a
+    /// time instead of collected (the surface set voxelises half a million of them as they
+    /// come, without holding them all).
+    pub fn for_each_surface_sample(
+        &self,
+        count: usize,
+        seed: u64,
+        mut visit: impl FnMut(&SurfaceSample),
+    ) {
         let mut cumulative = Vec::with_capacity(self.triangles.len());
         let mut normals = Vec::with_capacity(self.triangles.len());
         let mut total = 0.0;
@@ -513,18 +537,24 @@ impl Mesh {
             normals.push(cross.try_normalize(0.0).unwrap_or_else(Vector3::z));
         }
         if total <= 0.0 || count == 0 {
-            return Vec::new();
+            return;
         }
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut out = Vec::with_capacity(count);
         // Stratified over the cumulative area: one sample per equal-area slot keeps small
         // triangles from being missed by chance and makes the sampling nearly blue-noise.
         let slot = total / count as f64;
         let mut tri = 0usize;
+        let mut rule = self.triangle_color_rule(0);
+        let mut corners = self.corners(0);
         for k in 0..count {
             let target = (k as f64 + rng.random::<f64>()) * slot;
+            let before = tri;
             while tri + 1 < cumulative.len() && cumulative[tri] < target {
                 tri += 1;
+            }
+            if tri != before {
+                rule = self.triangle_color_rule(tri);
+                corners = self.corners(tri);
             }
             let (mut r1, mut r2) = (rng.random::<f64>(), rng.random::<f64>());
             if r1 + r2 > 1.0 {
@@ -532,17 +562,15 @@ impl Mesh {
                 r2 = 1.0 - r2;
             }
             let bary = [1.0 - r1 - r2, r1, r2];
-            let [a, b, c] = self.corners(tri);
+            let [a, b, c] = corners;
             let position =
                 Point3::from(a.coords * bary[0] + b.coords * bary[1] + c.coords * bary[2]);
-            let normal = normals[tri];
-            out.push(SurfaceSample {
+            visit(&SurfaceSample {
                 position,
-                normal,
-                color: self.color_at(tri, bary),
+                normal: normals[tri],
+                color: self.color_with(&rule, tri, bary),
             });
         }
-        out
     }
 }
 
