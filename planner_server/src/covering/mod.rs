@@ -29,9 +29,10 @@
 //!    proves optimality without a MIP), then one more local search with another seed tries.
 //!    Every search is bounded by a number of moves, never by time, so the selection does not
 //!    depend on the machine's speed or load. Otherwise the final model minimises Σx under the
-//!    cut `Σx ≤ k − 1` (HiGHS without primal heuristics: a proof): infeasibility proves the
-//!    incumbent optimal. HiGHS runs on one thread with a fixed seed (deterministic); its time
-//!    limit is only a safety net, and a hit is reported as a gap.
+//!    cut `Σx ≤ k − 1` (HiGHS without primal heuristics and with pseudocost branching: a
+//!    proof): infeasibility proves the incumbent optimal. HiGHS runs on one thread with a
+//!    fixed seed (deterministic); its time limit is only a safety net, and a hit is reported
+//!    as a gap.
 //! 6. The points without a row that some allowed candidate sees get coverage-only rows
 //!    ([`coverage`]), met by extra views the distance rule does not apply to, so they cannot
 //!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof

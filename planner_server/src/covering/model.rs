@@ -196,6 +196,10 @@ pub(super) fn set_mip_options(
         ] {
             let _ = model.try_set_option(name, false);
         }
+        // Branch on pseudocosts from the first node instead of strong branching each candidate
+        // until its pseudocost is reliable: in these proofs the strong-branching LPs were most
+        // of the tree's work (README, covering stage).
+        let _ = model.try_set_option("mip_pscost_minreliable", 0);
     }
     Ok(())
 }
