@@ -242,31 +242,42 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
         "the servers noticing their settings differ",
         mismatch_seen,
     );
-    let out = dir.path().join("fleet");
     let endpoints = format!("{ep_a},{ep_b}");
-    let run = {
-        let (out, robot) = (out.clone(), robot.clone());
-        std::thread::spawn(move || {
-            let mut config = osvp_tests::test_fleet_config(&endpoints, 1, &out);
-            config.connect = endpoints.split(',').map(str::to_string).collect();
-            let placement = sim_agent::scene::Placement {
-                xy: [0.5, 0.0],
-                rpy: [0.0, 0.0, 0.3],
-                radius: 0.08,
-            };
-            sim_agent::fleet::run_robot(&config, &robot, "generated", placement)
-        })
-    };
-    let job = osvp_tests::wait_executing_on(&watch, &id_a, &run);
-    let Some(job) = job else {
+    // A robot that has heard of one server only places its job there (see the test above):
+    // when the job lands on B, nothing is handed over, and the robot runs again.
+    let mut attempt = 0;
+    let (out, run, job) = loop {
+        let out = dir.path().join(format!("fleet{attempt}"));
+        let run = {
+            let (out, robot, endpoints) = (out.clone(), robot.clone(), endpoints.clone());
+            std::thread::spawn(move || {
+                let mut config = osvp_tests::test_fleet_config(&endpoints, 1, &out);
+                config.connect = endpoints.split(',').map(str::to_string).collect();
+                let placement = sim_agent::scene::Placement {
+                    xy: [0.5, 0.0],
+                    rpy: [0.0, 0.0, 0.3],
+                    radius: 0.08,
+                };
+                sim_agent::fleet::run_robot(&config, &robot, "generated", placement)
+            })
+        };
+        if let Some(job) = osvp_tests::wait_executing_on(&watch, &id_a, &run) {
+            break (out, run, job);
+        }
         let summary = run.join().expect("robot thread");
-        panic!(
-            "the robot ended before A's job executed: {:?} {} {:?}; A: {}; B: {}",
+        attempt += 1;
+        assert!(
+            attempt < 3,
+            "the robot ended before A's job executed, {attempt} times: {:?} {} {:?}; A: {}; B: {}",
             summary.job,
             summary.state,
             summary.error,
             server_a.log_tail(),
             server_b.log_tail()
+        );
+        eprintln!(
+            "run {attempt}: the job went to B ({:?} {}); running the robot again",
+            summary.job, summary.state
         );
     };
     server_a.kill();
