@@ -278,6 +278,32 @@ pub fn wait_executing_on<T>(
     )
 }
 
+/// Starts a run with `start(attempt)` until the job it places executes on `server_id`, at most
+/// `attempts` times, and returns that run, its job and its attempt number. A robot that has heard of one server only
+/// places its job there, so a run may leave the server under test out; `describe` says how such
+/// a run ended (for the log, and the panic after the last attempt).
+pub fn run_until_executing_on<T>(
+    session: &zenoh::Session,
+    server_id: &str,
+    attempts: usize,
+    mut start: impl FnMut(usize) -> std::thread::JoinHandle<T>,
+    describe: impl Fn(&T) -> String,
+) -> (std::thread::JoinHandle<T>, String, usize) {
+    for attempt in 1..=attempts {
+        let run = start(attempt);
+        if let Some(job) = wait_executing_on(session, server_id, &run) {
+            return (run, job, attempt);
+        }
+        let ended = describe(&run.join().expect("run thread"));
+        assert!(
+            attempt < attempts,
+            "no job of {server_id} executed in {attempts} runs; the last: {ended}"
+        );
+        eprintln!("run {attempt} placed no job on {server_id} ({ended}); running it again");
+    }
+    panic!("no attempts to run");
+}
+
 /// Polls `probe` every 100 ms until it returns `Some`, or panics after `limit` naming `what`.
 pub fn wait_until<T>(limit: Duration, what: &str, mut probe: impl FnMut() -> Option<T>) -> T {
     let deadline = Instant::now() + limit;

@@ -104,35 +104,33 @@ fn a_killed_servers_robots_move_to_the_survivor_and_finish() {
         both_see_it,
     );
 
-    // Every robot connects through A first: A's death also moves their sessions.
-    // A robot that has heard of one server only places its job there: when every job of a run
-    // lands on B, nothing of A is tested, and the fleet runs again.
-    let mut attempt = 0;
-    let (fleet_out, run) = loop {
-        // The worker reads the objects of the fleet's world under this folder.
-        let out = dir.path().join("fleet");
-        let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &out);
-        fleet.connect = vec![ep_a.clone(), ep_b.clone()];
-        // The arms move at a fifth of their speed, so A is killed while its jobs execute.
-        fleet.motion_pace = 0.2;
-        let run = std::thread::spawn(move || sim_agent::fleet::run_fleet(&fleet));
-        if osvp_tests::wait_executing_on(&watch, &id_a, &run).is_some() {
-            break (out, run);
-        }
-        let results = run.join().expect("fleet thread");
-        let ended: Vec<_> = results
-            .iter()
-            .map(|r| (&r.robot, &r.job, &r.state, &r.error))
-            .collect();
-        attempt += 1;
-        assert!(
-            attempt < 3,
-            "the robots ended before a job of A executed, {attempt} times: {ended:?}; A: {}; B: {}",
-            server_a.log_tail(),
-            server_b.log_tail()
-        );
-        eprintln!("every job of run {attempt} went to B ({ended:?}); running the fleet again");
-    };
+    // Every robot connects through A first: A's death also moves their sessions. When every
+    // job of a run lands on B, nothing of A is tested, and the fleet runs again.
+    // The worker reads the objects of the fleet's world under this folder.
+    let fleet_out = dir.path().join("fleet");
+    let (run, _, _) = osvp_tests::run_until_executing_on(
+        &watch,
+        &id_a,
+        3,
+        |_| {
+            let mut fleet = osvp_tests::test_fleet_config(&ep_a, robots, &fleet_out);
+            fleet.connect = vec![ep_a.clone(), ep_b.clone()];
+            // The arms move at a fifth of their speed, so A is killed while its jobs execute.
+            fleet.motion_pace = 0.2;
+            std::thread::spawn(move || sim_agent::fleet::run_fleet(&fleet))
+        },
+        |results| {
+            let ended: Vec<_> = results
+                .iter()
+                .map(|r| (&r.robot, &r.job, &r.state, &r.error))
+                .collect();
+            format!(
+                "{ended:?}; A: {}; B: {}",
+                server_a.log_tail(),
+                server_b.log_tail()
+            )
+        },
+    );
     let suffix_a = format!(".{id_a}");
     let on_a: Vec<String> = query_jobs(&watch)
         .into_iter()
@@ -243,13 +241,15 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
         mismatch_seen,
     );
     let endpoints = format!("{ep_a},{ep_b}");
-    // A robot that has heard of one server only places its job there (see the test above):
-    // when the job lands on B, nothing is handed over, and the robot runs again.
-    let mut attempt = 0;
-    let (out, run, job) = loop {
-        let out = dir.path().join(format!("fleet{attempt}"));
-        let run = {
-            let (out, robot, endpoints) = (out.clone(), robot.clone(), endpoints.clone());
+    // When the job lands on B (see the test above), nothing is handed over: the robot runs
+    // again, each run into its own folder.
+    let fleet_out = |attempt: usize| dir.path().join(format!("fleet{attempt}"));
+    let (run, job, attempt) = osvp_tests::run_until_executing_on(
+        &watch,
+        &id_a,
+        3,
+        |attempt| {
+            let (out, robot, endpoints) = (fleet_out(attempt), robot.clone(), endpoints.clone());
             std::thread::spawn(move || {
                 let mut config = osvp_tests::test_fleet_config(&endpoints, 1, &out);
                 config.connect = endpoints.split(',').map(str::to_string).collect();
@@ -260,26 +260,18 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
                 };
                 sim_agent::fleet::run_robot(&config, &robot, "generated", placement)
             })
-        };
-        if let Some(job) = osvp_tests::wait_executing_on(&watch, &id_a, &run) {
-            break (out, run, job);
-        }
-        let summary = run.join().expect("robot thread");
-        attempt += 1;
-        assert!(
-            attempt < 3,
-            "the robot ended before A's job executed, {attempt} times: {:?} {} {:?}; A: {}; B: {}",
-            summary.job,
-            summary.state,
-            summary.error,
-            server_a.log_tail(),
-            server_b.log_tail()
-        );
-        eprintln!(
-            "run {attempt}: the job went to B ({:?} {}); running the robot again",
-            summary.job, summary.state
-        );
-    };
+        },
+        |summary| {
+            format!(
+                "{:?} {} {:?}; A: {}; B: {}",
+                summary.job,
+                summary.state,
+                summary.error,
+                server_a.log_tail(),
+                server_b.log_tail()
+            )
+        },
+    );
     server_a.kill();
     let summary = run.join().expect("robot thread");
     assert_eq!(summary.error, None, "B: {}", server_b.log_tail());
@@ -287,7 +279,7 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
     assert_eq!(report.server, id_b);
     assert!(report.replans >= 1, "the job started over on B: {report:?}");
     check_dataset(
-        &out.join(&robot),
+        &fleet_out(attempt).join(&robot),
         "transforms.json",
         summary.dataset_frames(),
     );
