@@ -4,14 +4,20 @@
 //! Local paths around the object's safety sphere (straight, or line–arc–line) live in
 //! `protocol::local_path`, shared with the agent that moves along them.
 //!
-//! Exactness: paths over ≤ 13 views are solved by Held–Karp dynamic programming; larger ones as a
+//! Exactness: paths over ≤ 13 views are solved by Held–Karp dynamic programming (and those over
+//! ≤ 16 views whose LP bound does not settle them at once); larger ones as a
 //! symmetric TSP with a zero-cost dummy node joined to the start (forcing the tour to open there)
 //! in HiGHS: degree constraints, subtour-elimination cuts separated on the LP relaxation (minimum
 //! cuts by Stoer–Wagner) until none is violated, then integer solves with component cuts until the
-//! integer solution is one tour. The best heuristic tour (nearest neighbour + 2-opt + Or-opt)
-//! seeds the solver; the LP bound closes the gap when the heuristic is already optimal.
+//! integer solution is one tour (the LP keeps its basis between rounds and receives the integer
+//! rounds' subtours too). The heuristic path (nearest neighbour, then the iterated 2-opt /
+//! Or-opt search of `tour`) is each integer solve's warm start, and the LP's reduced costs fix
+//! at 0 every edge that no path shorter than it can use; the LP bound alone closes the gap when
+//! the heuristic is already optimal.
 
 use std::time::Instant;
+
+mod tour;
 
 use highs::{HighsModelStatus, RowProblem, Sense};
 
@@ -68,7 +74,7 @@ pub fn shortest_open_path(
             method: "trivial",
         });
     }
-    if n <= 13 {
+    if n <= LP_FIRST_MIN {
         return Ok(held_karp(cost, n, start));
     }
     tsp_highs(cost, n, start, time_limit)
@@ -133,8 +139,13 @@ fn held_karp(cost: &[f64], n: usize, start: usize) -> PathSolution {
     }
 }
 
-/// Nearest neighbour from the start, then 2-opt and Or-opt moves on the open path.
+/// Nearest neighbour from the start, then the iterated local search of [`tour`].
 pub fn heuristic_path(cost: &[f64], n: usize, start: usize) -> Vec<usize> {
+    tour::improve(cost, n, &nearest_neighbour(cost, n, start))
+}
+
+/// The path that always moves to the closest node not visited yet.
+fn nearest_neighbour(cost: &[f64], n: usize, start: usize) -> Vec<usize> {
     let mut order = vec![start];
     let mut used = vec![false; n];
     used[start] = true;
@@ -146,63 +157,6 @@ pub fn heuristic_path(cost: &[f64], n: usize, start: usize) -> Vec<usize> {
         let Some(next) = next else { break };
         used[next] = true;
         order.push(next);
-    }
-    let c = |a: usize, b: usize| cost[a * n + b];
-    let mut improved = true;
-    while improved {
-        improved = false;
-        // 2-opt: reverse order[i..=j] (the end is free, so j may be the last node).
-        for i in 1..n - 1 {
-            for j in i + 1..n {
-                let before = c(order[i - 1], order[i])
-                    + if j + 1 < n {
-                        c(order[j], order[j + 1])
-                    } else {
-                        0.0
-                    };
-                let after = c(order[i - 1], order[j])
-                    + if j + 1 < n {
-                        c(order[i], order[j + 1])
-                    } else {
-                        0.0
-                    };
-                if after + 1e-12 < before {
-                    order[i..=j].reverse();
-                    improved = true;
-                }
-            }
-        }
-        // Or-opt: move a segment of 1–3 nodes elsewhere.
-        for len in 1..=3usize {
-            let mut i = 1;
-            while i + len <= n {
-                let seg: Vec<usize> = order[i..i + len].to_vec();
-                let mut rest: Vec<usize> = order[..i].to_vec();
-                rest.extend_from_slice(&order[i + len..]);
-                let base = path_cost(cost, n, &order);
-                let mut best = (base, None);
-                for pos in 1..=rest.len() {
-                    for rev in [false, true] {
-                        let mut cand = rest[..pos].to_vec();
-                        if rev {
-                            cand.extend(seg.iter().rev());
-                        } else {
-                            cand.extend_from_slice(&seg);
-                        }
-                        cand.extend_from_slice(&rest[pos..]);
-                        let cc = path_cost(cost, n, &cand);
-                        if cc + 1e-12 < best.0 {
-                            best = (cc, Some(cand));
-                        }
-                    }
-                }
-                if let (_, Some(cand)) = best {
-                    order = cand;
-                    improved = true;
-                }
-                i += 1;
-            }
-        }
     }
     order
 }
@@ -275,6 +229,16 @@ fn components(adj: &[f64], n: usize, threshold: f64) -> Vec<Vec<usize>> {
     out
 }
 
+/// Paths over at most this many views are solved by Held–Karp alone.
+const LP_FIRST_MIN: usize = 13;
+/// Up to this many views, a path whose LP bound does not meet the heuristic is finished by
+/// Held–Karp (2^(n−1)·n² steps) instead of integer rounds: cheaper than HiGHS's setup for each
+/// of them.
+const HELD_KARP_MAX: usize = 16;
+
+/// LP rounds of subtour separation, at most (a safety net: they end when no cut is violated).
+const MAX_LP_ROUNDS: usize = 200;
+
 fn tsp_highs(
     cost: &[f64],
     n: usize,
@@ -283,6 +247,20 @@ fn tsp_highs(
 ) -> Result<PathSolution, PathError> {
     let t0 = Instant::now();
     let heuristic = heuristic_path(cost, n, start);
+    tsp_highs_from(cost, n, heuristic, HELD_KARP_MAX, time_limit, t0)
+}
+
+/// [`tsp_highs`] from a given heuristic path (a permutation starting at the start view), with
+/// Held–Karp instead of integer rounds up to `held_karp_max` views.
+fn tsp_highs_from(
+    cost: &[f64],
+    n: usize,
+    heuristic: Vec<usize>,
+    held_karp_max: usize,
+    time_limit: f64,
+    t0: Instant,
+) -> Result<PathSolution, PathError> {
+    let start = heuristic[0];
     let heuristic_cost = path_cost(cost, n, &heuristic);
     // Nodes 0..n plus dummy node n; edge (i, j) for i < j.
     let m = n + 1;
@@ -291,14 +269,35 @@ fn tsp_highs(
         .collect();
     let edge_cost = |&(i, j): &(usize, usize)| if j == n { 0.0 } else { cost[i * n + j] };
     let mut cuts: Vec<Vec<usize>> = Vec::new();
-    let build = |integer: bool, cuts: &[Vec<usize>]| {
+    // `usable[k] = false` fixes edge k at 0 (only ever for edges no shorter path can use).
+    // The edges crossing the cut around `s`, as row terms.
+    let cut_terms = |s: &[usize], cols: &[highs::Col]| -> Vec<(highs::Col, f64)> {
+        let mut inside = vec![false; m];
+        for &v in s {
+            inside[v] = true;
+        }
+        edges
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| inside[e.0] != inside[e.1])
+            .map(|(k, _)| (cols[k], 1.0))
+            .collect()
+    };
+    let build = |integer: bool, cuts: &[Vec<usize>], usable: &[bool]| {
         let mut pb = RowProblem::default();
         let cols: Vec<highs::Col> = edges
             .iter()
-            .map(|e| {
+            .zip(usable)
+            .map(|(e, &usable)| {
                 let c = edge_cost(e);
                 let fixed_open = e.1 == n && e.0 == start;
-                let bounds = if fixed_open { 1.0..=1.0 } else { 0.0..=1.0 };
+                let bounds = if fixed_open {
+                    1.0..=1.0
+                } else if usable {
+                    0.0..=1.0
+                } else {
+                    0.0..=0.0
+                };
                 if integer {
                     pb.add_integer_column(c, bounds)
                 } else {
@@ -316,44 +315,65 @@ fn tsp_highs(
             pb.add_row(2.0..=2.0, &terms);
         }
         for s in cuts {
-            let mut inside = vec![false; m];
-            for &v in s {
-                inside[v] = true;
-            }
-            let terms: Vec<(highs::Col, f64)> = edges
-                .iter()
-                .enumerate()
-                .filter(|(_, e)| inside[e.0] != inside[e.1])
-                .map(|(k, _)| (cols[k], 1.0))
-                .collect();
-            pb.add_row(2.0.., &terms);
+            pb.add_row(2.0.., cut_terms(s, &cols));
         }
-        pb
+        (pb, cols)
     };
     let remaining = |t0: Instant| (time_limit - t0.elapsed().as_secs_f64()).max(0.01);
-    let solve =
-        |pb: RowProblem, t0: Instant| -> Result<(HighsModelStatus, Vec<f64>, f64), PathError> {
-            let mut model = pb.optimise(Sense::Minimise);
-            for (name, value) in [
-                ("mip_rel_gap", 0.0),
-                ("mip_abs_gap", 1e-9),
-                ("time_limit", remaining(t0)),
-            ] {
-                model
-                    .try_set_option(name, value)
-                    .map_err(|e| PathError::Solver(format!("{name}: {e:?}")))?;
-            }
-            let _ = model.try_set_option("threads", 1);
-            let solved = model
-                .try_solve()
-                .map_err(|e| PathError::Solver(format!("{e:?}")))?;
-            let status = solved.status();
-            let x = solved.get_solution().columns().to_vec();
-            let bound = solved
+    // The heuristic path as a tour's edge values (the dummy closes it): it meets every cut, so
+    // it is a warm start for every integer solve.
+    let heuristic_x: Vec<f64> = {
+        let mut on = vec![false; m * m];
+        let last = heuristic[heuristic.len() - 1];
+        let closing = [(start, n), (last, n)];
+        for (a, b) in heuristic.windows(2).map(|w| (w[0], w[1])).chain(closing) {
+            on[a * m + b] = true;
+            on[b * m + a] = true;
+        }
+        edges
+            .iter()
+            .map(|&(i, j)| f64::from(u8::from(on[i * m + j])))
+            .collect()
+    };
+    struct Solved {
+        status: HighsModelStatus,
+        x: Vec<f64>,
+        bound: f64,
+        reduced_costs: Vec<f64>,
+    }
+    // Solves `model` and hands it back (with its basis, so an LP with rows added starts warm).
+    let solve = |mut model: highs::Model,
+                 t0: Instant,
+                 warm: Option<&[f64]>|
+     -> Result<(Solved, highs::Model), PathError> {
+        for (name, value) in [
+            ("mip_rel_gap", 0.0),
+            ("mip_abs_gap", 1e-9),
+            ("time_limit", remaining(t0)),
+        ] {
+            model
+                .try_set_option(name, value)
+                .map_err(|e| PathError::Solver(format!("{name}: {e:?}")))?;
+        }
+        let _ = model.try_set_option("threads", 1);
+        if let Some(x) = warm {
+            // A rejected warm start only costs time.
+            let _ = model.try_set_solution(Some(x), None, None, None);
+        }
+        let solved = model
+            .try_solve()
+            .map_err(|e| PathError::Solver(format!("{e:?}")))?;
+        let solution = solved.get_solution();
+        let out = Solved {
+            status: solved.status(),
+            x: solution.columns().to_vec(),
+            bound: solved
                 .double_info_value(c"mip_dual_bound")
-                .unwrap_or(solved.objective_value());
-            Ok((status, x, bound))
+                .unwrap_or(solved.objective_value()),
+            reduced_costs: solution.dual_columns().to_vec(),
         };
+        Ok((out, highs::Model::from(solved)))
+    };
     let support = |x: &[f64]| {
         let mut adj = vec![0.0; m * m];
         for (k, &(i, j)) in edges.iter().enumerate() {
@@ -362,43 +382,63 @@ fn tsp_highs(
         }
         adj
     };
-    // LP rounds with fractional subtour cuts.
+    let all_usable = vec![true; edges.len()];
     let mut lp_bound = 0.0;
-    for _ in 0..200 {
-        let (status, x, _) = solve(build(false, &cuts), t0)?;
-        if status != HighsModelStatus::Optimal {
-            break;
-        }
-        lp_bound = edges.iter().zip(&x).map(|(e, v)| edge_cost(e) * v).sum();
-        if lp_bound >= heuristic_cost - 1e-9 {
-            return Ok(PathSolution {
-                order: heuristic,
-                cost: heuristic_cost,
-                gap: 0.0,
-                method: "heuristic+lp-bound",
-            });
-        }
-        let adj = support(&x);
-        let comps = components(&adj, m, 1e-6);
-        let mut added = false;
-        if comps.len() > 1 {
-            for c in comps {
+    let mut usable = all_usable.clone();
+    // One LP model: each round adds its cuts and starts from the previous basis.
+    let (pb, lp_cols) = build(false, &cuts, &all_usable);
+    let mut lp_model = pb.optimise(Sense::Minimise);
+    let mut lp_rounds = 0;
+    // Cuts found since the LP was last solved (from the integer rounds' subtours).
+    let mut fresh: Vec<Vec<usize>> = Vec::new();
+    loop {
+        // LP rounds: fractional subtour cuts until none is violated.
+        while lp_rounds < MAX_LP_ROUNDS {
+            for c in fresh.drain(..) {
+                lp_model
+                    .try_add_row(2.0.., cut_terms(&c, &lp_cols))
+                    .map_err(|e| PathError::Solver(format!("adding a cut: {e:?}")))?;
                 cuts.push(c);
             }
-            added = true;
-        } else {
-            let (w, side) = min_cut(&adj, m);
-            if w < 2.0 - 1e-6 {
-                cuts.push(side);
-                added = true;
+            lp_rounds += 1;
+            let (lp, model) = solve(lp_model, t0, None)?;
+            lp_model = model;
+            if lp.status != HighsModelStatus::Optimal {
+                break;
+            }
+            lp_bound = edges.iter().zip(&lp.x).map(|(e, v)| edge_cost(e) * v).sum();
+            if lp_bound >= heuristic_cost - 1e-9 {
+                return Ok(PathSolution {
+                    order: heuristic,
+                    cost: heuristic_cost,
+                    gap: 0.0,
+                    method: "heuristic+lp-bound",
+                });
+            }
+            // Reduced-cost fixing: a tour through edge k costs at least the LP bound plus k's
+            // reduced cost (LP duality), so an edge that way above the heuristic's length is
+            // in no shorter path; every tour within that length keeps all its edges.
+            let slack = heuristic_cost - lp_bound + 1e-7 * heuristic_cost.max(1.0);
+            usable = lp.reduced_costs.iter().map(|&d| d <= slack).collect();
+            let adj = support(&lp.x);
+            let comps = components(&adj, m, 1e-6);
+            if comps.len() > 1 {
+                fresh = comps;
+            } else {
+                let (w, side) = min_cut(&adj, m);
+                if w < 2.0 - 1e-6 {
+                    fresh = vec![side];
+                }
+            }
+            if fresh.is_empty() {
+                break;
             }
         }
-        if !added {
-            break;
+        cuts.append(&mut fresh);
+        if n <= held_karp_max {
+            return Ok(held_karp(cost, n, start));
         }
-    }
-    // Integer rounds with component cuts.
-    loop {
+        // An integer round from the heuristic path over the usable edges.
         if t0.elapsed().as_secs_f64() >= time_limit {
             let gap = ((heuristic_cost - lp_bound) / heuristic_cost.max(1e-12)).max(0.0);
             return Ok(PathSolution {
@@ -408,12 +448,16 @@ fn tsp_highs(
                 method: "heuristic (time limit)",
             });
         }
-        let (status, x, bound) = solve(build(true, &cuts), t0)?;
-        match status {
+        let (mip, _) = solve(
+            build(true, &cuts, &usable).0.optimise(Sense::Minimise),
+            t0,
+            Some(&heuristic_x),
+        )?;
+        match mip.status {
             HighsModelStatus::Optimal => {}
             HighsModelStatus::ReachedTimeLimit => {
-                let gap =
-                    ((heuristic_cost - bound.max(lp_bound)) / heuristic_cost.max(1e-12)).max(0.0);
+                let gap = ((heuristic_cost - mip.bound.max(lp_bound)) / heuristic_cost.max(1e-12))
+                    .max(0.0);
                 return Ok(PathSolution {
                     order: heuristic,
                     cost: heuristic_cost,
@@ -423,10 +467,11 @@ fn tsp_highs(
             }
             other => return Err(PathError::Solver(format!("unexpected status {other:?}"))),
         }
-        let adj = support(&x);
+        let adj = support(&mip.x);
         let comps = components(&adj, m, 0.5);
         if comps.len() > 1 {
-            cuts.extend(comps);
+            // The subtours go to the LP too, which may then find more violated cuts.
+            fresh = comps;
             continue;
         }
         // One tour through the dummy: read the path from start, leaving the dummy last.
@@ -446,7 +491,7 @@ fn tsp_highs(
             return Err(PathError::Solver("integer tour could not be read".into()));
         }
         let c = path_cost(cost, n, &order);
-        let (order, c) = if heuristic_cost < c {
+        let (order, c) = if heuristic_cost <= c {
             (heuristic, heuristic_cost)
         } else {
             (order, c)
@@ -531,8 +576,9 @@ mod tests {
                     sol.cost,
                     brute
                 );
-                // The TSP route must agree with the DP on the same instances.
-                let ilp = tsp_highs(&cost, n, start, 10.0).expect("solves");
+                // The TSP route (integer rounds, no Held–Karp) must agree on the same instances.
+                let from = heuristic_path(&cost, n, start);
+                let ilp = tsp_highs_from(&cost, n, from, 0, 10.0, Instant::now()).expect("solves");
                 assert!(
                     (ilp.cost - brute).abs() < 1e-6,
                     "ILP n={n}: {} vs {}",
@@ -545,7 +591,7 @@ mod tests {
 
     #[test]
     fn large_paths_are_certified() {
-        for n in [20, 40, 60] {
+        for n in [15, 20, 40, 60] {
             let cost = sphere_instance(n, n as u64);
             let sol = shortest_open_path(&cost, n, 0, 30.0).expect("solves");
             assert_eq!(sol.gap, 0.0, "{}", sol.method);
@@ -553,6 +599,40 @@ mod tests {
             seen.sort_unstable();
             assert_eq!(seen, (0..n).collect::<Vec<_>>());
             assert!(sol.cost <= path_cost(&cost, n, &heuristic_path(&cost, n, 0)) + 1e-9);
+        }
+    }
+
+    /// The TSP route fixes edges by reduced cost and starts from the heuristic: on instances
+    /// small enough for Held–Karp both must find the same length.
+    #[test]
+    fn the_tsp_route_agrees_with_held_karp_up_to_thirteen_views() {
+        for n in 10..=13 {
+            for seed in 0..5 {
+                let cost = sphere_instance(n, 1000 + seed * 13 + n as u64);
+                let start = (seed as usize * 3) % n;
+                let dp = held_karp(&cost, n, start);
+                // From the searched heuristic (usually the optimum already) and from the plain
+                // nearest-neighbour path, which leaves the integer rounds work to do and loosens
+                // the reduced-cost fixing.
+                for from in [
+                    heuristic_path(&cost, n, start),
+                    nearest_neighbour(&cost, n, start),
+                ] {
+                    // Integer rounds throughout (no Held–Karp below 13 views).
+                    let ilp =
+                        tsp_highs_from(&cost, n, from, 0, 30.0, Instant::now()).expect("solves");
+                    assert_eq!(ilp.gap, 0.0, "n={n} seed={seed}: {}", ilp.method);
+                    assert_eq!(ilp.order[0], start);
+                    assert!(
+                        (ilp.cost - dp.cost).abs() < 1e-6,
+                        "n={n} seed={seed}: {} ({}) vs {}",
+                        ilp.cost,
+                        ilp.method,
+                        dp.cost
+                    );
+                    assert!((path_cost(&cost, n, &ilp.order) - ilp.cost).abs() < 1e-9);
+                }
+            }
         }
     }
 }
