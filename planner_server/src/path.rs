@@ -269,7 +269,6 @@ fn tsp_highs_from(
         .collect();
     let edge_cost = |&(i, j): &(usize, usize)| if j == n { 0.0 } else { cost[i * n + j] };
     let mut cuts: Vec<Vec<usize>> = Vec::new();
-    // `usable[k] = false` fixes edge k at 0 (only ever for edges no shorter path can use).
     // The edges crossing the cut around `s`, as row terms.
     let cut_terms = |s: &[usize], cols: &[highs::Col]| -> Vec<(highs::Col, f64)> {
         let mut inside = vec![false; m];
@@ -283,6 +282,7 @@ fn tsp_highs_from(
             .map(|(k, _)| (cols[k], 1.0))
             .collect()
     };
+    // `usable[k] = false` fixes edge k at 0 (only ever for edges no shorter path can use).
     let build = |integer: bool, cuts: &[Vec<usize>], usable: &[bool]| {
         let mut pb = RowProblem::default();
         let cols: Vec<highs::Col> = edges
