@@ -62,6 +62,23 @@ pub fn test_fleet_config(
     config
 }
 
+/// Runs one simulated robot on the generated object against `endpoints` (comma-separated: the
+/// routers of a multi-server site), with the tests' bounded fleet settings and a fixed placement.
+pub fn run_generated_robot(
+    endpoints: &str,
+    robot: &str,
+    out: &Path,
+) -> sim_agent::fleet::RobotSummary {
+    let mut config = test_fleet_config(endpoints, 1, out);
+    config.connect = endpoints.split(',').map(str::to_string).collect();
+    let placement = sim_agent::scene::Placement {
+        xy: [0.5, 0.0],
+        rpy: [0.0, 0.0, 0.3],
+        radius: 0.08,
+    };
+    sim_agent::fleet::run_robot(&config, robot, "generated", placement)
+}
+
 /// A child process (`osvp_node`, or a product binary of [`workspace_binary`]), SIGKILLed when
 /// dropped; its stderr goes to a log file.
 pub struct Node {

@@ -250,16 +250,7 @@ fn a_job_handed_to_a_server_with_other_settings_starts_over_there_and_finishes()
         3,
         |attempt| {
             let (out, robot, endpoints) = (fleet_out(attempt), robot.clone(), endpoints.clone());
-            std::thread::spawn(move || {
-                let mut config = osvp_tests::test_fleet_config(&endpoints, 1, &out);
-                config.connect = endpoints.split(',').map(str::to_string).collect();
-                let placement = sim_agent::scene::Placement {
-                    xy: [0.5, 0.0],
-                    rpy: [0.0, 0.0, 0.3],
-                    radius: 0.08,
-                };
-                sim_agent::fleet::run_robot(&config, &robot, "generated", placement)
-            })
+            std::thread::spawn(move || osvp_tests::run_generated_robot(&endpoints, &robot, &out))
         },
         |summary| {
             format!(

@@ -136,14 +136,7 @@ fn run(args: &[String]) -> Result<(), String> {
             let out = PathBuf::from(required(args, "--out")?);
             let robot = required(args, "--robot")?;
             // Several endpoints (comma-separated): the routers of a multi-server site.
-            let mut config = osvp_tests::test_fleet_config(&endpoint, 1, &out);
-            config.connect = endpoint.split(',').map(str::to_string).collect();
-            let placement = sim_agent::scene::Placement {
-                xy: [0.5, 0.0],
-                rpy: [0.0, 0.0, 0.3],
-                radius: 0.08,
-            };
-            let summary = sim_agent::fleet::run_robot(&config, &robot, "generated", placement);
+            let summary = osvp_tests::run_generated_robot(&endpoint, &robot, &out);
             eprintln!("{robot}: {} {:?}", summary.state, summary.error);
             if summary.error.is_some() {
                 return Err(format!("{robot} failed"));
