@@ -64,6 +64,10 @@ pub struct FleetConfig {
     /// Wall-clock seconds per simulated second of motion (0: at once; tests that act while
     /// arms move use a fraction).
     pub motion_pace: f64,
+    /// Nice value of the robots' threads ([`crate::world_priority`]): the simulated arms yield
+    /// the CPU to a server on the same machine, as real arms on their own machines do. `None`
+    /// leaves them at the caller's priority.
+    pub world_nice: Option<i32>,
 }
 
 impl FleetConfig {
@@ -84,6 +88,7 @@ impl FleetConfig {
             tls_root_ca: None,
             failing_motions: Vec::new(),
             motion_pace: 0.0,
+            world_nice: None,
         }
     }
 }
@@ -161,7 +166,14 @@ pub fn run_fleet(config: &FleetConfig) -> Vec<RobotSummary> {
                 let name = robot.clone();
                 (
                     name,
-                    scope.spawn(move || run_robot(config, &robot, &object, placement)),
+                    scope.spawn(move || {
+                        if let Some(nice) = config.world_nice {
+                            if let Err(e) = crate::world_priority::lower_this_thread(nice) {
+                                tracing::warn!(robot, "the simulated arm keeps its priority: {e}");
+                            }
+                        }
+                        run_robot(config, &robot, &object, placement)
+                    }),
                 )
             })
             .collect();

@@ -20,3 +20,4 @@ pub mod server_bench;
 pub mod sim_arm;
 pub mod sim_driver;
 pub mod workcell;
+pub mod world_priority;

@@ -126,6 +126,10 @@ enum Command {
         /// authenticates as its own id).
         #[arg(long, value_name = "FILE")]
         passwords: Option<PathBuf>,
+        /// Nice value of the simulated arms' threads (they yield the CPU to a server on this
+        /// machine, as real arms on their own machines do); 0 keeps them at its priority.
+        #[arg(long, default_value_t = 10)]
+        world_nice: i32,
         #[command(flatten)]
         live: LiveViewArgs,
     },
@@ -165,6 +169,10 @@ enum Command {
         /// Concurrent proxy builds on the server.
         #[arg(long, default_value_t = 1)]
         gpu_slots: usize,
+        /// Nice value of the simulated arms' threads (they yield the CPU to a server on this
+        /// machine, as real arms on their own machines do); 0 keeps them at its priority.
+        #[arg(long, default_value_t = 10)]
+        world_nice: i32,
         #[command(flatten)]
         live: LiveViewArgs,
     },
@@ -449,10 +457,12 @@ fn run() -> Result<()> {
             out,
             test_views,
             passwords,
+            world_nice,
             live,
         } => {
             let mut config =
                 FleetConfig::new(connect.connect, robots, default_objects(objects), out);
+            config.world_nice = lower_world_priority(world_nice);
             config.seed = seed;
             config.test_views = test_views;
             if let Some(file) = passwords {
@@ -497,6 +507,7 @@ fn run() -> Result<()> {
             out,
             test_views,
             gpu_slots,
+            world_nice,
             live,
         } => demo(
             robots,
@@ -504,6 +515,7 @@ fn run() -> Result<()> {
             &out,
             test_views,
             gpu_slots,
+            lower_world_priority(world_nice),
             live.open("osvp-demo")?,
         ),
         Command::Eval {
@@ -835,6 +847,15 @@ fn fleet(
                 job.count
             );
         }
+        if let Some(solve) = s.latency.get("covering_path") {
+            println!(
+                "server planning (covering + path per plan and re-plan): p50 {:.2} s, p99 {:.2} s, max {:.2} s over {} solves",
+                solve.p50_ms / 1e3,
+                solve.p99_ms / 1e3,
+                solve.max_ms / 1e3,
+                solve.count
+            );
+        }
     }
     println!(
         "datasets in {}/<robot>/transforms.json (captures + held-out views, points3D.ply), summary in summary.json",
@@ -847,12 +868,26 @@ fn fleet(
 }
 
 /// Server, simulated worker and fleet in one process, each with its own Zenoh session.
+/// The simulated world's priority (`--world-nice`): the global rayon pool, where the arms'
+/// parallel rendering runs, at `nice` before anything uses it; the value for the robots'
+/// threads, or `None` for 0.
+fn lower_world_priority(nice: i32) -> Option<i32> {
+    if nice <= 0 {
+        return None;
+    }
+    if let Err(e) = sim_agent::world_priority::lower_global_pool(nice) {
+        tracing::warn!("the simulated world's pool keeps its priority: {e}");
+    }
+    Some(nice)
+}
+
 fn demo(
     robots: usize,
     objects: Vec<String>,
     out: &std::path::Path,
     test_views: usize,
     gpu_slots: usize,
+    world_nice: Option<i32>,
     view: Option<LiveView>,
 ) -> Result<()> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
@@ -881,6 +916,7 @@ fn demo(
     ))?;
     let mut config = FleetConfig::new(vec![endpoint], robots, objects, out.to_path_buf());
     config.test_views = test_views;
+    config.world_nice = world_nice;
     let fleet_done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     // The server's stages over time, watched from outside (the fleet logs the datasets).
     let observer = view.clone().map(|v| {

@@ -81,6 +81,10 @@ fn three_robots_complete_their_jobs() {
     // One covering per job and one per re-plan after failed views.
     let replans: usize = jobs.iter().map(|j| j.replans as usize).sum();
     assert_eq!(status.latency["covering"].count, 3 + replans);
+    // The planning tail: each solve's covering plus path, no shorter than its covering.
+    let tail = &status.latency["covering_path"];
+    assert_eq!(tail.count, 3 + replans);
+    assert!(tail.max_ms >= status.latency["covering"].max_ms);
     assert_eq!(
         status.unproven_plans,
         jobs.iter()

@@ -103,6 +103,13 @@ async fn open(
         .thread_name(|i| format!("osvp-plan-{i}"))
         .build()
         .map_err(|e| ServerError::Config(format!("planning pool: {e}")))?;
+    // Localization and the other compute work get a pool of their own too, not the process's
+    // global one: a program embedding the server (the simulated fleet) may run its own work
+    // there at another priority.
+    let compute_pool = rayon::ThreadPoolBuilder::new()
+        .thread_name(|i| format!("osvp-compute-{i}"))
+        .build()
+        .map_err(|e| ServerError::Config(format!("compute pool: {e}")))?;
     let store = Store::open(&config.state_dir)?;
     let server_id = match &config.server_id {
         Some(id) => id.clone(),
@@ -137,13 +144,16 @@ async fn open(
         }
     }
     let planning_slots = planning_pool.current_num_threads();
-    let mut core = Core::new(
-        server_id.clone(),
-        config,
-        store,
-        planning_slots,
-        Instant::now(),
-    )?;
+    // Recovery rebuilds the stored jobs in parallel, on the compute pool.
+    let mut core = compute_pool.install(|| {
+        Core::new(
+            server_id.clone(),
+            config,
+            store,
+            planning_slots,
+            Instant::now(),
+        )
+    })?;
     let uplinks = session
         .declare_subscriber(key(keys::uplinks_to(&server_id))?)
         .await
@@ -216,6 +226,7 @@ async fn open(
         server_id: server_id.clone(),
         session: session.clone(),
         planning_pool: Arc::new(planning_pool),
+        compute_pool: Arc::new(compute_pool),
         events,
         senders: HashMap::new(),
     };
@@ -358,6 +369,7 @@ struct Edge {
     server_id: String,
     session: zenoh::Session,
     planning_pool: Arc<rayon::ThreadPool>,
+    compute_pool: Arc<rayon::ThreadPool>,
     events: mpsc::UnboundedSender<Event>,
     /// One ordered send queue per robot: a slow robot holds up only its own messages.
     senders: HashMap<String, mpsc::UnboundedSender<Vec<u8>>>,
@@ -548,7 +560,7 @@ impl Edge {
         };
         match pool {
             Pool::Planning => self.planning_pool.spawn(run),
-            Pool::Compute => rayon::spawn(run),
+            Pool::Compute => self.compute_pool.spawn(run),
             Pool::Files => {
                 tokio::task::spawn_blocking(run);
             }

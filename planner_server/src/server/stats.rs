@@ -27,6 +27,14 @@ impl Latencies {
         q.push_back(ms);
     }
 
+    /// Records one plan's covering and path stages, and their sum as `covering_path` (the
+    /// planning tail a robot waits for once the proxy is there).
+    pub fn record_solve(&mut self, timings: &protocol::monitoring::Timings) {
+        self.record("covering", timings.covering);
+        self.record("path", timings.path);
+        self.record("covering_path", timings.covering + timings.path);
+    }
+
     /// Percentiles per stage.
     pub fn summary(&self) -> BTreeMap<String, Percentiles> {
         self.samples
@@ -65,5 +73,15 @@ mod tests {
         assert_eq!(s["proxy"].p50_ms, 2.0);
         assert_eq!(s["proxy"].max_ms, 3.0);
         assert_eq!(s["proxy"].count, 3);
+        let timings = protocol::monitoring::Timings {
+            covering: 1200.0,
+            path: 30.0,
+            ..Default::default()
+        };
+        l.record_solve(&timings);
+        let s = l.summary();
+        assert_eq!(s["covering"].max_ms, 1200.0);
+        assert_eq!(s["path"].max_ms, 30.0);
+        assert_eq!(s["covering_path"].max_ms, 1230.0);
     }
 }

@@ -20,7 +20,7 @@ fn ms_since(t: Instant) -> f64 {
 pub enum Pool {
     /// Covering and path (the planning pool).
     Planning,
-    /// Localization, proxies, decoding (rayon's global pool).
+    /// Localization, proxies, decoding (the server's compute pool).
     Compute,
     /// File writing (a blocking thread).
     Files,

@@ -130,9 +130,7 @@ impl Core {
             let message = format!("the plan names view {v}, not a candidate");
             return self.fail(job, ErrorKind::Internal, message);
         }
-        self.latencies
-            .record("covering", report.timings_ms.covering);
-        self.latencies.record("path", report.timings_ms.path);
+        self.latencies.record_solve(&report.timings_ms);
         let Some(j) = self.jobs.get_mut(job) else {
             return;
         };

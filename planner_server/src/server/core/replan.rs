@@ -211,9 +211,7 @@ impl Core {
         j.plan = Some((new_path, new_poses, new_cost));
         let robot = j.record().robot.clone();
         if let Some(report) = new_report {
-            self.latencies
-                .record("covering", report.timings_ms.covering);
-            self.latencies.record("path", report.timings_ms.path);
+            self.latencies.record_solve(&report.timings_ms);
         }
         self.store_and_send_revision(&robot, job_id);
     }
