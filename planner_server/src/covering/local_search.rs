@@ -11,9 +11,11 @@
 //! configuration-weighting idea of NuMVC-style vertex-cover solvers), with a short tabu tenure.
 //! When every row is met it records the selection and tries `K − 1`. Deterministic per seed.
 //!
-//! Each view's gain (weight of the short rows it is in) and loss (weight of the tight rows it
-//! is in) are kept up to date as rows change state and weights grow, so choosing a move costs
-//! a lookup per candidate instead of a pass over row bitsets.
+//! Each view's gain (weight of the short rows it is in) and each selected view's loss (weight
+//! of the tight rows it is in) are kept up to date as rows change state and weights grow, so
+//! choosing a move costs a lookup per candidate instead of a pass over row bitsets. Losses are
+//! only ever read for selected views, so a row that turns tight or loose updates its selected
+//! views only (found from the row's and the selection's bitsets), not all of its views.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -40,7 +42,8 @@ pub(super) struct LocalSearch<'a> {
     view_row_bits: Vec<Vec<u64>>,
     /// Views of each row.
     row_views: Vec<Vec<u32>>,
-    /// Per view: total weight of the short rows and of the tight rows that contain it.
+    /// Per view: total weight of the short rows that contain it; per selected view: of the
+    /// tight rows (unused for the others).
     gain: Vec<u64>,
     loss: Vec<u64>,
     /// Conflict neighbours of each view at β (bitset over views).
@@ -131,17 +134,26 @@ impl<'a> LocalSearch<'a> {
         search
     }
 
-    /// Adds (`up`) or removes row `r`'s weight to the gain or the loss of each of its views.
-    fn spread_weight(&mut self, r: usize, to_gain: bool, up: bool) {
+    /// Adds (`up`) or removes row `r`'s weight to the gain of each of its views.
+    fn spread_gain(&mut self, r: usize, up: bool) {
         let w = self.weight[r];
-        let scores = if to_gain {
-            &mut self.gain
-        } else {
-            &mut self.loss
-        };
         for &v in &self.row_views[r] {
-            let s = &mut scores[v as usize];
+            let s = &mut self.gain[v as usize];
             *s = if up { *s + w } else { *s - w };
+        }
+    }
+
+    /// Adds (`up`) or removes row `r`'s weight to the loss of each of its selected views.
+    fn spread_loss(&mut self, r: usize, up: bool) {
+        let w = self.weight[r];
+        let views = &self.problem.rows[r].views;
+        for (word, (&a, &b)) in views.iter().zip(&self.selected_bits).enumerate() {
+            let mut bits = a & b;
+            while bits != 0 {
+                let s = &mut self.loss[word * 64 + bits.trailing_zeros() as usize];
+                *s = if up { *s + w } else { *s - w };
+                bits &= bits - 1;
+            }
         }
     }
 
@@ -151,7 +163,7 @@ impl<'a> LocalSearch<'a> {
         } else {
             clear_bit(&mut self.tight_bits, r);
         }
-        self.spread_weight(r, false, tight);
+        self.spread_loss(r, tight);
     }
 
     /// Sets every row weight to `w` and recomputes the gains and losses.
@@ -161,16 +173,16 @@ impl<'a> LocalSearch<'a> {
         self.loss.iter_mut().for_each(|l| *l = 0);
         for r in 0..self.row_views.len() {
             if bit(&self.short_bits, r) {
-                self.spread_weight(r, true, true);
+                self.spread_gain(r, true);
             }
             if bit(&self.tight_bits, r) {
-                self.spread_weight(r, false, true);
+                self.spread_loss(r, true);
             }
         }
     }
 
     fn set_short(&mut self, r: usize, short: bool) {
-        self.spread_weight(r, true, short);
+        self.spread_gain(r, short);
         if short {
             set_bit(&mut self.short_bits, r);
             self.short_at[r] = self.short.len();
@@ -202,12 +214,19 @@ impl<'a> LocalSearch<'a> {
 
     fn add(&mut self, v: usize) {
         debug_assert!(!self.selected[v]);
+        let mut loss = 0;
+        for i in 0..self.view_rows[v].len() {
+            let r = self.view_rows[v][i] as usize;
+            // A row only turns loose when covered more: the members before `v` lose its weight.
+            self.cover_changed(r, true);
+            if bit(&self.tight_bits, r) {
+                loss += self.weight[r];
+            }
+        }
         self.selected[v] = true;
         set_bit(&mut self.selected_bits, v);
         self.members.push(v);
-        for i in 0..self.view_rows[v].len() {
-            self.cover_changed(self.view_rows[v][i] as usize, true);
-        }
+        self.loss[v] = loss;
         self.changed_at[v] = self.iteration;
     }
 
@@ -217,8 +236,10 @@ impl<'a> LocalSearch<'a> {
         clear_bit(&mut self.selected_bits, v);
         self.members.retain(|&m| m != v);
         for i in 0..self.view_rows[v].len() {
+            // A row only turns tight when covered less: the members left gain its weight.
             self.cover_changed(self.view_rows[v][i] as usize, false);
         }
+        self.loss[v] = 0;
         self.changed_at[v] = self.iteration;
     }
 
@@ -239,13 +260,15 @@ impl<'a> LocalSearch<'a> {
         total
     }
 
-    /// Whether the kept gains and losses equal their definitions (a check for debug builds).
+    /// Whether the kept gains (every view) and losses (selected views) equal their
+    /// definitions (a check for debug builds).
     fn scores_consistent(&self) -> bool {
         let all = vec![u64::MAX; self.short_bits.len()];
         (0..self.problem.n_views).all(|v| {
             let rows = &self.view_row_bits[v];
             self.gain[v] == self.weight_of(rows, &self.short_bits, &all)
-                && self.loss[v] == self.weight_of(rows, &self.tight_bits, &all)
+                && (!self.selected[v]
+                    || self.loss[v] == self.weight_of(rows, &self.tight_bits, &all))
         })
     }
 
@@ -254,8 +277,9 @@ impl<'a> LocalSearch<'a> {
         self.gain[v]
     }
 
-    /// Weight of the rows that dropping `u` would leave short.
+    /// Weight of the rows that dropping the selected `u` would leave short.
     fn loss(&self, u: usize) -> u64 {
+        debug_assert!(self.selected[u]);
         self.loss[u]
     }
 
@@ -391,7 +415,18 @@ impl<'a> LocalSearch<'a> {
                 self.weight[r] += 1;
                 for &v in &self.row_views[r] {
                     self.gain[v as usize] += 1;
-                    self.loss[v as usize] += 1;
+                }
+                for (word, (&a, &b)) in self.problem.rows[r]
+                    .views
+                    .iter()
+                    .zip(&self.selected_bits)
+                    .enumerate()
+                {
+                    let mut bits = a & b;
+                    while bits != 0 {
+                        self.loss[word * 64 + bits.trailing_zeros() as usize] += 1;
+                        bits &= bits - 1;
+                    }
                 }
             }
         }

@@ -546,6 +546,7 @@ impl CoveringProblem {
                 if best.len() <= floor {
                     break;
                 }
+                let t_extra = Instant::now();
                 let smaller = LocalSearch::new(
                     self,
                     beta,
@@ -554,6 +555,13 @@ impl CoveringProblem {
                     params.seed.wrapping_add(11 + seed),
                 )
                 .minimise(&best, floor, EXTRA_SEARCH_MOVES);
+                tracing::debug!(
+                    ms = ms(t_extra),
+                    from = best.len(),
+                    to = smaller.len(),
+                    floor,
+                    "extra local search"
+                );
                 if smaller.len() < best.len() && self.is_feasible(&smaller, beta) {
                     best = smaller;
                     t_incumbent = ms(t0);
