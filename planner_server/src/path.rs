@@ -448,11 +448,21 @@ fn tsp_highs_from(
                 method: "heuristic (time limit)",
             });
         }
+        let t_round = Instant::now();
         let (mip, _) = solve(
             build(true, &cuts, &usable).0.optimise(Sense::Minimise),
             t0,
             Some(&heuristic_x),
         )?;
+        tracing::debug!(
+            n,
+            cuts = cuts.len(),
+            usable = usable.iter().filter(|&&u| u).count(),
+            lp_bound,
+            heuristic_cost,
+            ms = t_round.elapsed().as_secs_f64() * 1e3,
+            "path: integer round"
+        );
         match mip.status {
             HighsModelStatus::Optimal => {}
             HighsModelStatus::ReachedTimeLimit => {

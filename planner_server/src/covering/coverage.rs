@@ -17,6 +17,8 @@
 use std::fmt;
 use std::str::FromStr;
 
+use std::time::Instant;
+
 use highs::RowProblem;
 use serde::{Deserialize, Serialize};
 
@@ -205,6 +207,31 @@ impl CoveringProblem {
         })
     }
 
+    /// A selection of at most `size` views that meets the covering rows, the distance rule and
+    /// every coverage row by itself (no extra views), searched from `start`, then shrunk
+    /// towards `floor` (a lower bound on the covering views): `None` when the search finds
+    /// none.
+    pub(super) fn joint_search(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        start: &[usize],
+        size: usize,
+        floor: usize,
+        seed: u64,
+    ) -> Option<Vec<usize>> {
+        let mut whole = self.clone();
+        whole.rows.extend(self.cover_rows.iter().cloned());
+        let found = super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed)
+            .repair(start, size)?;
+        let found = super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed + 1).minimise(
+            &found,
+            floor,
+            super::JOINT_SEARCH_MOVES,
+        );
+        whole.is_feasible(&found, beta).then_some(found)
+    }
+
     /// The joint minimisation at `beta`: `min Σx + Σy` over the covering model's views `x`
     /// (distance rule, ⌈αC(p)⌉ rows) and extra views `y` (coverage rows only), from `start`
     /// (a sequential answer: `x` = `start.selection` minus `start.extra`). With `Σx + Σy ≤ k − 1`
@@ -225,6 +252,58 @@ impl CoveringProblem {
         // alone need `x_floor`, so no extra view on top of that many is minimal.
         if (start.extra.is_empty() && k <= x_floor) || k == 0 {
             return Ok(start);
+        }
+        if k - 1 <= x_floor {
+            // Fewer views in all means the covering views alone, `k − 1` of them, meeting
+            // every coverage row too: the covering model with those rows added decides it
+            // without the extra views' columns.
+            let mut whole = self.clone();
+            whole.rows.extend(self.cover_rows.iter().cloned());
+            let t = Instant::now();
+            let outcome = whole.solve_highs(beta, forced, Some(k - 1), time_limit)?;
+            tracing::debug!(
+                ms = t.elapsed().as_secs_f64() * 1e3,
+                k,
+                "joint proof as covering"
+            );
+            return Ok(match outcome {
+                HighsOutcome::Infeasible => CoverageOutcome {
+                    optimal: true,
+                    bound: k as f64,
+                    solver_calls: start.solver_calls + 1,
+                    ..start
+                },
+                HighsOutcome::Solved(selection) => CoverageOutcome {
+                    bound: selection.len() as f64,
+                    selection,
+                    extra: Vec::new(),
+                    optimal: true,
+                    solver_calls: start.solver_calls + 1,
+                },
+                HighsOutcome::TimeLimit { selection, bound } => {
+                    tracing::warn!(
+                        beta,
+                        views = k,
+                        time_limit_s = time_limit,
+                        "covering: the joint proof hit the time limit; the selection has a gap"
+                    );
+                    match selection {
+                        Some(selection) if selection.len() < k => CoverageOutcome {
+                            selection,
+                            extra: Vec::new(),
+                            optimal: false,
+                            bound,
+                            solver_calls: start.solver_calls + 1,
+                        },
+                        _ => CoverageOutcome {
+                            optimal: false,
+                            bound,
+                            solver_calls: start.solver_calls + 1,
+                            ..start
+                        },
+                    }
+                }
+            });
         }
         let (on, _) = forced;
         let (mut pb, x) = self.model_with_columns(beta, forced, true, 1.0, None);
@@ -377,13 +456,19 @@ fn greedy_cover(n: usize, words: usize, rows: &[CoverRow]) -> Vec<usize> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::covering::tests::instance;
+    use crate::covering::local_search::LocalSearch;
+    use crate::covering::tests::{brute_force, instance};
     use crate::covering::{beta_grid, CoveringParams};
     use nalgebra::Point3;
 
     /// The smallest `S = X ∪ Y` with `X` conflict-free at `beta` meeting the covering rows and
     /// `S` meeting the coverage rows, by enumeration (`n` ≤ 13).
     fn brute_force_joint(problem: &CoveringProblem, beta: f64) -> usize {
+        brute_force_joint_selection(problem, beta).map_or(usize::MAX, |s| s.len())
+    }
+
+    /// The smallest selection meeting every coverage row with a covering-feasible subset.
+    fn brute_force_joint_selection(problem: &CoveringProblem, beta: f64) -> Option<Vec<usize>> {
         let n = problem.n_views;
         let mut masks: Vec<u32> = (0..1u32 << n).collect();
         masks.sort_by_key(|m| m.count_ones());
@@ -397,7 +482,7 @@ mod tests {
             loop {
                 let x: Vec<usize> = (0..n).filter(|&v| sub & (1 << v) != 0).collect();
                 if problem.is_feasible(&x, beta) {
-                    return sel.len();
+                    return Some(sel);
                 }
                 if sub == 0 {
                     break;
@@ -405,7 +490,126 @@ mod tests {
                 sub = (sub - 1) & s;
             }
         }
-        usize::MAX
+        None
+    }
+
+    /// Seeded instances with coverage rows, their β (the covering stage's) and the covering
+    /// optimum there.
+    fn joint_instances(seeds: std::ops::Range<u64>) -> Vec<(u64, CoveringProblem, f64, usize)> {
+        seeds
+            .filter_map(|seed| {
+                let n = 10 + (seed as usize % 4);
+                let (vis, reqs, positions) = instance(n, 30, seed);
+                let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 4)
+                    .expect("valid");
+                let beta = problem
+                    .solve(&CoveringParams {
+                        min_views: 4,
+                        ..Default::default()
+                    })
+                    .expect("solves")
+                    .beta;
+                let (_, x_opt) = brute_force(&problem, &[beta]);
+                (!problem.cover_rows.is_empty()).then_some((seed, problem, beta, x_opt))
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_joint_search_meets_every_row_by_itself() {
+        let mut found = 0;
+        let mut exist = 0;
+        for (seed, problem, beta, x_opt) in joint_instances(0..60) {
+            let n = problem.n_views;
+            // Whether any covering selection meets every coverage row by itself.
+            let exists = (0..1u32 << n).any(|m| {
+                let sel: Vec<usize> = (0..n).filter(|&v| m & (1 << v) != 0).collect();
+                problem.is_feasible(&sel, beta) && problem.holes(&sel).is_empty()
+            });
+            exist += usize::from(exists);
+            let forced = problem.propagate(beta).expect("feasible β");
+            let start = LocalSearch::new(&problem, beta, &forced.0, &forced.1, seed).minimise(
+                &(0..problem.n_views)
+                    .filter(|&v| !bit(&forced.1, v))
+                    .collect::<Vec<_>>(),
+                x_opt,
+                2_000,
+            );
+            let size = problem.n_views;
+            if let Some(s) = problem.joint_search(beta, &forced, &start, size, x_opt, seed) {
+                assert!(problem.is_feasible(&s, beta), "seed {seed}: covering rows");
+                assert!(problem.holes(&s).is_empty(), "seed {seed}: coverage rows");
+                assert!(s.len() <= size && s.len() >= x_opt, "seed {seed}");
+                found += 1;
+            }
+        }
+        assert!(exist >= 3, "only {exist} instances have a joint selection");
+        assert_eq!(found, exist, "the search missed a joint selection");
+    }
+
+    #[test]
+    fn a_joint_start_one_above_the_covering_optimum_is_decided_exactly() {
+        let mut decided = 0;
+        for (seed, problem, beta, x_opt) in joint_instances(0..12) {
+            let forced = problem.propagate(beta).expect("feasible β");
+            let optimum = brute_force_joint_selection(&problem, beta).expect("joint optimum");
+            // Starts of x_opt + 1 views in all, the covering optimum as the floor: the
+            // reduction to the covering model with the coverage rows applies.
+            let mut starts = Vec::new();
+            if optimum.len() == x_opt + 1 {
+                // The optimum itself (nothing smaller exists), split into covering views and
+                // the extra one, if any.
+                let extra: Vec<usize> = optimum
+                    .iter()
+                    .copied()
+                    .find(|&e| {
+                        let rest: Vec<usize> =
+                            optimum.iter().copied().filter(|&v| v != e).collect();
+                        problem.is_feasible(&rest, beta)
+                    })
+                    .into_iter()
+                    .collect();
+                starts.push((optimum.clone(), extra, optimum.len()));
+            }
+            if optimum.len() == x_opt {
+                // One view too many: the optimum's count is found.
+                let spare = (0..problem.n_views)
+                    .find(|v| !optimum.contains(v))
+                    .expect("a spare view");
+                let mut start = optimum.clone();
+                start.push(spare);
+                starts.push((start, vec![spare], optimum.len()));
+            }
+            for (start, extra, expected) in starts {
+                let out = problem
+                    .solve_joint(
+                        beta,
+                        &forced,
+                        CoverageOutcome {
+                            selection: start,
+                            extra,
+                            optimal: false,
+                            bound: 0.0,
+                            solver_calls: 0,
+                        },
+                        x_opt,
+                        60.0,
+                    )
+                    .expect("solves");
+                assert!(out.optimal, "seed {seed}");
+                assert_eq!(out.selection.len(), expected, "seed {seed}");
+                assert!(problem.holes(&out.selection).is_empty(), "seed {seed}");
+                let main: Vec<usize> = out
+                    .selection
+                    .iter()
+                    .copied()
+                    .filter(|v| !out.extra.contains(v))
+                    .collect();
+                assert!(problem.is_feasible(&main, beta), "seed {seed}");
+                decided += 1;
+            }
+        }
+        assert!(decided >= 2, "only {decided} starts were decided this way");
     }
 
     #[test]

@@ -37,7 +37,13 @@
 //!    ([`coverage`]), met by extra views the distance rule does not apply to, so they cannot
 //!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof
 //!    of step 5: the joint minimisation proves the total minimal by itself; one that meets them
-//!    all stays a candidate start for it when step 5 finds fewer covering views.
+//!    all stays a candidate start for it when step 5 finds fewer covering views. Before that
+//!    minimisation a local search over the covering and coverage rows together looks for
+//!    covering views that meet every coverage row themselves (fewer views in all than covering
+//!    views plus extra ones, and the minimisation's start); and when the start is one view above
+//!    the covering views' lower bound, fewer views in all can only be that many covering views
+//!    and no extra one, so the covering model with the coverage rows added decides it, without
+//!    the extra views' columns.
 
 use std::time::Instant;
 
@@ -66,6 +72,9 @@ const FIRST_SEARCH_MOVES: usize = 5_000;
 /// Moves per size of each extra search (spent in vain where the incumbent is optimal already;
 /// with a quarter of them the soccer ball at α = 6 leaves its better selection to HiGHS).
 const EXTRA_SEARCH_MOVES: usize = 20_000;
+
+/// Moves per size of the joint search (coverage rows met by the covering views themselves).
+const JOINT_SEARCH_MOVES: usize = 5_000;
 
 /// The β values searched: 0, then 1.0 to 10.0 in steps of 0.1.
 pub fn beta_grid() -> Vec<f64> {
@@ -625,6 +634,36 @@ impl CoveringProblem {
             let t_cov = Instant::now();
             let main_optimal = optimal;
             let mut out = self.cover_holes(&best, params.limit_s())?;
+            // Under the joint rule, a selection that meets the coverage rows itself may need
+            // fewer views in all than the covering views plus extra ones.
+            let mut joint_found = false;
+            if joint && !out.extra.is_empty() {
+                let t_js = Instant::now();
+                let found = self.joint_search(
+                    beta,
+                    &forced,
+                    &best,
+                    out.selection.len() - 1,
+                    floor,
+                    params.seed.wrapping_add(23),
+                );
+                tracing::debug!(
+                    ms = ms(t_js),
+                    from = out.selection.len(),
+                    to = found.as_ref().map(Vec::len),
+                    "joint local search"
+                );
+                if let Some(s) = found {
+                    joint_found = true;
+                    out = coverage::CoverageOutcome {
+                        selection: s,
+                        extra: Vec::new(),
+                        optimal: false,
+                        bound: floor as f64,
+                        solver_calls: out.solver_calls,
+                    };
+                }
+            }
             if let Some(earlier) = joint_incumbent
                 .take()
                 .filter(|s| s.len() < out.selection.len())
@@ -640,7 +679,7 @@ impl CoveringProblem {
             }
             let needed_extra = out.selection.len() > best.len();
             if params.coverage == CoverageRule::Joint
-                && (!out.extra.is_empty() || (main_optimal && needed_extra))
+                && (!out.extra.is_empty() || joint_found || (main_optimal && needed_extra))
             {
                 let x_floor = if main_optimal { best.len() } else { floor };
                 out = self.solve_joint(beta, &forced, out, x_floor, params.limit_s())?;
