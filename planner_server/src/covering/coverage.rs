@@ -207,6 +207,14 @@ impl CoveringProblem {
         })
     }
 
+    /// This problem with the coverage rows as covering rows (need 1): its selections meet
+    /// every coverage row without extra views.
+    fn with_coverage_rows(&self) -> CoveringProblem {
+        let mut whole = self.clone();
+        whole.rows.extend(self.cover_rows.iter().cloned());
+        whole
+    }
+
     /// A selection of at most `size` views that meets the covering rows, the distance rule and
     /// every coverage row by itself (no extra views), searched from `start`, then shrunk
     /// towards `floor` (a lower bound on the covering views): `None` when the search finds
@@ -220,8 +228,7 @@ impl CoveringProblem {
         floor: usize,
         seed: u64,
     ) -> Option<Vec<usize>> {
-        let mut whole = self.clone();
-        whole.rows.extend(self.cover_rows.iter().cloned());
+        let whole = self.with_coverage_rows();
         let found = super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed)
             .repair(start, size)?;
         let found = super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed + 1).minimise(
@@ -257,8 +264,7 @@ impl CoveringProblem {
             // Fewer views in all means the covering views alone, `k − 1` of them, meeting
             // every coverage row too: the covering model with those rows added decides it
             // without the extra views' columns.
-            let mut whole = self.clone();
-            whole.rows.extend(self.cover_rows.iter().cloned());
+            let whole = self.with_coverage_rows();
             let t = Instant::now();
             let outcome = whole.solve_highs(beta, forced, Some(k - 1), time_limit)?;
             tracing::debug!(
@@ -266,44 +272,13 @@ impl CoveringProblem {
                 k,
                 "joint proof as covering"
             );
-            return Ok(match outcome {
-                HighsOutcome::Infeasible => CoverageOutcome {
-                    optimal: true,
-                    bound: k as f64,
-                    solver_calls: start.solver_calls + 1,
-                    ..start
-                },
-                HighsOutcome::Solved(selection) => CoverageOutcome {
-                    bound: selection.len() as f64,
-                    selection,
-                    extra: Vec::new(),
-                    optimal: true,
-                    solver_calls: start.solver_calls + 1,
-                },
-                HighsOutcome::TimeLimit { selection, bound } => {
-                    tracing::warn!(
-                        beta,
-                        views = k,
-                        time_limit_s = time_limit,
-                        "covering: the joint proof hit the time limit; the selection has a gap"
-                    );
-                    match selection {
-                        Some(selection) if selection.len() < k => CoverageOutcome {
-                            selection,
-                            extra: Vec::new(),
-                            optimal: false,
-                            bound,
-                            solver_calls: start.solver_calls + 1,
-                        },
-                        _ => CoverageOutcome {
-                            optimal: false,
-                            bound,
-                            solver_calls: start.solver_calls + 1,
-                            ..start
-                        },
-                    }
-                }
-            });
+            return Ok(joint_result(
+                start,
+                outcome,
+                |cols| (cols.to_vec(), Vec::new()),
+                beta,
+                time_limit,
+            ));
         }
         let (on, _) = forced;
         let (mut pb, x) = self.model_with_columns(beta, forced, true, 1.0, None);
@@ -356,52 +331,66 @@ impl CoveringProblem {
             sel.extend(extra.iter().copied());
             (sel, extra)
         };
-        Ok(
-            match super::run_mip(pb, next, &[], time_limit, super::MipGoal::Proof)? {
-                HighsOutcome::Infeasible => CoverageOutcome {
-                    optimal: true,
-                    bound: k as f64,
-                    solver_calls: start.solver_calls + 1,
-                    ..start
-                },
-                HighsOutcome::Solved(cols) => {
+        let outcome = super::run_mip(pb, next, &[], time_limit, super::MipGoal::Proof)?;
+        Ok(joint_result(start, outcome, read, beta, time_limit))
+    }
+}
+
+/// The joint minimisation's answer from its HiGHS outcome: infeasible under the cap proves
+/// `start` minimal; a solution (its columns read by `read` as selection and extra views) is the
+/// smaller optimum; a time limit keeps the better of the two with the gap.
+fn joint_result(
+    start: CoverageOutcome,
+    outcome: HighsOutcome,
+    read: impl Fn(&[usize]) -> (Vec<usize>, Vec<usize>),
+    beta: f64,
+    time_limit: f64,
+) -> CoverageOutcome {
+    let k = start.selection.len();
+    let solver_calls = start.solver_calls + 1;
+    match outcome {
+        HighsOutcome::Infeasible => CoverageOutcome {
+            optimal: true,
+            bound: k as f64,
+            solver_calls,
+            ..start
+        },
+        HighsOutcome::Solved(cols) => {
+            let (selection, extra) = read(&cols);
+            CoverageOutcome {
+                bound: selection.len() as f64,
+                selection,
+                extra,
+                optimal: true,
+                solver_calls,
+            }
+        }
+        HighsOutcome::TimeLimit { selection, bound } => {
+            tracing::warn!(
+                beta,
+                views = k,
+                time_limit_s = time_limit,
+                "covering: the joint proof hit the time limit; the selection has a gap"
+            );
+            match selection {
+                Some(cols) if cols.len() < k => {
                     let (selection, extra) = read(&cols);
                     CoverageOutcome {
-                        bound: selection.len() as f64,
                         selection,
                         extra,
-                        optimal: true,
-                        solver_calls: start.solver_calls + 1,
+                        optimal: false,
+                        bound,
+                        solver_calls,
                     }
                 }
-                HighsOutcome::TimeLimit { selection, bound } => {
-                    tracing::warn!(
-                        beta,
-                        views = k,
-                        time_limit_s = time_limit,
-                        "covering: the joint proof hit the time limit; the selection has a gap"
-                    );
-                    match selection {
-                        Some(cols) if cols.len() < k => {
-                            let (selection, extra) = read(&cols);
-                            CoverageOutcome {
-                                selection,
-                                extra,
-                                optimal: false,
-                                bound,
-                                solver_calls: start.solver_calls + 1,
-                            }
-                        }
-                        _ => CoverageOutcome {
-                            optimal: false,
-                            bound,
-                            solver_calls: start.solver_calls + 1,
-                            ..start
-                        },
-                    }
-                }
-            },
-        )
+                _ => CoverageOutcome {
+                    optimal: false,
+                    bound,
+                    solver_calls,
+                    ..start
+                },
+            }
+        }
     }
 }
 
