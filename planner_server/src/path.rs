@@ -229,6 +229,61 @@ fn components(adj: &[f64], n: usize, threshold: f64) -> Vec<Vec<usize>> {
     out
 }
 
+/// The right-hand side of a blossom with a handle of `handle` nodes and `teeth` (odd) teeth.
+fn blossom_bound(handle: usize, teeth: usize) -> f64 {
+    handle as f64 + ((teeth - 1) / 2) as f64
+}
+
+/// Violated blossom (2-matching) inequalities of an LP point: a handle `H` (a component of the
+/// fractional edges) and an odd set `T` of at least three disjoint edges at 1 leaving it give
+/// `x(E(H)) + x(T) ≤ |H| + (|T| − 1) / 2`, valid for every tour (Padberg and Rao's fast
+/// heuristic). Each as (handle, tooth edge indices).
+fn blossoms(x: &[f64], edges: &[(usize, usize)], m: usize) -> Vec<(Vec<usize>, Vec<usize>)> {
+    let eps = 1e-6;
+    let mut fractional = vec![0.0; m * m];
+    for (k, &(i, j)) in edges.iter().enumerate() {
+        if x[k] > eps && x[k] < 1.0 - eps {
+            fractional[i * m + j] = 1.0;
+            fractional[j * m + i] = 1.0;
+        }
+    }
+    let mut out = Vec::new();
+    for handle in components(&fractional, m, 0.5) {
+        if handle.len() < 2 || handle.len() > m - 2 {
+            continue;
+        }
+        let mut inside = vec![false; m];
+        for &v in &handle {
+            inside[v] = true;
+        }
+        let mut teeth = Vec::new();
+        let mut outer_used = vec![false; m];
+        let mut disjoint = true;
+        let mut lhs = 0.0;
+        for (k, &(i, j)) in edges.iter().enumerate() {
+            if inside[i] && inside[j] {
+                lhs += x[k];
+            } else if inside[i] != inside[j] && x[k] >= 1.0 - eps {
+                let outer = if inside[i] { j } else { i };
+                if std::mem::replace(&mut outer_used[outer], true) {
+                    disjoint = false;
+                }
+                teeth.push(k);
+                lhs += x[k];
+            }
+        }
+        let t = teeth.len();
+        if !disjoint || t < 3 || t % 2 == 0 {
+            continue;
+        }
+        let rhs = blossom_bound(handle.len(), t);
+        if lhs > rhs + 1e-6 {
+            out.push((handle, teeth));
+        }
+    }
+    out
+}
+
 /// Paths over at most this many views are solved by Held–Karp alone.
 const LP_FIRST_MIN: usize = 13;
 /// Up to this many views, a path whose LP bound does not meet the heuristic is finished by
@@ -283,7 +338,25 @@ fn tsp_highs_from(
             .collect()
     };
     // `usable[k] = false` fixes edge k at 0 (only ever for edges no shorter path can use).
-    let build = |integer: bool, cuts: &[Vec<usize>], usable: &[bool]| {
+    let blossom_terms = |(handle, teeth): &(Vec<usize>, Vec<usize>), cols: &[highs::Col]| {
+        let mut inside = vec![false; m];
+        for &v in handle {
+            inside[v] = true;
+        }
+        let terms: Vec<(highs::Col, f64)> = edges
+            .iter()
+            .enumerate()
+            .filter(|(k, e)| (inside[e.0] && inside[e.1]) || teeth.contains(k))
+            .map(|(k, _)| (cols[k], 1.0))
+            .collect();
+        let bound = blossom_bound(handle.len(), teeth.len());
+        (terms, bound)
+    };
+    let mut combs: Vec<(Vec<usize>, Vec<usize>)> = Vec::new();
+    let build = |integer: bool,
+                 cuts: &[Vec<usize>],
+                 combs: &[(Vec<usize>, Vec<usize>)],
+                 usable: &[bool]| {
         let mut pb = RowProblem::default();
         let cols: Vec<highs::Col> = edges
             .iter()
@@ -316,6 +389,10 @@ fn tsp_highs_from(
         }
         for s in cuts {
             pb.add_row(2.0.., cut_terms(s, &cols));
+        }
+        for c in combs {
+            let (terms, bound) = blossom_terms(c, &cols);
+            pb.add_row(..=bound, terms);
         }
         (pb, cols)
     };
@@ -386,7 +463,7 @@ fn tsp_highs_from(
     let mut lp_bound = 0.0;
     let mut usable = all_usable.clone();
     // One LP model: each round adds its cuts and starts from the previous basis.
-    let (pb, lp_cols) = build(false, &cuts, &all_usable);
+    let (pb, lp_cols) = build(false, &cuts, &combs, &all_usable);
     let mut lp_model = pb.optimise(Sense::Minimise);
     let mut lp_rounds = 0;
     // Cuts found since the LP was last solved (from the integer rounds' subtours).
@@ -431,7 +508,18 @@ fn tsp_highs_from(
                 }
             }
             if fresh.is_empty() {
-                break;
+                // No subtour is violated: blossoms, if the LP point violates some.
+                let found = blossoms(&lp.x, &edges, m);
+                if found.is_empty() {
+                    break;
+                }
+                for c in found {
+                    let (terms, bound) = blossom_terms(&c, &lp_cols);
+                    lp_model
+                        .try_add_row(..=bound, terms)
+                        .map_err(|e| PathError::Solver(format!("adding a cut: {e:?}")))?;
+                    combs.push(c);
+                }
             }
         }
         cuts.append(&mut fresh);
@@ -450,7 +538,9 @@ fn tsp_highs_from(
         }
         let t_round = Instant::now();
         let (mip, _) = solve(
-            build(true, &cuts, &usable).0.optimise(Sense::Minimise),
+            build(true, &cuts, &combs, &usable)
+                .0
+                .optimise(Sense::Minimise),
             t0,
             Some(&heuristic_x),
         )?;
@@ -614,6 +704,77 @@ mod tests {
 
     /// The TSP route fixes edges by reduced cost and starts from the heuristic: on instances
     /// small enough for Held–Karp both must find the same length.
+    #[test]
+    fn blossoms_cut_off_the_two_triangles_point_and_hold_for_every_tour() {
+        // Two triangles at 1/2 joined by a perfect matching at 1: every degree is 2 and every
+        // cut at least 2, but the blossom with handle {0, 1, 2} and the matching as teeth
+        // is violated (4.5 > 4).
+        let m = 6;
+        let edges: Vec<(usize, usize)> = (0..m)
+            .flat_map(|i| (i + 1..m).map(move |j| (i, j)))
+            .collect();
+        let value = |&(i, j): &(usize, usize)| match (i, j) {
+            (0, 1) | (0, 2) | (1, 2) | (3, 4) | (3, 5) | (4, 5) => 0.5,
+            (0, 3) | (1, 4) | (2, 5) => 1.0,
+            _ => 0.0,
+        };
+        let x: Vec<f64> = edges.iter().map(value).collect();
+        let found = blossoms(&x, &edges, m);
+        assert!(!found.is_empty(), "the blossom is found");
+        for (handle, teeth) in &found {
+            assert!(
+                handle.len() == 3 && teeth.len() == 3,
+                "{handle:?} {teeth:?}"
+            );
+            let bound = blossom_bound(handle.len(), teeth.len());
+            let lhs = |y: &[f64]| -> f64 {
+                edges
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, e)| {
+                        (handle.contains(&e.0) && handle.contains(&e.1)) || teeth.contains(k)
+                    })
+                    .map(|(k, _)| y[k])
+                    .sum()
+            };
+            assert!(lhs(&x) > bound + 0.4);
+            // Every Hamiltonian cycle on the six nodes meets it.
+            let mut perm: Vec<usize> = (1..m).collect();
+            let mut tours = 0;
+            loop {
+                let mut y = vec![0.0; edges.len()];
+                let cycle: Vec<usize> = std::iter::once(0).chain(perm.iter().copied()).collect();
+                for w in 0..m {
+                    let (a, b) = (cycle[w], cycle[(w + 1) % m]);
+                    let k = edges
+                        .iter()
+                        .position(|&e| e == (a.min(b), a.max(b)))
+                        .expect("an edge");
+                    y[k] = 1.0;
+                }
+                assert!(lhs(&y) <= bound + 1e-9, "tour {cycle:?} violates it");
+                tours += 1;
+                // Next permutation (lexicographic).
+                let Some(i) = (0..perm.len() - 1).rev().find(|&i| perm[i] < perm[i + 1]) else {
+                    break;
+                };
+                let j = (i + 1..perm.len())
+                    .rev()
+                    .find(|&j| perm[j] > perm[i])
+                    .expect("a larger element");
+                perm.swap(i, j);
+                perm[i + 1..].reverse();
+            }
+            assert_eq!(tours, 120);
+        }
+        // An integral tour violates none.
+        let tour: Vec<f64> = edges
+            .iter()
+            .map(|&(i, j)| f64::from(u8::from(j == i + 1 || (i == 0 && j == m - 1))))
+            .collect();
+        assert!(blossoms(&tour, &edges, m).is_empty());
+    }
+
     #[test]
     fn the_tsp_route_agrees_with_held_karp_up_to_thirteen_views() {
         for n in 10..=13 {
