@@ -290,6 +290,30 @@ fn ones(set: &[u64]) -> impl Iterator<Item = usize> + '_ {
 }
 
 impl CoveringProblem {
+    /// A feasible selection smaller than `best` from the local search at `beta` with `seed` and
+    /// `moves` per size, stopping at `floor` views; `None` when it finds none.
+    fn search_smaller(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        best: &[usize],
+        floor: usize,
+        (seed, moves): (u64, usize),
+    ) -> Option<Vec<usize>> {
+        let t = Instant::now();
+        let smaller =
+            LocalSearch::new(self, beta, &forced.0, &forced.1, seed).minimise(best, floor, moves);
+        tracing::debug!(
+            ms = t.elapsed().as_secs_f64() * 1e3,
+            moves,
+            from = best.len(),
+            to = smaller.len(),
+            floor,
+            "local search"
+        );
+        (smaller.len() < best.len() && self.is_feasible(&smaller, beta)).then_some(smaller)
+    }
+
     /// The whole stage: β search (if enabled) and the final minimisation.
     pub fn solve(&self, params: &CoveringParams) -> Result<CoveringSolution, CoveringError> {
         let t0 = Instant::now();
@@ -511,23 +535,8 @@ impl CoveringProblem {
                 t_incumbent = ms(t0);
             }
         }
-        let t_ls = Instant::now();
-        let smaller = LocalSearch::new(
-            self,
-            beta,
-            &forced.0,
-            &forced.1,
-            params.seed.wrapping_add(7),
-        )
-        .minimise(&best, lp_bound, FIRST_SEARCH_MOVES);
-        tracing::debug!(
-            ms = ms(t_ls),
-            from = best.len(),
-            to = smaller.len(),
-            lp_bound,
-            "local search"
-        );
-        if smaller.len() < best.len() && self.is_feasible(&smaller, beta) {
+        let first = (params.seed.wrapping_add(7), FIRST_SEARCH_MOVES);
+        if let Some(smaller) = self.search_smaller(beta, &forced, &best, lp_bound, first) {
             best = smaller;
             t_incumbent = ms(t0);
         }
@@ -555,23 +564,8 @@ impl CoveringProblem {
                 if best.len() <= floor {
                     break;
                 }
-                let t_extra = Instant::now();
-                let smaller = LocalSearch::new(
-                    self,
-                    beta,
-                    &forced.0,
-                    &forced.1,
-                    params.seed.wrapping_add(11 + seed),
-                )
-                .minimise(&best, floor, EXTRA_SEARCH_MOVES);
-                tracing::debug!(
-                    ms = ms(t_extra),
-                    from = best.len(),
-                    to = smaller.len(),
-                    floor,
-                    "extra local search"
-                );
-                if smaller.len() < best.len() && self.is_feasible(&smaller, beta) {
+                let extra = (params.seed.wrapping_add(11 + seed), EXTRA_SEARCH_MOVES);
+                if let Some(smaller) = self.search_smaller(beta, &forced, &best, floor, extra) {
                     best = smaller;
                     t_incumbent = ms(t0);
                 }
