@@ -142,6 +142,44 @@ fn bin5(value: f64) -> u8 {
     (5.0 * value).clamp(0.0, 4.0) as u8
 }
 
+/// PCL's bin of `f1 = atan2f(y, x)`: `⌊5 (f1 + π) / 2π⌋` clamped to 0..=4, with PCL's rounding.
+/// The five bins are sectors of the plane split at ±36° and ±108°; away from those lines and
+/// from the ±180° cut, the side of each line decides the bin without the arc tangent.
+#[inline]
+fn angle_bin(y: f32, x: f32) -> u8 {
+    // cos and sin of 36° and 108°.
+    const C36: f32 = 0.809_017;
+    const S36: f32 = 0.587_785_24;
+    const C108: f32 = -0.309_017;
+    const S108: f32 = 0.951_056_5;
+    // Sign of the cross product with each boundary direction (positive: counter-clockwise
+    // of it, within half a turn).
+    let l36 = C36 * y - S36 * x;
+    let l108 = C108 * y - S108 * x;
+    let lm36 = C36 * y + S36 * x;
+    let lm108 = C108 * y + S108 * x;
+    // Far from every boundary (more than 1e-4 rad; atan2f and the bin arithmetic are exact
+    // to well under that), and not at the cut, where the sign of a zero decides.
+    let margin = 1e-4 * (x.abs() + y.abs());
+    let clear = l36.abs().min(l108.abs()).min(lm36.abs()).min(lm108.abs()) > margin
+        && (x > 0.0 || y.abs() > margin);
+    if !clear {
+        let d_pi = f64::from(1.0f32 / (2.0f32 * std::f32::consts::PI));
+        return bin5((f64::from(y.atan2(x)) + std::f64::consts::PI) * d_pi);
+    }
+    if y >= 0.0 && l108 >= 0.0 {
+        4
+    } else if l36 >= 0.0 && l108 < 0.0 {
+        3
+    } else if lm36 >= 0.0 && l36 < 0.0 {
+        2
+    } else if lm108 >= 0.0 && lm36 < 0.0 {
+        1
+    } else {
+        0
+    }
+}
+
 /// PCL's pair bins for the ordered pair `(a, b)`: `(geometric bin, colour bin − 125)`, or `None`
 /// where PCL skips the pair.
 pub fn pair_bins(
@@ -166,7 +204,7 @@ pub fn pair_bins(
     let v = [v[0] / v_norm, v[1] / v_norm, v[2] / v_norm];
     let w = cross(na, v);
     let f2 = dot4(v, nb);
-    let f1 = dot4(w, nb).atan2(dot4(na, nb));
+    let i1 = angle_bin(dot4(w, nb), dot4(na, nb));
     let ratio = |x: u8, y: u8| -> f32 {
         let r = if y != 0 {
             f32::from(x) / f32::from(y)
@@ -179,8 +217,6 @@ pub fn pair_bins(
             r
         }
     };
-    let d_pi = f64::from(1.0f32 / (2.0f32 * std::f32::consts::PI));
-    let i1 = bin5((f64::from(f1) + std::f64::consts::PI) * d_pi);
     let i2 = bin5((f64::from(f2) + 1.0) * 0.5);
     let i3 = bin5((f64::from(f3) + 1.0) * 0.5);
     let c = [0, 1, 2].map(|k| bin5((f64::from(ratio(ca[k], cb[k])) + 1.0) * 0.5));
@@ -431,6 +467,8 @@ pub fn requirement(alpha: f64, c: f64) -> u32 {
 mod tests {
     use super::*;
     use crate::surface_set::VoxelGrid;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
 
     fn patch(color: impl Fn(i64, i64) -> [u8; 3], height: impl Fn(i64, i64) -> i64) -> SurfaceSet {
         let grid = VoxelGrid::cube(Point3::origin(), 1.0, 50);
@@ -534,6 +572,45 @@ mod tests {
         assert_eq!(bin5(f64::NAN), 0);
         assert_eq!(bin5(f64::INFINITY), 4);
         assert_eq!(bin5(f64::NEG_INFINITY), 0);
+    }
+
+    #[test]
+    fn the_angle_bin_equals_the_binned_arc_tangent() {
+        let exact = |y: f32, x: f32| {
+            let d_pi = f64::from(1.0f32 / (2.0f32 * std::f32::consts::PI));
+            bin5((f64::from(y.atan2(x)) + std::f64::consts::PI) * d_pi)
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut cases: Vec<(f32, f32)> = (0..200_000)
+            .map(|_| (rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)))
+            .collect();
+        // On and next to each bin boundary and the ±180° cut, at several lengths.
+        for k in 0..=10 {
+            let boundary = -std::f64::consts::PI + std::f64::consts::TAU * f64::from(k) / 10.0;
+            for offset in [-1e-3, -1e-4, -2e-5, -1e-7, 0.0, 1e-7, 2e-5, 1e-4, 1e-3] {
+                for length in [1e-3f64, 0.3, 1.0, 7.0] {
+                    let a = boundary + offset;
+                    cases.push(((length * a.sin()) as f32, (length * a.cos()) as f32));
+                }
+            }
+        }
+        for special in [
+            0.0f32,
+            -0.0,
+            1.0,
+            -1.0,
+            f32::NAN,
+            f32::INFINITY,
+            f32::MIN_POSITIVE,
+        ] {
+            for other in [0.0f32, -0.0, 1.0, -1.0, f32::NAN, 1e-30] {
+                cases.push((special, other));
+                cases.push((other, special));
+            }
+        }
+        for (y, x) in cases {
+            assert_eq!(angle_bin(y, x), exact(y, x), "atan2({y}, {x})");
+        }
     }
 
     #[test]

@@ -19,7 +19,7 @@
 use nalgebra::{Point3, Vector3};
 use protocol::{Camera, Intrinsics};
 
-use crate::surface_set::SurfaceSet;
+use crate::surface_set::{SurfaceSet, VoxelGrid};
 use crate::view_space::ViewSpace;
 
 /// Visibility parameters.
@@ -133,16 +133,24 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
                 world_from_camera: view.world_from_camera,
             };
             let eye = view.position;
+            // The camera's rotation as a matrix: one matrix product per point instead of a
+            // quaternion rotation.
+            let camera_from_world = camera.world_from_camera.inverse();
+            let rotation = camera_from_world.rotation.to_rotation_matrix().into_inner();
+            let translation = camera_from_world.translation.vector;
+            let in_image = |p_world: &Point3<f64>| {
+                camera
+                    .intrinsics
+                    .project(&Point3::from(rotation * p_world.coords + translation))
+                    .is_some_and(|px| camera.intrinsics.contains(&px))
+            };
             // The image region is convex, so when the box of occupied voxels projects inside
             // the image every point does: the per-point test is then skipped.
-            let whole_box_in_view = occupancy
-                .box_corners()
-                .iter()
-                .all(|c| camera.project_world(c).is_some());
+            let whole_box_in_view = occupancy.box_corners().iter().all(in_image);
             let mut hit = vec![false; surface.len()];
             for p in &surface.points {
                 // The hit voxel lies on the same ray, so it projects to the same pixel.
-                if !whole_box_in_view && camera.project_world(&p.position).is_none() {
+                if !whole_box_in_view && !in_image(&p.position) {
                     continue;
                 }
                 if let Some(li) = occupancy.first_hit(&eye, &p.position) {
@@ -277,10 +285,20 @@ impl<'a> Occupancy<'a> {
     fn traverse(&self, from: &Point3<f64>, to: &Point3<f64>, jumps: bool) -> Option<usize> {
         let g = &self.surface.grid;
         let dir = to - from;
+        // Per axis and per ray: the step, the reciprocal direction, the parameter length of
+        // one voxel and the signed stride of the linear index (multiplications by reciprocals
+        // instead of divisions per voxel boundary). Only the entry voxel and its boundaries
+        // depend on where a (re)start begins.
+        let stride = [g.dims[1] * g.dims[2], g.dims[2], 1];
+        let axes = [
+            Axis::new(g, 0, dir[0], stride[0]),
+            Axis::new(g, 1, dir[1], stride[1]),
+            Axis::new(g, 2, dir[2], stride[2]),
+        ];
         // Clip the segment to the box of occupied voxels.
         let mut t0: f64 = 0.0;
         let mut t1: f64 = 1.0;
-        for a in 0..3 {
+        for (a, axis) in axes.iter().enumerate() {
             let lo = self.box_min[a];
             let hi = self.box_max[a];
             if dir[a].abs() < 1e-15 {
@@ -288,8 +306,8 @@ impl<'a> Occupancy<'a> {
                     return None;
                 }
             } else {
-                let ta = (lo - from[a]) / dir[a];
-                let tb = (hi - from[a]) / dir[a];
+                let ta = (lo - from[a]) * axis.inv;
+                let tb = (hi - from[a]) * axis.inv;
                 t0 = t0.max(ta.min(tb));
                 t1 = t1.min(ta.max(tb));
             }
@@ -300,35 +318,18 @@ impl<'a> Occupancy<'a> {
         let longest = dir.x.abs().max(dir.y.abs()).max(dir.z.abs());
         // Parameter length of one voxel along the longest axis.
         let t_per_voxel = g.voxel_size / longest;
-        let stride = [g.dims[1] * g.dims[2], g.dims[2], 1];
+        let t_last = t1 + 1e-12;
+        let inv_voxel = 1.0 / g.voxel_size;
         let mut t_start = t0;
         'restart: loop {
             let start = from + dir * t_start;
-            let mut key = [0i64; 3];
-            let mut step = [0i64; 3];
-            let mut t_max = [f64::INFINITY; 3];
-            let mut t_delta = [f64::INFINITY; 3];
-            for a in 0..3 {
-                // Truncation equals the floor once clamped at 0 (libm's floor is a call).
-                let f = (start[a] - g.origin[a]) / g.voxel_size;
-                key[a] = (f as i64).clamp(0, g.dims[a] as i64 - 1);
-                if dir[a] > 0.0 {
-                    step[a] = 1;
-                    let boundary = g.origin[a] + (key[a] + 1) as f64 * g.voxel_size;
-                    t_max[a] = (boundary - from[a]) / dir[a];
-                    t_delta[a] = g.voxel_size / dir[a];
-                } else if dir[a] < 0.0 {
-                    step[a] = -1;
-                    let boundary = g.origin[a] + key[a] as f64 * g.voxel_size;
-                    t_max[a] = (boundary - from[a]) / dir[a];
-                    t_delta[a] = -g.voxel_size / dir[a];
-                }
-            }
+            let (mut kx, mut tx) = axes[0].enter(g, 0, inv_voxel, start[0], from[0]);
+            let (mut ky, mut ty) = axes[1].enter(g, 1, inv_voxel, start[1], from[1]);
+            let (mut kz, mut tz) = axes[2].enter(g, 2, inv_voxel, start[2], from[2]);
+            let mut li = kx as usize * stride[0] + ky as usize * stride[1] + kz as usize;
             // Parameter at which the ray entered the current voxel.
             let mut t_enter = t_start;
             loop {
-                let li =
-                    key[0] as usize * stride[0] + key[1] as usize * stride[1] + key[2] as usize;
                 let clearance = self.clearance[li];
                 if clearance == 0 {
                     return Some(li);
@@ -342,29 +343,78 @@ impl<'a> Occupancy<'a> {
                     }
                     continue 'restart;
                 }
-                // Advance along the axis whose boundary comes first.
-                let a = if t_max[0] < t_max[1] {
-                    if t_max[0] < t_max[2] {
-                        0
+                // Advance along the axis whose boundary comes first (ties: the later axis, as
+                // in the reference traversal).
+                let (key, t_max, axis) = if tx < ty {
+                    if tx < tz {
+                        (&mut kx, &mut tx, &axes[0])
                     } else {
-                        2
+                        (&mut kz, &mut tz, &axes[2])
                     }
-                } else if t_max[1] < t_max[2] {
-                    1
+                } else if ty < tz {
+                    (&mut ky, &mut ty, &axes[1])
                 } else {
-                    2
+                    (&mut kz, &mut tz, &axes[2])
                 };
-                if t_max[a] > t1 + 1e-12 {
+                if *t_max > t_last {
                     return None;
                 }
-                t_enter = t_max[a];
-                key[a] += step[a];
-                if key[a] < 0 || key[a] >= g.dims[a] as i64 {
+                t_enter = *t_max;
+                *key += axis.step;
+                if *key < 0 || *key >= axis.len {
                     return None;
                 }
-                t_max[a] += t_delta[a];
+                *t_max += axis.t_delta;
+                li = li.wrapping_add_signed(axis.stride);
             }
         }
+    }
+}
+
+/// One axis of a ray's traversal: constant along the ray.
+struct Axis {
+    step: i64,
+    /// `1 / dir` (0 where the ray does not move along the axis).
+    inv: f64,
+    t_delta: f64,
+    stride: isize,
+    len: i64,
+}
+
+impl Axis {
+    fn new(g: &VoxelGrid, a: usize, dir: f64, stride: usize) -> Self {
+        let (step, inv) = if dir > 0.0 {
+            (1, 1.0 / dir)
+        } else if dir < 0.0 {
+            (-1, 1.0 / dir)
+        } else {
+            (0, 0.0)
+        };
+        Self {
+            step,
+            inv,
+            t_delta: if step == 0 {
+                f64::INFINITY
+            } else {
+                g.voxel_size * inv.abs()
+            },
+            stride: step as isize * stride as isize,
+            len: g.dims[a] as i64,
+        }
+    }
+
+    /// The voxel key containing `start` on this axis and the parameter of its next boundary.
+    #[inline]
+    fn enter(&self, g: &VoxelGrid, a: usize, inv_voxel: f64, start: f64, from: f64) -> (i64, f64) {
+        // Truncation equals the floor once clamped at 0 (libm's floor is a call).
+        let f = (start - g.origin[a]) * inv_voxel;
+        let key = (f as i64).clamp(0, self.len - 1);
+        let t_max = match self.step {
+            1 => (g.origin[a] + (key + 1) as f64 * g.voxel_size - from) * self.inv,
+            -1 => (g.origin[a] + key as f64 * g.voxel_size - from) * self.inv,
+            _ => f64::INFINITY,
+        };
+        (key, t_max)
     }
 }
 
