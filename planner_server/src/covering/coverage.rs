@@ -253,33 +253,111 @@ impl CoveringProblem {
         x_floor: usize,
         time_limit: f64,
     ) -> Result<CoverageOutcome, CoveringError> {
+        self.solve_joint_with(beta, forced, start, x_floor, time_limit, JointEffort::Full)?
+            .ok_or_else(|| CoveringError::Solver("the joint minimisation gave no answer".into()))
+    }
+
+    /// [`Self::solve_joint`] with the given effort: `None` only when [`JointEffort::Root`] did
+    /// not decide.
+    pub(super) fn solve_joint_with(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        start: CoverageOutcome,
+        x_floor: usize,
+        time_limit: f64,
+        effort: JointEffort,
+    ) -> Result<Option<CoverageOutcome>, CoveringError> {
         let n = self.n_views;
         let k = start.selection.len();
         // A count of views that no selection can undercut needs no solve: the covering views
         // alone need `x_floor`, so no extra view on top of that many is minimal.
         if (start.extra.is_empty() && k <= x_floor) || k == 0 {
-            return Ok(start);
+            return Ok(Some(start));
         }
-        if k - 1 <= x_floor {
-            // Fewer views in all means the covering views alone, `k − 1` of them, meeting
-            // every coverage row too: the covering model with those rows added decides it
-            // without the extra views' columns.
+        // Fewer views in all than `x_floor + 1` means the covering views alone, `k − 1` of
+        // them, meeting every coverage row too: the covering model with those rows added
+        // decides it without the extra views' columns (`y_index` is then empty).
+        let reduced = k - 1 <= x_floor;
+        let (pb, columns, y_index) = if reduced {
             let whole = self.with_coverage_rows();
-            let t = Instant::now();
-            let outcome = whole.solve_highs(beta, forced, Some(k - 1), time_limit)?;
-            tracing::debug!(
-                ms = t.elapsed().as_secs_f64() * 1e3,
-                k,
-                "joint proof as covering"
-            );
-            return Ok(joint_result(
-                start,
-                outcome,
-                |cols| (cols.to_vec(), Vec::new()),
-                beta,
-                time_limit,
-            ));
-        }
+            (
+                whole.model(beta, forced, true, 1.0, Some(k - 1)),
+                n,
+                Vec::new(),
+            )
+        } else {
+            self.joint_model(beta, forced, k, x_floor)
+        };
+        let read = |cols: &[usize]| -> (Vec<usize>, Vec<usize>) {
+            let mut sel = Vec::new();
+            let mut extra = Vec::new();
+            for &c in cols {
+                if c < n {
+                    sel.push(c);
+                } else if let Some(v) = y_index.iter().position(|&i| i == c) {
+                    extra.push(v);
+                }
+            }
+            // A view chosen as both counts once (the model never prefers that: it costs two).
+            extra.retain(|v| !sel.contains(v));
+            sel.extend(extra.iter().copied());
+            (sel, extra)
+        };
+        let t = Instant::now();
+        let outcome = match effort {
+            JointEffort::Full => {
+                super::run_mip(pb, columns, &[], time_limit, super::MipGoal::Proof)?
+            }
+            JointEffort::Root => match super::model::relaxation_bound(&pb)? {
+                None => HighsOutcome::Infeasible,
+                Some(lp) if ((lp - 1e-6).ceil().max(0.0) as usize) < k - 1 => {
+                    tracing::debug!(lp, k, "joint proof at the root: the bound is too far");
+                    return Ok(None);
+                }
+                Some(_) => {
+                    let root = super::model::run_mip_nodes(
+                        pb,
+                        columns,
+                        &[],
+                        time_limit,
+                        super::MipGoal::Proof,
+                        Some(1),
+                    )?;
+                    match root {
+                        Some(outcome) => outcome,
+                        None => {
+                            tracing::debug!(
+                                ms = t.elapsed().as_secs_f64() * 1e3,
+                                k,
+                                "joint proof at the root: undecided"
+                            );
+                            return Ok(None);
+                        }
+                    }
+                }
+            },
+        };
+        tracing::debug!(
+            ms = t.elapsed().as_secs_f64() * 1e3,
+            k,
+            reduced,
+            ?effort,
+            "joint proof"
+        );
+        Ok(Some(joint_result(start, outcome, read, beta, time_limit)))
+    }
+
+    /// The joint model with `Σx + Σy ≤ k − 1` and `Σx ≥ x_floor`: its problem, column count and
+    /// the column of each view's `y` (`usize::MAX`: none).
+    fn joint_model(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        k: usize,
+        x_floor: usize,
+    ) -> (RowProblem, usize, Vec<usize>) {
+        let n = self.n_views;
         let (on, _) = forced;
         let (mut pb, x) = self.model_with_columns(beta, forced, true, 1.0, None);
         let y: Vec<Option<highs::Col>> = (0..n)
@@ -316,24 +394,19 @@ impl CoveringProblem {
                 next += 1;
             }
         }
-        let read = |cols: &[usize]| -> (Vec<usize>, Vec<usize>) {
-            let mut sel = Vec::new();
-            let mut extra = Vec::new();
-            for &c in cols {
-                if c < n {
-                    sel.push(c);
-                } else if let Some(v) = y_index.iter().position(|&i| i == c) {
-                    extra.push(v);
-                }
-            }
-            // A view chosen as both counts once (the model never prefers that: it costs two).
-            extra.retain(|v| !sel.contains(v));
-            sel.extend(extra.iter().copied());
-            (sel, extra)
-        };
-        let outcome = super::run_mip(pb, next, &[], time_limit, super::MipGoal::Proof)?;
-        Ok(joint_result(start, outcome, read, beta, time_limit))
+        (pb, next, y_index)
     }
+}
+
+/// How hard [`CoveringProblem::solve_joint_with`] tries.
+#[derive(Clone, Copy, Debug)]
+pub(super) enum JointEffort {
+    /// To the end (or the time limit: the safety net).
+    Full,
+    /// Where it is cheap to decide: only when the relaxation's bound is within one view of
+    /// proving the start minimal, and then at the root node only (a node limit, not a time
+    /// limit: deterministic).
+    Root,
 }
 
 /// The joint minimisation's answer from its HiGHS outcome: infeasible under the cap proves
@@ -443,239 +516,5 @@ fn greedy_cover(n: usize, words: usize, rows: &[CoverRow]) -> Vec<usize> {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::covering::local_search::LocalSearch;
-    use crate::covering::tests::{brute_force, instance};
-    use crate::covering::{beta_grid, CoveringParams};
-    use nalgebra::Point3;
-
-    /// The smallest `S = X ∪ Y` with `X` conflict-free at `beta` meeting the covering rows and
-    /// `S` meeting the coverage rows, by enumeration (`n` ≤ 13).
-    fn brute_force_joint(problem: &CoveringProblem, beta: f64) -> usize {
-        brute_force_joint_selection(problem, beta).map_or(usize::MAX, |s| s.len())
-    }
-
-    /// The smallest selection meeting every coverage row with a covering-feasible subset.
-    fn brute_force_joint_selection(problem: &CoveringProblem, beta: f64) -> Option<Vec<usize>> {
-        let n = problem.n_views;
-        let mut masks: Vec<u32> = (0..1u32 << n).collect();
-        masks.sort_by_key(|m| m.count_ones());
-        for s in masks {
-            let sel: Vec<usize> = (0..n).filter(|&v| s & (1 << v) != 0).collect();
-            if sel.iter().any(|&v| !problem.allowed[v]) || !problem.holes(&sel).is_empty() {
-                continue;
-            }
-            // Some X ⊆ S feasible for the covering model?
-            let mut sub = s;
-            loop {
-                let x: Vec<usize> = (0..n).filter(|&v| sub & (1 << v) != 0).collect();
-                if problem.is_feasible(&x, beta) {
-                    return Some(sel);
-                }
-                if sub == 0 {
-                    break;
-                }
-                sub = (sub - 1) & s;
-            }
-        }
-        None
-    }
-
-    /// Seeded instances with coverage rows, their β (the covering stage's) and the covering
-    /// optimum there.
-    fn joint_instances(seeds: std::ops::Range<u64>) -> Vec<(u64, CoveringProblem, f64, usize)> {
-        seeds
-            .filter_map(|seed| {
-                let n = 10 + (seed as usize % 4);
-                let (vis, reqs, positions) = instance(n, 30, seed);
-                let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 4)
-                    .expect("valid");
-                let beta = problem
-                    .solve(&CoveringParams {
-                        min_views: 4,
-                        ..Default::default()
-                    })
-                    .expect("solves")
-                    .beta;
-                let (_, x_opt) = brute_force(&problem, &[beta]);
-                (!problem.cover_rows.is_empty()).then_some((seed, problem, beta, x_opt))
-            })
-            .collect()
-    }
-
-    #[test]
-    fn the_joint_search_meets_every_row_by_itself() {
-        let mut found = 0;
-        let mut exist = 0;
-        for (seed, problem, beta, x_opt) in joint_instances(0..60) {
-            let n = problem.n_views;
-            // Whether any covering selection meets every coverage row by itself.
-            let exists = (0..1u32 << n).any(|m| {
-                let sel: Vec<usize> = (0..n).filter(|&v| m & (1 << v) != 0).collect();
-                problem.is_feasible(&sel, beta) && problem.holes(&sel).is_empty()
-            });
-            exist += usize::from(exists);
-            let forced = problem.propagate(beta).expect("feasible β");
-            let start = LocalSearch::new(&problem, beta, &forced.0, &forced.1, seed).minimise(
-                &(0..problem.n_views)
-                    .filter(|&v| !bit(&forced.1, v))
-                    .collect::<Vec<_>>(),
-                x_opt,
-                2_000,
-            );
-            let size = problem.n_views;
-            if let Some(s) = problem.joint_search(beta, &forced, &start, size, x_opt, seed) {
-                assert!(problem.is_feasible(&s, beta), "seed {seed}: covering rows");
-                assert!(problem.holes(&s).is_empty(), "seed {seed}: coverage rows");
-                assert!(s.len() <= size && s.len() >= x_opt, "seed {seed}");
-                found += 1;
-            }
-        }
-        assert!(exist >= 3, "only {exist} instances have a joint selection");
-        assert_eq!(found, exist, "the search missed a joint selection");
-    }
-
-    #[test]
-    fn a_joint_start_one_above_the_covering_optimum_is_decided_exactly() {
-        let mut decided = 0;
-        for (seed, problem, beta, x_opt) in joint_instances(0..12) {
-            let forced = problem.propagate(beta).expect("feasible β");
-            let optimum = brute_force_joint_selection(&problem, beta).expect("joint optimum");
-            // Starts of x_opt + 1 views in all, the covering optimum as the floor: the
-            // reduction to the covering model with the coverage rows applies.
-            let mut starts = Vec::new();
-            if optimum.len() == x_opt + 1 {
-                // The optimum itself (nothing smaller exists), split into covering views and
-                // the extra one, if any.
-                let extra: Vec<usize> = optimum
-                    .iter()
-                    .copied()
-                    .find(|&e| {
-                        let rest: Vec<usize> =
-                            optimum.iter().copied().filter(|&v| v != e).collect();
-                        problem.is_feasible(&rest, beta)
-                    })
-                    .into_iter()
-                    .collect();
-                starts.push((optimum.clone(), extra, optimum.len()));
-            }
-            if optimum.len() == x_opt {
-                // One view too many: the optimum's count is found.
-                let spare = (0..problem.n_views)
-                    .find(|v| !optimum.contains(v))
-                    .expect("a spare view");
-                let mut start = optimum.clone();
-                start.push(spare);
-                starts.push((start, vec![spare], optimum.len()));
-            }
-            for (start, extra, expected) in starts {
-                let out = problem
-                    .solve_joint(
-                        beta,
-                        &forced,
-                        CoverageOutcome {
-                            selection: start,
-                            extra,
-                            optimal: false,
-                            bound: 0.0,
-                            solver_calls: 0,
-                        },
-                        x_opt,
-                        60.0,
-                    )
-                    .expect("solves");
-                assert!(out.optimal, "seed {seed}");
-                assert_eq!(out.selection.len(), expected, "seed {seed}");
-                assert!(problem.holes(&out.selection).is_empty(), "seed {seed}");
-                let main: Vec<usize> = out
-                    .selection
-                    .iter()
-                    .copied()
-                    .filter(|v| !out.extra.contains(v))
-                    .collect();
-                assert!(problem.is_feasible(&main, beta), "seed {seed}");
-                decided += 1;
-            }
-        }
-        assert!(decided >= 2, "only {decided} starts were decided this way");
-    }
-
-    #[test]
-    fn every_seen_point_is_covered_and_the_joint_rule_is_minimal() {
-        let grid = beta_grid();
-        let mut extra_seen = 0;
-        for seed in 0..10u64 {
-            let n = 10 + (seed as usize % 4);
-            let (vis, reqs, positions) = instance(n, 30, seed);
-            // A filter of 4 views leaves the points seen by few views to the coverage rows.
-            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 4)
-                .expect("valid");
-            let off = problem
-                .solve(&CoveringParams {
-                    min_views: 4,
-                    coverage: CoverageRule::Off,
-                    ..Default::default()
-                })
-                .expect("solves");
-            for rule in [CoverageRule::Sequential, CoverageRule::Joint] {
-                let sol = problem
-                    .solve(&CoveringParams {
-                        min_views: 4,
-                        coverage: rule,
-                        ..Default::default()
-                    })
-                    .expect("solves");
-                // β and the covering rows are those of the paper's model.
-                assert_eq!(sol.beta, off.beta, "seed {seed} {rule}");
-                let main: Vec<usize> = sol
-                    .selected
-                    .iter()
-                    .copied()
-                    .filter(|v| !sol.coverage_views.contains(v))
-                    .collect();
-                assert!(problem.is_feasible(&main, sol.beta), "seed {seed} {rule}");
-                for p in 0..vis.n_points() {
-                    if vis.count(p) > 0 {
-                        assert!(
-                            sol.selected.iter().any(|&v| vis.sees(p, v)),
-                            "seed {seed} {rule}: point {p} unseen"
-                        );
-                    }
-                }
-                assert!(sol.optimal, "seed {seed} {rule}");
-                if rule == CoverageRule::Joint {
-                    let best = brute_force_joint(&problem, sol.beta);
-                    assert_eq!(sol.selected.len(), best, "seed {seed}: joint optimum");
-                }
-                extra_seen += sol.coverage_views.len();
-            }
-            assert!(grid.contains(&off.beta));
-        }
-        assert!(extra_seen > 0, "the instances never needed a coverage view");
-    }
-
-    #[test]
-    fn coverage_rows_implied_by_covering_rows_are_dropped() {
-        // Point 0 (views 0, 1) is constrained; point 1 (views 0, 1, 2) has no covering row
-        // under the filter but any view meeting point 0 sees it; point 2 (view 3) is a hole.
-        let mut vis = crate::visibility::Visibility::new(3, 4);
-        for v in 0..2 {
-            vis.set(0, v);
-        }
-        for v in 0..3 {
-            vis.set(1, v);
-        }
-        vis.set(2, 3);
-        let positions: Vec<Point3<f64>> = (0..4)
-            .map(|i| Point3::new(f64::from(i), 0.0, 0.0))
-            .collect();
-        let p =
-            CoveringProblem::new(&vis, &[1, 4, 1], &positions, &[true; 4], &[], 1).expect("valid");
-        assert_eq!(p.constrained_points, vec![0]);
-        assert_eq!(p.coverage_points, vec![1, 2]);
-        assert_eq!(p.cover_rows.len(), 1);
-        assert_eq!(p.holes(&[0]).len(), 1);
-        assert!(p.holes(&[0, 3]).is_empty());
-    }
-}
+#[path = "coverage_tests.rs"]
+mod tests;

@@ -36,7 +36,9 @@
 //! 6. The points without a row that some allowed candidate sees get coverage-only rows
 //!    ([`coverage`]), met by extra views the distance rule does not apply to, so they cannot
 //!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof
-//!    of step 5: the joint minimisation proves the total minimal by itself; one that meets them
+//!    of step 5: the joint minimisation proves the total minimal by itself (first at the root
+//!    node alone, before step 5's extra local search, where its relaxation is within one view
+//!    of that proof; deciding there saves the search and the full solve); one that meets them
 //!    all stays a candidate start for it when step 5 finds fewer covering views. Before that
 //!    minimisation a local search over the covering and coverage rows together looks for
 //!    covering views that meet every coverage row themselves (fewer views in all than covering
@@ -555,11 +557,43 @@ impl CoveringProblem {
         let mut floor = lp_bound.max(popcount(&forced.0) as usize);
         let mut optimal = best.len() <= floor;
         let mut gap = 0.0;
+        let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
+        // Under the joint rule, an incumbent that leaves coverage rows unmet goes on to the
+        // joint minimisation, which proves the total minimal by itself. Where its relaxation is
+        // already within a view of that proof, the root node often decides it: then neither
+        // the extra local search (spent in vain where the incumbent is optimal) nor the full
+        // joint solve runs. Elsewhere a better covering selection likely exists, and the search
+        // below looks for it first.
+        let mut joint_at_root = None;
+        if joint && !optimal && !self.holes(&best).is_empty() {
+            let t_root = Instant::now();
+            let out = self.cover_holes(&best, params.limit_s())?;
+            let (from, before) = (out.selection.len(), out.solver_calls);
+            joint_at_root = self.solve_joint_with(
+                beta,
+                &forced,
+                out,
+                floor,
+                params.limit_s(),
+                coverage::JointEffort::Root,
+            )?;
+            // The cover's solves, then the relaxation's or the root's.
+            calls += before
+                + joint_at_root
+                    .as_ref()
+                    .map_or(1, |d| d.solver_calls - before);
+            tracing::debug!(
+                ms = ms(t_root),
+                from,
+                decided = joint_at_root.is_some(),
+                "joint proof at the root"
+            );
+        }
         // More local searches with other seeds before HiGHS: where the first one stopped above
         // the optimum they find the better selection far sooner than HiGHS does. They are
         // bounded by move counts, not by time, so the answer does not depend on the machine's
         // speed or load; HiGHS then only has to prove it (its time limit is a safety net).
-        if !optimal {
+        if !optimal && joint_at_root.is_none() {
             for seed in 0..EXTRA_SEARCHES {
                 if best.len() <= floor {
                     break;
@@ -577,7 +611,6 @@ impl CoveringProblem {
         // proving the covering views alone minimal first would only raise that model's floor on
         // the covering views from the LP bound by a view, and that proof is the slowest solve of
         // the hard cases (mug at α = 6).
-        let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
         let joint_decides = joint && !self.holes(&best).is_empty();
         // An incumbent that meets every coverage row is a joint selection too: when the proof
         // below finds fewer covering views that leave rows unmet, it may still be the smaller
@@ -627,11 +660,16 @@ impl CoveringProblem {
         if params.coverage != CoverageRule::Off && !self.cover_rows.is_empty() {
             let t_cov = Instant::now();
             let main_optimal = optimal;
-            let mut out = self.cover_holes(&best, params.limit_s())?;
+            // Decided at the root above, or the cover of what the selection leaves unseen.
+            let decided = joint_at_root.is_some();
+            let mut out = match joint_at_root.take() {
+                Some(decided) => decided,
+                None => self.cover_holes(&best, params.limit_s())?,
+            };
             // Under the joint rule, a selection that meets the coverage rows itself may need
             // fewer views in all than the covering views plus extra ones.
             let mut joint_found = false;
-            if joint && !out.extra.is_empty() {
+            if joint && !decided && !out.extra.is_empty() {
                 let t_js = Instant::now();
                 let found = self.joint_search(
                     beta,
@@ -672,7 +710,11 @@ impl CoveringProblem {
                 };
             }
             let needed_extra = out.selection.len() > best.len();
-            if params.coverage == CoverageRule::Joint
+            if decided {
+                // Its solves are counted above.
+                optimal = out.optimal;
+                out.solver_calls = 0;
+            } else if params.coverage == CoverageRule::Joint
                 && (!out.extra.is_empty() || joint_found || (main_optimal && needed_extra))
             {
                 let x_floor = if main_optimal { best.len() } else { floor };

@@ -222,6 +222,29 @@ pub(super) enum HighsOutcome {
     },
 }
 
+/// The optimum of `pb`'s LP relaxation, or `None` when the relaxation is infeasible (then so is
+/// the integer model).
+pub(super) fn relaxation_bound(pb: &RowProblem) -> Result<Option<f64>, CoveringError> {
+    let mut model = pb.clone().optimise(Sense::Minimise);
+    let _ = model.try_set_option("threads", 1);
+    let _ = model.try_set_option("presolve", "off");
+    model
+        .try_set_option("solve_relaxation", true)
+        .map_err(|e| CoveringError::Solver(format!("solve_relaxation: {e:?}")))?;
+    let solved = model
+        .try_solve()
+        .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
+    Ok(match solved.status() {
+        HighsModelStatus::Optimal => Some(solved.objective_value()),
+        HighsModelStatus::Infeasible => None,
+        other => {
+            return Err(CoveringError::Solver(format!(
+                "relaxation: unexpected status {other:?}"
+            )))
+        }
+    })
+}
+
 /// Solves a MIP with the covering stage's HiGHS settings, `start` (columns at 1, none: no warm
 /// start) as warm start; `columns` is the model's column count.
 pub(super) fn run_mip(
@@ -231,8 +254,27 @@ pub(super) fn run_mip(
     time_limit: f64,
     goal: MipGoal,
 ) -> Result<HighsOutcome, CoveringError> {
+    run_mip_nodes(pb, columns, start, time_limit, goal, None)?
+        .ok_or_else(|| CoveringError::Solver("a node limit stopped a solve without one".into()))
+}
+
+/// [`run_mip`] with at most `max_nodes` branch-and-bound nodes (deterministic, unlike the time
+/// limit): `None` when that limit stopped it before it decided.
+pub(super) fn run_mip_nodes(
+    pb: RowProblem,
+    columns: usize,
+    start: &[usize],
+    time_limit: f64,
+    goal: MipGoal,
+    max_nodes: Option<i32>,
+) -> Result<Option<HighsOutcome>, CoveringError> {
     let mut model = pb.optimise(Sense::Minimise);
     set_mip_options(&mut model, time_limit, goal)?;
+    if let Some(nodes) = max_nodes {
+        model
+            .try_set_option("mip_max_nodes", nodes)
+            .map_err(|e| CoveringError::Solver(format!("mip_max_nodes: {e:?}")))?;
+    }
     if !start.is_empty() {
         let mut x = vec![0.0; columns];
         for &c in start {
@@ -253,9 +295,11 @@ pub(super) fn run_mip(
             .map(|(c, _)| c)
             .collect()
     };
-    Ok(match solved.status() {
+    Ok(Some(match solved.status() {
         HighsModelStatus::Optimal => HighsOutcome::Solved(ones(&solved)),
         HighsModelStatus::Infeasible => HighsOutcome::Infeasible,
+        // HiGHS reports its node limit as the solution limit.
+        HighsModelStatus::ReachedSolutionLimit if max_nodes.is_some() => return Ok(None),
         HighsModelStatus::ReachedTimeLimit => {
             let has_solution =
                 solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
@@ -269,5 +313,5 @@ pub(super) fn run_mip(
                 "unexpected status {other:?}"
             )))
         }
-    })
+    }))
 }

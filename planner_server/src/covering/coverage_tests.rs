@@ -1,0 +1,301 @@
+//! Tests of the coverage rows and the joint rule.
+
+use super::*;
+use crate::covering::local_search::LocalSearch;
+use crate::covering::tests::{brute_force, instance};
+use crate::covering::{beta_grid, CoveringParams};
+use nalgebra::Point3;
+
+/// The smallest `S = X ∪ Y` with `X` conflict-free at `beta` meeting the covering rows and
+/// `S` meeting the coverage rows, by enumeration (`n` ≤ 13).
+fn brute_force_joint(problem: &CoveringProblem, beta: f64) -> usize {
+    brute_force_joint_selection(problem, beta).map_or(usize::MAX, |s| s.len())
+}
+
+/// The smallest selection meeting every coverage row with a covering-feasible subset.
+fn brute_force_joint_selection(problem: &CoveringProblem, beta: f64) -> Option<Vec<usize>> {
+    let n = problem.n_views;
+    let mut masks: Vec<u32> = (0..1u32 << n).collect();
+    masks.sort_by_key(|m| m.count_ones());
+    for s in masks {
+        let sel: Vec<usize> = (0..n).filter(|&v| s & (1 << v) != 0).collect();
+        if sel.iter().any(|&v| !problem.allowed[v]) || !problem.holes(&sel).is_empty() {
+            continue;
+        }
+        // Some X ⊆ S feasible for the covering model?
+        let mut sub = s;
+        loop {
+            let x: Vec<usize> = (0..n).filter(|&v| sub & (1 << v) != 0).collect();
+            if problem.is_feasible(&x, beta) {
+                return Some(sel);
+            }
+            if sub == 0 {
+                break;
+            }
+            sub = (sub - 1) & s;
+        }
+    }
+    None
+}
+
+/// A joint start: `selection` in all, `extra` of them for coverage only.
+fn undecided(selection: Vec<usize>, extra: Vec<usize>) -> CoverageOutcome {
+    CoverageOutcome {
+        selection,
+        extra,
+        optimal: false,
+        bound: 0.0,
+        solver_calls: 0,
+    }
+}
+
+/// `out` is proven, has `expected` views, meets every coverage row, and its covering views
+/// meet the covering model.
+fn assert_proven_joint(
+    problem: &CoveringProblem,
+    beta: f64,
+    out: &CoverageOutcome,
+    expected: usize,
+    seed: u64,
+) {
+    assert!(out.optimal, "seed {seed}");
+    assert_eq!(out.selection.len(), expected, "seed {seed}");
+    assert!(problem.holes(&out.selection).is_empty(), "seed {seed}");
+    let main: Vec<usize> = out
+        .selection
+        .iter()
+        .copied()
+        .filter(|v| !out.extra.contains(v))
+        .collect();
+    assert!(problem.is_feasible(&main, beta), "seed {seed}");
+}
+
+/// Seeded instances with coverage rows, their β (the covering stage's) and the covering
+/// optimum there.
+fn joint_instances(seeds: std::ops::Range<u64>) -> Vec<(u64, CoveringProblem, f64, usize)> {
+    seeds
+        .filter_map(|seed| {
+            let n = 10 + (seed as usize % 4);
+            let (vis, reqs, positions) = instance(n, 30, seed);
+            let problem = CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 4)
+                .expect("valid");
+            let beta = problem
+                .solve(&CoveringParams {
+                    min_views: 4,
+                    ..Default::default()
+                })
+                .expect("solves")
+                .beta;
+            let (_, x_opt) = brute_force(&problem, &[beta]);
+            (!problem.cover_rows.is_empty()).then_some((seed, problem, beta, x_opt))
+        })
+        .collect()
+}
+
+#[test]
+fn the_joint_search_meets_every_row_by_itself() {
+    let mut found = 0;
+    let mut exist = 0;
+    for (seed, problem, beta, x_opt) in joint_instances(0..60) {
+        let n = problem.n_views;
+        // Whether any covering selection meets every coverage row by itself.
+        let exists = (0..1u32 << n).any(|m| {
+            let sel: Vec<usize> = (0..n).filter(|&v| m & (1 << v) != 0).collect();
+            problem.is_feasible(&sel, beta) && problem.holes(&sel).is_empty()
+        });
+        exist += usize::from(exists);
+        let forced = problem.propagate(beta).expect("feasible β");
+        let start = LocalSearch::new(&problem, beta, &forced.0, &forced.1, seed).minimise(
+            &(0..problem.n_views)
+                .filter(|&v| !bit(&forced.1, v))
+                .collect::<Vec<_>>(),
+            x_opt,
+            2_000,
+        );
+        let size = problem.n_views;
+        if let Some(s) = problem.joint_search(beta, &forced, &start, size, x_opt, seed) {
+            assert!(problem.is_feasible(&s, beta), "seed {seed}: covering rows");
+            assert!(problem.holes(&s).is_empty(), "seed {seed}: coverage rows");
+            assert!(s.len() <= size && s.len() >= x_opt, "seed {seed}");
+            found += 1;
+        }
+    }
+    assert!(exist >= 3, "only {exist} instances have a joint selection");
+    assert_eq!(found, exist, "the search missed a joint selection");
+}
+
+#[test]
+fn a_joint_start_one_above_the_covering_optimum_is_decided_exactly() {
+    let mut decided = 0;
+    for (seed, problem, beta, x_opt) in joint_instances(0..12) {
+        let forced = problem.propagate(beta).expect("feasible β");
+        let optimum = brute_force_joint_selection(&problem, beta).expect("joint optimum");
+        // Starts of x_opt + 1 views in all, the covering optimum as the floor: the
+        // reduction to the covering model with the coverage rows applies.
+        let mut starts = Vec::new();
+        if optimum.len() == x_opt + 1 {
+            // The optimum itself (nothing smaller exists), split into covering views and
+            // the extra one, if any.
+            let extra: Vec<usize> = optimum
+                .iter()
+                .copied()
+                .find(|&e| {
+                    let rest: Vec<usize> = optimum.iter().copied().filter(|&v| v != e).collect();
+                    problem.is_feasible(&rest, beta)
+                })
+                .into_iter()
+                .collect();
+            starts.push((optimum.clone(), extra, optimum.len()));
+        }
+        if optimum.len() == x_opt {
+            // One view too many: the optimum's count is found.
+            let spare = (0..problem.n_views)
+                .find(|v| !optimum.contains(v))
+                .expect("a spare view");
+            let mut start = optimum.clone();
+            start.push(spare);
+            starts.push((start, vec![spare], optimum.len()));
+        }
+        for (start, extra, expected) in starts {
+            let out = problem
+                .solve_joint(beta, &forced, undecided(start, extra), x_opt, 60.0)
+                .expect("solves");
+            assert_proven_joint(&problem, beta, &out, expected, seed);
+            decided += 1;
+        }
+    }
+    assert!(decided >= 2, "only {decided} starts were decided this way");
+}
+
+#[test]
+fn the_root_attempt_decides_exactly_or_not_at_all() {
+    let (mut decided, mut refused) = (0, 0);
+    for (seed, problem, beta, x_opt) in joint_instances(0..40) {
+        let n = problem.n_views;
+        let forced = problem.propagate(beta).expect("feasible β");
+        let optimum = brute_force_joint_selection(&problem, beta).expect("joint optimum");
+        let covering = LocalSearch::new(&problem, beta, &forced.0, &forced.1, seed).minimise(
+            &(0..n).filter(|&v| !bit(&forced.1, v)).collect::<Vec<_>>(),
+            x_opt,
+            2_000,
+        );
+        let mut starts = Vec::new();
+        if optimum.len() == x_opt {
+            // One view above the optimum, which the covering views meet by themselves.
+            let spare = (0..n).find(|v| !optimum.contains(v)).expect("a spare view");
+            let mut start = optimum.clone();
+            start.push(spare);
+            starts.push((start, vec![spare], false));
+        }
+        // Every allowed view: far above the optimum, so the relaxation is too.
+        let all: Vec<usize> = (0..n).filter(|&v| problem.allowed[v]).collect();
+        let extra: Vec<usize> = all
+            .iter()
+            .copied()
+            .filter(|v| !covering.contains(v))
+            .collect();
+        starts.push((all, extra, optimum.len() + 1 < n));
+        for (start, extra, far) in starts {
+            let k = start.len();
+            let out = problem
+                .solve_joint_with(
+                    beta,
+                    &forced,
+                    undecided(start, extra),
+                    x_opt,
+                    60.0,
+                    JointEffort::Root,
+                )
+                .expect("solves");
+            let Some(out) = out else {
+                refused += usize::from(far);
+                continue;
+            };
+            assert!(!far, "seed {seed}: decided a start of {k} at the root");
+            assert_proven_joint(&problem, beta, &out, optimum.len(), seed);
+            decided += 1;
+        }
+    }
+    assert!(
+        decided >= 2,
+        "only {decided} starts were decided at the root"
+    );
+    assert!(refused >= 2, "only {refused} far starts were refused");
+}
+
+#[test]
+fn every_seen_point_is_covered_and_the_joint_rule_is_minimal() {
+    let grid = beta_grid();
+    let mut extra_seen = 0;
+    for seed in 0..10u64 {
+        let n = 10 + (seed as usize % 4);
+        let (vis, reqs, positions) = instance(n, 30, seed);
+        // A filter of 4 views leaves the points seen by few views to the coverage rows.
+        let problem =
+            CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 4).expect("valid");
+        let off = problem
+            .solve(&CoveringParams {
+                min_views: 4,
+                coverage: CoverageRule::Off,
+                ..Default::default()
+            })
+            .expect("solves");
+        for rule in [CoverageRule::Sequential, CoverageRule::Joint] {
+            let sol = problem
+                .solve(&CoveringParams {
+                    min_views: 4,
+                    coverage: rule,
+                    ..Default::default()
+                })
+                .expect("solves");
+            // β and the covering rows are those of the paper's model.
+            assert_eq!(sol.beta, off.beta, "seed {seed} {rule}");
+            let main: Vec<usize> = sol
+                .selected
+                .iter()
+                .copied()
+                .filter(|v| !sol.coverage_views.contains(v))
+                .collect();
+            assert!(problem.is_feasible(&main, sol.beta), "seed {seed} {rule}");
+            for p in 0..vis.n_points() {
+                if vis.count(p) > 0 {
+                    assert!(
+                        sol.selected.iter().any(|&v| vis.sees(p, v)),
+                        "seed {seed} {rule}: point {p} unseen"
+                    );
+                }
+            }
+            assert!(sol.optimal, "seed {seed} {rule}");
+            if rule == CoverageRule::Joint {
+                let best = brute_force_joint(&problem, sol.beta);
+                assert_eq!(sol.selected.len(), best, "seed {seed}: joint optimum");
+            }
+            extra_seen += sol.coverage_views.len();
+        }
+        assert!(grid.contains(&off.beta));
+    }
+    assert!(extra_seen > 0, "the instances never needed a coverage view");
+}
+
+#[test]
+fn coverage_rows_implied_by_covering_rows_are_dropped() {
+    // Point 0 (views 0, 1) is constrained; point 1 (views 0, 1, 2) has no covering row
+    // under the filter but any view meeting point 0 sees it; point 2 (view 3) is a hole.
+    let mut vis = crate::visibility::Visibility::new(3, 4);
+    for v in 0..2 {
+        vis.set(0, v);
+    }
+    for v in 0..3 {
+        vis.set(1, v);
+    }
+    vis.set(2, 3);
+    let positions: Vec<Point3<f64>> = (0..4)
+        .map(|i| Point3::new(f64::from(i), 0.0, 0.0))
+        .collect();
+    let p = CoveringProblem::new(&vis, &[1, 4, 1], &positions, &[true; 4], &[], 1).expect("valid");
+    assert_eq!(p.constrained_points, vec![0]);
+    assert_eq!(p.coverage_points, vec![1, 2]);
+    assert_eq!(p.cover_rows.len(), 1);
+    assert_eq!(p.holes(&[0]).len(), 1);
+    assert!(p.holes(&[0, 3]).is_empty());
+}
