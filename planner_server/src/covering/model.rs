@@ -113,24 +113,8 @@ impl CoveringProblem {
         beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
     ) -> Result<Option<Vec<f64>>, CoveringError> {
-        let mut model = self
-            .model(beta, forced, false, 1.0, None)
-            .optimise(Sense::Minimise);
-        let _ = model.try_set_option("threads", 1);
-        // Measured on the duck: 6–16 ms per relaxation without presolve, 10–18 ms with it.
-        let _ = model.try_set_option("presolve", "off");
-        let solved = model
-            .try_solve()
-            .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
-        Ok(match solved.status() {
-            HighsModelStatus::Optimal => Some(solved.get_solution().columns().to_vec()),
-            HighsModelStatus::Infeasible => None,
-            other => {
-                return Err(CoveringError::Solver(format!(
-                    "LP relaxation: unexpected status {other:?}"
-                )))
-            }
-        })
+        let pb = self.model(beta, forced, false, 1.0, None);
+        Ok(solve_relaxation(pb)?.map(|s| s.get_solution().columns().to_vec()))
     }
 
     /// Solves the model at `beta` with HiGHS: without `cap`, a pure feasibility search; with
@@ -225,8 +209,15 @@ pub(super) enum HighsOutcome {
 /// The optimum of `pb`'s LP relaxation, or `None` when the relaxation is infeasible (then so is
 /// the integer model).
 pub(super) fn relaxation_bound(pb: &RowProblem) -> Result<Option<f64>, CoveringError> {
-    let mut model = pb.clone().optimise(Sense::Minimise);
+    Ok(solve_relaxation(pb.clone())?.map(|s| s.objective_value()))
+}
+
+/// Solves `pb`'s LP relaxation (integer columns relaxed): the solved model, or `None` when it is
+/// infeasible.
+fn solve_relaxation(pb: RowProblem) -> Result<Option<highs::SolvedModel>, CoveringError> {
+    let mut model = pb.optimise(Sense::Minimise);
     let _ = model.try_set_option("threads", 1);
+    // Measured on the duck: 6–16 ms per relaxation without presolve, 10–18 ms with it.
     let _ = model.try_set_option("presolve", "off");
     model
         .try_set_option("solve_relaxation", true)
@@ -235,11 +226,11 @@ pub(super) fn relaxation_bound(pb: &RowProblem) -> Result<Option<f64>, CoveringE
         .try_solve()
         .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
     Ok(match solved.status() {
-        HighsModelStatus::Optimal => Some(solved.objective_value()),
+        HighsModelStatus::Optimal => Some(solved),
         HighsModelStatus::Infeasible => None,
         other => {
             return Err(CoveringError::Solver(format!(
-                "relaxation: unexpected status {other:?}"
+                "LP relaxation: unexpected status {other:?}"
             )))
         }
     })
