@@ -319,13 +319,12 @@ impl<'a> Occupancy<'a> {
         // Parameter length of one voxel along the longest axis.
         let t_per_voxel = g.voxel_size / longest;
         let t_last = t1 + 1e-12;
-        let inv_voxel = 1.0 / g.voxel_size;
         let mut t_start = t0;
         'restart: loop {
             let start = from + dir * t_start;
-            let (mut kx, mut tx) = axes[0].enter(g, 0, inv_voxel, start[0], from[0]);
-            let (mut ky, mut ty) = axes[1].enter(g, 1, inv_voxel, start[1], from[1]);
-            let (mut kz, mut tz) = axes[2].enter(g, 2, inv_voxel, start[2], from[2]);
+            let (mut kx, mut tx) = axes[0].enter(start[0], from[0]);
+            let (mut ky, mut ty) = axes[1].enter(start[1], from[1]);
+            let (mut kz, mut tz) = axes[2].enter(start[2], from[2]);
             let mut li = kx as usize * stride[0] + ky as usize * stride[1] + kz as usize;
             // Parameter at which the ray entered the current voxel.
             let mut t_enter = t_start;
@@ -343,8 +342,7 @@ impl<'a> Occupancy<'a> {
                     }
                     continue 'restart;
                 }
-                // Advance along the axis whose boundary comes first (ties: the later axis, as
-                // in the reference traversal).
+                // Advance along the axis whose boundary comes first (ties go to the later axis).
                 let (key, t_max, axis) = if tx < ty {
                     if tx < tz {
                         (&mut kx, &mut tx, &axes[0])
@@ -379,6 +377,9 @@ struct Axis {
     t_delta: f64,
     stride: isize,
     len: i64,
+    origin: f64,
+    voxel: f64,
+    inv_voxel: f64,
 }
 
 impl Axis {
@@ -400,18 +401,22 @@ impl Axis {
             },
             stride: step as isize * stride as isize,
             len: g.dims[a] as i64,
+            origin: g.origin[a],
+            voxel: g.voxel_size,
+            inv_voxel: 1.0 / g.voxel_size,
         }
     }
 
-    /// The voxel key containing `start` on this axis and the parameter of its next boundary.
+    /// The voxel key containing `start` on this axis and the parameter of its next boundary
+    /// (the ray starts at `from`).
     #[inline]
-    fn enter(&self, g: &VoxelGrid, a: usize, inv_voxel: f64, start: f64, from: f64) -> (i64, f64) {
+    fn enter(&self, start: f64, from: f64) -> (i64, f64) {
         // Truncation equals the floor once clamped at 0 (libm's floor is a call).
-        let f = (start - g.origin[a]) * inv_voxel;
+        let f = (start - self.origin) * self.inv_voxel;
         let key = (f as i64).clamp(0, self.len - 1);
         let t_max = match self.step {
-            1 => (g.origin[a] + (key + 1) as f64 * g.voxel_size - from) * self.inv,
-            -1 => (g.origin[a] + key as f64 * g.voxel_size - from) * self.inv,
+            1 => (self.origin + (key + 1) as f64 * self.voxel - from) * self.inv,
+            -1 => (self.origin + key as f64 * self.voxel - from) * self.inv,
             _ => f64::INFINITY,
         };
         (key, t_max)
