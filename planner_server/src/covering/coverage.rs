@@ -306,9 +306,13 @@ impl CoveringProblem {
         };
         let t = Instant::now();
         let outcome = match effort {
-            JointEffort::Full => {
-                super::run_mip(pb, columns, &[], time_limit, super::MipGoal::Proof)?
-            }
+            JointEffort::Full => super::run_mip(
+                pb,
+                columns,
+                &[],
+                time_limit,
+                super::MipGoal::Proof { cap: k - 1 },
+            )?,
             JointEffort::Root => match super::model::relaxation_bound(&pb)? {
                 None => HighsOutcome::Infeasible,
                 Some(lp) if ((lp - 1e-6).ceil().max(0.0) as usize) < k - 1 => {
@@ -321,7 +325,7 @@ impl CoveringProblem {
                         columns,
                         &[],
                         time_limit,
-                        super::MipGoal::Proof,
+                        super::MipGoal::Proof { cap: k - 1 },
                         Some(1),
                     )?;
                     match root {

@@ -128,7 +128,7 @@ impl CoveringProblem {
         time_limit: f64,
     ) -> Result<HighsOutcome, CoveringError> {
         let (cost, goal) = match cap {
-            Some(_) => (1.0, MipGoal::Proof),
+            Some(cap) => (1.0, MipGoal::Proof { cap }),
             None => (0.0, MipGoal::Search),
         };
         let pb = self.model(beta, forced, true, cost, cap);
@@ -168,7 +168,14 @@ pub(super) fn set_mip_options(
     // Presolve finds little in these models (a few fixed columns, no rows) and costs more
     // than it saves (README, covering stage).
     let _ = model.try_set_option("presolve", "off");
-    if goal == MipGoal::Proof {
+    if let MipGoal::Proof { cap } = goal {
+        // The cap is a row, so HiGHS has no incumbent and hence no cutoff: no reduced-cost
+        // fixing, no objective propagation. Give it the cutoff it would set itself after
+        // finding `cap + 1` views (`cap` plus its feasibility tolerance, so a selection of
+        // exactly `cap` views is still found).
+        model
+            .try_set_option("objective_bound", cap as f64 + CUTOFF_TOLERANCE)
+            .map_err(|e| CoveringError::Solver(format!("objective_bound: {e:?}")))?;
         // A proof starts from the best selection known: primal heuristics (sub-MIPs at the
         // root) mostly search for what the cap rules out, and branching finds a better
         // selection where one exists.
@@ -188,12 +195,18 @@ pub(super) fn set_mip_options(
     Ok(())
 }
 
+/// HiGHS's MIP feasibility tolerance (its default `mip_feasibility_tolerance`), which it adds
+/// to an integral objective's cutoff.
+const CUTOFF_TOLERANCE: f64 = 1e-6;
+
 /// What a HiGHS call is for: `Search` finds a feasible selection (β probes, small covers),
-/// `Proof` shows that nothing beats a known selection (a cap of one view fewer).
+/// `Proof` shows that nothing beats a known selection: the model's objective counts views, has
+/// the row `objective ≤ cap` (one view fewer than the best known), and the solve looks for a
+/// selection within it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum MipGoal {
     Search,
-    Proof,
+    Proof { cap: usize },
 }
 
 pub(super) enum HighsOutcome {

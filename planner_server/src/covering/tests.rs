@@ -150,3 +150,34 @@ fn exclusion_and_the_view_filter() {
     assert!(CoveringProblem::new(&vis, &[1], &positions, &[true; 4], &[], 0).is_err());
     assert!(CoveringProblem::new(&vis, &[1, 1], &positions, &[true; 4], &[9], 0).is_err());
 }
+
+#[test]
+fn a_proof_finds_a_selection_of_exactly_its_cap_and_nothing_below_the_optimum() {
+    // The proofs hand HiGHS a cutoff: one too tight would prune the selections of exactly
+    // `cap` views, one too loose would accept more.
+    let grid = beta_grid();
+    for seed in 0..16u64 {
+        let (problem, _) = seeded_problem(seed, 1);
+        let (beta, count) = brute_force(&problem, &grid);
+        let forced = problem.propagate(beta).expect("feasible β");
+        match problem
+            .solve_highs(beta, &forced, Some(count), 10.0)
+            .expect("solves")
+        {
+            HighsOutcome::Solved(sel) => {
+                assert_eq!(sel.len(), count, "seed {seed}: the optimum at its cap");
+                assert!(problem.is_feasible(&sel, beta), "seed {seed}");
+            }
+            _ => panic!("seed {seed}: no selection of {count} views at cap {count}"),
+        }
+        assert!(
+            matches!(
+                problem
+                    .solve_highs(beta, &forced, Some(count - 1), 10.0)
+                    .expect("solves"),
+                HighsOutcome::Infeasible
+            ),
+            "seed {seed}: a selection below the brute-force optimum"
+        );
+    }
+}
