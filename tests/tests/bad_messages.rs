@@ -120,13 +120,9 @@ fn a_full_server_answers_busy_and_keeps_the_accepted_job() {
     let jobs = server.jobs();
     assert_eq!(jobs.len(), 1);
     assert_eq!(jobs[0].robot, "first");
-    // The monitoring snapshot follows the replies (it is refreshed after the core's effects
-    // are handed to the transport), so wait for it instead of reading it once.
-    let busy = osvp_tests::wait_until(Duration::from_secs(10), "the busy reply counted", || {
-        let n = server.status().busy_replies;
-        (n > 0).then_some(n)
-    });
-    assert_eq!(busy, 1);
+    // The monitoring snapshot is refreshed before the core's effects go out, so the status
+    // read right after the reply already counts it.
+    assert_eq!(server.status().busy_replies, 1);
     let _ = session.close().wait();
     server.stop();
 }

@@ -292,11 +292,9 @@ fn run_core(
     while let Some((event, changed)) = events.blocking_recv() {
         let out = core.handle(event, Instant::now());
         let changed = changed || !out.is_empty();
-        if !out.is_empty() && effects.send(out).is_err() {
-            break;
-        }
         // The snapshot clones the job records in memory: refresh it after messages and
-        // results, and otherwise a few times a second.
+        // results, and otherwise a few times a second. It is refreshed before the effects go
+        // out, so a client that reads the status after a reply sees the state behind it.
         if changed || last_publish.elapsed() >= STATUS_REFRESH {
             let now = Instant::now();
             let (status, jobs) = (core.status(now), core.records());
@@ -305,6 +303,9 @@ fn run_core(
                 s.jobs = jobs;
             }
             last_publish = now;
+        }
+        if !out.is_empty() && effects.send(out).is_err() {
+            break;
         }
     }
     core
