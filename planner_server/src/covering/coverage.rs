@@ -228,15 +228,25 @@ impl CoveringProblem {
         floor: usize,
         seed: u64,
     ) -> Option<Vec<usize>> {
+        let t = Instant::now();
         let whole = self.with_coverage_rows();
         let found = super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed)
-            .repair(start, size)?;
-        let found = super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed + 1).minimise(
-            &found,
-            floor,
-            super::JOINT_SEARCH_MOVES,
+            .repair(start, size)
+            .map(|found| {
+                super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed + 1).minimise(
+                    &found,
+                    floor,
+                    super::JOINT_SEARCH_MOVES,
+                )
+            })
+            .filter(|found| whole.is_feasible(found, beta));
+        tracing::debug!(
+            ms = t.elapsed().as_secs_f64() * 1e3,
+            from = size + 1,
+            to = found.as_ref().map(Vec::len),
+            "joint local search"
         );
-        whole.is_feasible(&found, beta).then_some(found)
+        found
     }
 
     /// The joint minimisation at `beta`: `min Σx + Σy` over the covering model's views `x`

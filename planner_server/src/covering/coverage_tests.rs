@@ -4,6 +4,7 @@ use super::*;
 use crate::covering::local_search::LocalSearch;
 use crate::covering::tests::{brute_force, instance};
 use crate::covering::{beta_grid, CoveringParams};
+use crate::visibility::Visibility;
 use nalgebra::Point3;
 
 /// The smallest `S = X ∪ Y` with `X` conflict-free at `beta` meeting the covering rows and
@@ -298,4 +299,89 @@ fn coverage_rows_implied_by_covering_rows_are_dropped() {
     assert_eq!(p.cover_rows.len(), 1);
     assert_eq!(p.holes(&[0]).len(), 1);
     assert!(p.holes(&[0, 3]).is_empty());
+}
+
+/// Two odd cycles of views (points seen by neighbouring views, need 1: vertex covers, whose
+/// relaxation is half a view below the optimum per cycle), random chords, and coverage-only
+/// points seen by one view each: the first local search stops above the LP floor with holes,
+/// so the stage takes its joint route (joint search, root attempt or reduced model).
+fn odd_cycle_instance(seed: u64) -> (Visibility, CoveringProblem) {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let (a, b) = (
+        [5usize, 7][seed as usize % 2],
+        [5usize, 7][(seed as usize / 2) % 2],
+    );
+    let n = a + b;
+    let mut edges: Vec<(usize, usize)> = (0..a).map(|i| (i, (i + 1) % a)).collect();
+    edges.extend((0..b).map(|i| (a + i, a + (i + 1) % b)));
+    for _ in 0..rng.random_range(0..3) {
+        let (u, v) = (rng.random_range(0..n), rng.random_range(0..n));
+        if u != v {
+            edges.push((u, v));
+        }
+    }
+    let lonely: Vec<usize> = (0..rng.random_range(1..=3))
+        .map(|_| rng.random_range(0..n))
+        .collect();
+    let mut vis = Visibility::new(edges.len() + lonely.len(), n);
+    for (p, &(u, v)) in edges.iter().enumerate() {
+        vis.set(p, u);
+        vis.set(p, v);
+    }
+    for (k, &v) in lonely.iter().enumerate() {
+        vis.set(edges.len() + k, v);
+    }
+    let reqs = vec![1; vis.n_points()];
+    let positions: Vec<Point3<f64>> = (0..n)
+        .map(|i| {
+            let t = i as f64 / n as f64 * std::f64::consts::TAU;
+            Point3::new(3.0 * t.cos(), 3.0 * t.sin(), 0.0)
+        })
+        .collect();
+    // A filter of one view leaves the points seen by one view to the coverage rows.
+    let problem =
+        CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 1).expect("valid");
+    (vis, problem)
+}
+
+#[test]
+fn the_stage_meets_the_joint_optimum_where_its_first_search_stops_above_the_floor() {
+    let params = CoveringParams {
+        min_views: 1,
+        distance_constraints: false,
+        coverage: CoverageRule::Joint,
+        ..Default::default()
+    };
+    let mut loose = 0;
+    for seed in 0..24u64 {
+        let (vis, problem) = odd_cycle_instance(seed);
+        let forced = problem.propagate(0.0).expect("feasible");
+        let lp: f64 = problem
+            .solve_lp(0.0, &forced)
+            .expect("solves")
+            .expect("feasible relaxation")
+            .iter()
+            .sum();
+        let (_, covering_optimum) = brute_force(&problem, &[0.0]);
+        // The covering optimum above the relaxation's ceiling: no bound proves the first
+        // search's answer, and the coverage rows decide the rest.
+        if covering_optimum > (lp - 1e-6).ceil() as usize {
+            loose += 1;
+        }
+        let sol = problem.solve(&params).expect("solves");
+        assert!(sol.optimal && sol.gap == 0.0, "seed {seed}");
+        assert_eq!(
+            sol.selected.len(),
+            brute_force_joint(&problem, 0.0),
+            "seed {seed}: joint optimum"
+        );
+        for p in 0..vis.n_points() {
+            assert!(
+                sol.selected.iter().any(|&v| vis.sees(p, v)),
+                "seed {seed}: point {p} unseen"
+            );
+        }
+    }
+    assert!(loose >= 12, "only {loose} instances had a loose relaxation");
 }

@@ -559,41 +559,62 @@ impl CoveringProblem {
         let mut gap = 0.0;
         let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
         // Under the joint rule, an incumbent that leaves coverage rows unmet goes on to the
-        // joint minimisation, which proves the total minimal by itself. Where its relaxation is
-        // already within a view of that proof, the root node often decides it: then neither
-        // the extra local search (spent in vain where the incumbent is optimal) nor the full
-        // joint solve runs. Elsewhere a better covering selection likely exists, and the search
-        // below looks for it first.
+        // joint minimisation, which proves the total minimal by itself. The joint local search
+        // runs first (it is cheap): where it finds covering views that meet every coverage row
+        // themselves with one view more than the covering views' lower bound, only that many
+        // covering views meeting every row could do better, which the reduced joint model
+        // decides; neither the root attempt below (from the incumbent plus its extra views) nor
+        // the search for fewer covering views can help then. Otherwise, where the joint
+        // relaxation is already within a view of the proof, the root node often decides it:
+        // then neither the extra local search (spent in vain where the incumbent is optimal)
+        // nor the full joint solve runs. Elsewhere a better covering selection likely exists,
+        // and the search below looks for it first.
         let mut joint_at_root = None;
+        // The joint local search's answer, with the incumbent it started from (reused below
+        // while that is still the incumbent).
+        let mut joint_searched: Option<(Vec<usize>, Option<Vec<usize>>)> = None;
+        let mut reduced_decides = false;
         if joint && !optimal && !self.holes(&best).is_empty() {
             let t_root = Instant::now();
             let out = self.cover_holes(&best, params.limit_s())?;
-            let (from, before) = (out.selection.len(), out.solver_calls);
-            joint_at_root = self.solve_joint_with(
+            calls += out.solver_calls;
+            let found = self.joint_search(
                 beta,
                 &forced,
-                out,
+                &best,
+                out.selection.len() - 1,
                 floor,
-                params.limit_s(),
-                coverage::JointEffort::Root,
-            )?;
-            // The cover's solves, then the relaxation's or the root's.
-            calls += before
-                + joint_at_root
+                params.seed.wrapping_add(23),
+            );
+            reduced_decides = found.as_ref().is_some_and(|s| s.len() <= floor + 1);
+            joint_searched = Some((best.clone(), found));
+            if !reduced_decides {
+                let (from, before) = (out.selection.len(), out.solver_calls);
+                joint_at_root = self.solve_joint_with(
+                    beta,
+                    &forced,
+                    out,
+                    floor,
+                    params.limit_s(),
+                    coverage::JointEffort::Root,
+                )?;
+                // The relaxation's solve, or the relaxation's and the root's.
+                calls += joint_at_root
                     .as_ref()
                     .map_or(1, |d| d.solver_calls - before);
-            tracing::debug!(
-                ms = ms(t_root),
-                from,
-                decided = joint_at_root.is_some(),
-                "joint proof at the root"
-            );
+                tracing::debug!(
+                    ms = ms(t_root),
+                    from,
+                    decided = joint_at_root.is_some(),
+                    "joint proof at the root"
+                );
+            }
         }
         // More local searches with other seeds before HiGHS: where the first one stopped above
         // the optimum they find the better selection far sooner than HiGHS does. They are
         // bounded by move counts, not by time, so the answer does not depend on the machine's
         // speed or load; HiGHS then only has to prove it (its time limit is a safety net).
-        if !optimal && joint_at_root.is_none() {
+        if !optimal && joint_at_root.is_none() && !reduced_decides {
             for seed in 0..EXTRA_SEARCHES {
                 if best.len() <= floor {
                     break;
@@ -670,21 +691,17 @@ impl CoveringProblem {
             // fewer views in all than the covering views plus extra ones.
             let mut joint_found = false;
             if joint && !decided && !out.extra.is_empty() {
-                let t_js = Instant::now();
-                let found = self.joint_search(
-                    beta,
-                    &forced,
-                    &best,
-                    out.selection.len() - 1,
-                    floor,
-                    params.seed.wrapping_add(23),
-                );
-                tracing::debug!(
-                    ms = ms(t_js),
-                    from = out.selection.len(),
-                    to = found.as_ref().map(Vec::len),
-                    "joint local search"
-                );
+                let found = match joint_searched.take().filter(|(from, _)| *from == best) {
+                    Some((_, found)) => found,
+                    None => self.joint_search(
+                        beta,
+                        &forced,
+                        &best,
+                        out.selection.len() - 1,
+                        floor,
+                        params.seed.wrapping_add(23),
+                    ),
+                };
                 if let Some(s) = found {
                     joint_found = true;
                     out = coverage::CoverageOutcome {
