@@ -309,7 +309,13 @@ pub(super) fn run_mip_nodes(
                 solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
             HighsOutcome::TimeLimit {
                 selection: has_solution.then(|| ones(&solved)),
-                bound: solved.double_info_value(c"mip_dual_bound").unwrap_or(0.0),
+                // Only a finite bound says something (a stop leaves open nodes below the
+                // cutoff); anything else is read as no bound at all.
+                bound: solved
+                    .double_info_value(c"mip_dual_bound")
+                    .ok()
+                    .filter(|b| b.is_finite())
+                    .unwrap_or(0.0),
             }
         }
         other => {
