@@ -87,6 +87,7 @@ pub(super) fn reduce_coverage_rows(cover: Vec<CoverRow>, rows: &[CoverRow]) -> V
 }
 
 /// The result of meeting the coverage rows.
+#[derive(Clone)]
 pub(super) struct CoverageOutcome {
     /// The whole selection (covering views and extra views), unsorted.
     pub selection: Vec<usize>,

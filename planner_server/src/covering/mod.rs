@@ -570,9 +570,13 @@ impl CoveringProblem {
         // nor the full joint solve runs. Elsewhere a better covering selection likely exists,
         // and the search below looks for it first.
         let mut joint_at_root = None;
-        // The joint local search's answer, with the incumbent it started from (reused below
-        // while that is still the incumbent).
-        let mut joint_searched: Option<(Vec<usize>, Option<Vec<usize>>)> = None;
+        // The cover of the incumbent's holes and the joint local search's answer, with the
+        // incumbent they were made for (reused below while that is still the incumbent).
+        let mut joint_searched: Option<(
+            Vec<usize>,
+            coverage::CoverageOutcome,
+            Option<Vec<usize>>,
+        )> = None;
         let mut reduced_decides = false;
         if joint && !optimal && !self.holes(&best).is_empty() {
             let t_root = Instant::now();
@@ -587,7 +591,12 @@ impl CoveringProblem {
                 params.seed.wrapping_add(23),
             );
             reduced_decides = found.as_ref().is_some_and(|s| s.len() <= floor + 1);
-            joint_searched = Some((best.clone(), found));
+            // Its solves are counted here.
+            let cover = coverage::CoverageOutcome {
+                solver_calls: 0,
+                ..out.clone()
+            };
+            joint_searched = Some((best.clone(), cover, found));
             if !reduced_decides {
                 let (from, before) = (out.selection.len(), out.solver_calls);
                 joint_at_root = self.solve_joint_with(
@@ -683,16 +692,20 @@ impl CoveringProblem {
             let main_optimal = optimal;
             // Decided at the root above, or the cover of what the selection leaves unseen.
             let decided = joint_at_root.is_some();
-            let mut out = match joint_at_root.take() {
-                Some(decided) => decided,
-                None => self.cover_holes(&best, params.limit_s())?,
+            let searched = joint_searched
+                .take()
+                .filter(|(from, _, _)| !decided && *from == best);
+            let (mut out, searched) = match (joint_at_root.take(), searched) {
+                (Some(decided), _) => (decided, None),
+                (None, Some((_, cover, found))) => (cover, Some(found)),
+                (None, None) => (self.cover_holes(&best, params.limit_s())?, None),
             };
             // Under the joint rule, a selection that meets the coverage rows itself may need
             // fewer views in all than the covering views plus extra ones.
             let mut joint_found = false;
             if joint && !decided && !out.extra.is_empty() {
-                let found = match joint_searched.take().filter(|(from, _)| *from == best) {
-                    Some((_, found)) => found,
+                let found = match searched {
+                    Some(found) => found,
                     None => self.joint_search(
                         beta,
                         &forced,
