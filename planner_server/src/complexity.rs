@@ -17,6 +17,8 @@
 //! neighbours of a query is small, so each point's pair bins are computed once and cached per
 //! offset; the histograms then cost one table lookup per ordered pair.
 
+use std::sync::OnceLock;
+
 use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 
 use crate::surface_set::SurfaceSet;
@@ -205,22 +207,34 @@ pub fn pair_bins(
     let w = cross(na, v);
     let f2 = dot4(v, nb);
     let i1 = angle_bin(dot4(w, nb), dot4(na, nb));
-    let ratio = |x: u8, y: u8| -> f32 {
-        let r = if y != 0 {
-            f32::from(x) / f32::from(y)
-        } else {
-            1.0
-        };
-        if r > 1.0 {
-            -1.0 / r
-        } else {
-            r
-        }
-    };
     let i2 = bin5((f64::from(f2) + 1.0) * 0.5);
     let i3 = bin5((f64::from(f3) + 1.0) * 0.5);
-    let c = [0, 1, 2].map(|k| bin5((f64::from(ratio(ca[k], cb[k])) + 1.0) * 0.5));
-    Some((i1 + 5 * i2 + 25 * i3, c[0] + 5 * c[1] + 25 * c[2]))
+    let ratios = ratio_bins();
+    let c = |k: usize| ratios[usize::from(ca[k]) << 8 | usize::from(cb[k])];
+    Some((i1 + 5 * i2 + 25 * i3, c(0) + 5 * c(1) + 25 * c(2)))
+}
+
+/// PCL's bin of one channel's colour ratio `f = x / y` (1 where `y = 0`; `−1 / f` where
+/// `f > 1`), in `f32` as PCL computes it.
+fn ratio_bin(x: u8, y: u8) -> u8 {
+    let r = if y != 0 {
+        f32::from(x) / f32::from(y)
+    } else {
+        1.0
+    };
+    let r = if r > 1.0 { -1.0 / r } else { r };
+    bin5((f64::from(r) + 1.0) * 0.5)
+}
+
+/// [`ratio_bin`] of every channel pair, at `x << 8 | y`: a pair's colour half is three table
+/// reads instead of three divisions and their binning (the same function fills the table).
+fn ratio_bins() -> &'static [u8] {
+    static TABLE: OnceLock<Vec<u8>> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        (0..=u8::MAX)
+            .flat_map(|x| (0..=u8::MAX).map(move |y| ratio_bin(x, y)))
+            .collect()
+    })
 }
 
 /// Cached pair bins per point `a`, one slot for every offset `b − a` two neighbours of one
