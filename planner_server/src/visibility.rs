@@ -147,13 +147,21 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
             // The image region is convex, so when the box of occupied voxels projects inside
             // the image every point does: the per-point test is then skipped.
             let whole_box_in_view = occupancy.box_corners().iter().all(in_image);
+            let lattice = occupancy.lattice.then(|| occupancy.lattice_axes(&eye));
             let mut hit = vec![false; surface.len()];
             for p in &surface.points {
                 // The hit voxel lies on the same ray, so it projects to the same pixel.
                 if !whole_box_in_view && !in_image(&p.position) {
                     continue;
                 }
-                if let Some(li) = occupancy.first_hit(&eye, &p.position) {
+                let first = match &lattice {
+                    Some(axes) => {
+                        let [kx, ky, kz] = p.key.map(|k| k as usize);
+                        occupancy.walk(&eye, [&axes[0][kx], &axes[1][ky], &axes[2][kz]], true)
+                    }
+                    None => occupancy.first_hit(&eye, &p.position),
+                };
+                if let Some(li) = first {
                     hit[surface.index[li] as usize] = true;
                 }
             }
@@ -193,6 +201,9 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
 /// (most of a ray's path lies in the empty margin between the grid box and the surface).
 struct Occupancy<'a> {
     surface: &'a SurfaceSet,
+    /// Every point sits at its voxel's centre (as `SurfaceSet` builds them), so a ray towards
+    /// it is known per axis from the key alone: see [`Occupancy::lattice_axes`].
+    lattice: bool,
     clearance: Vec<u8>,
     /// Box of the occupied voxels, world frame (rays are clipped to it).
     box_min: Point3<f64>,
@@ -255,8 +266,10 @@ impl<'a> Occupancy<'a> {
             };
             (corner(key_min, 0.0), corner(key_max, 1.0))
         };
+        let lattice = surface.points.iter().all(|p| g.center(p.key) == p.position);
         Self {
             surface,
+            lattice,
             clearance,
             box_min,
             box_max,
@@ -285,39 +298,69 @@ impl<'a> Occupancy<'a> {
     fn traverse(&self, from: &Point3<f64>, to: &Point3<f64>, jumps: bool) -> Option<usize> {
         let g = &self.surface.grid;
         let dir = to - from;
+        let axes = [0, 1, 2].map(|a| self.ray_axis(g, a, dir[a], from[a]));
+        self.walk(from, [&axes[0], &axes[1], &axes[2]], jumps)
+    }
+
+    /// One axis of the ray from `from` with direction component `dir` along axis `a`.
+    fn ray_axis(&self, g: &VoxelGrid, a: usize, dir: f64, from: f64) -> Axis {
         // Per axis and per ray: the step, the reciprocal direction, the parameter length of
         // one voxel and the signed stride of the linear index (multiplications by reciprocals
         // instead of divisions per voxel boundary). Only the entry voxel and its boundaries
         // depend on where a (re)start begins.
         let stride = [g.dims[1] * g.dims[2], g.dims[2], 1];
-        let axes = [
-            Axis::new(g, 0, dir[0], stride[0]),
-            Axis::new(g, 1, dir[1], stride[1]),
-            Axis::new(g, 2, dir[2], stride[2]),
-        ];
+        Axis::new(
+            g,
+            a,
+            dir,
+            stride[a],
+            from,
+            (self.box_min[a], self.box_max[a]),
+        )
+    }
+
+    /// For a camera at `eye` and every voxel key along each axis, the ray axis towards that
+    /// key's voxel centres: a target's direction component depends on its key along that axis
+    /// only, so a view's rays take their per-axis constants (and their clip to the box) from
+    /// three short tables instead of computing them per ray, with the same values.
+    fn lattice_axes(&self, eye: &Point3<f64>) -> [Vec<Axis>; 3] {
+        let g = &self.surface.grid;
+        [0, 1, 2].map(|a| {
+            (0..g.dims[a])
+                .map(|k| {
+                    let mut key = [0u32; 3];
+                    key[a] = k as u32;
+                    let to = g.center(key)[a];
+                    self.ray_axis(g, a, to - eye[a], eye[a])
+                })
+                .collect()
+        })
+    }
+
+    /// The traversal of the ray from `from` whose axes are `axes`.
+    fn walk(&self, from: &Point3<f64>, axes: [&Axis; 3], jumps: bool) -> Option<usize> {
+        let dir = Vector3::new(axes[0].dir, axes[1].dir, axes[2].dir);
         // Clip the segment to the box of occupied voxels.
         let mut t0: f64 = 0.0;
         let mut t1: f64 = 1.0;
-        for (a, axis) in axes.iter().enumerate() {
-            let lo = self.box_min[a];
-            let hi = self.box_max[a];
-            if dir[a].abs() < 1e-15 {
-                if from[a] < lo || from[a] > hi {
-                    return None;
+        // Parameter length of one voxel along the longest axis (the smallest per-axis one:
+        // dividing by the largest component rounds to the smallest quotient).
+        let mut t_per_voxel = f64::INFINITY;
+        for axis in axes {
+            match axis.clip {
+                Clip::Outside => return None,
+                Clip::Along => {}
+                Clip::Span(near, far) => {
+                    t0 = t0.max(near);
+                    t1 = t1.min(far);
                 }
-            } else {
-                let ta = (lo - from[a]) * axis.inv;
-                let tb = (hi - from[a]) * axis.inv;
-                t0 = t0.max(ta.min(tb));
-                t1 = t1.min(ta.max(tb));
             }
+            t_per_voxel = t_per_voxel.min(axis.t_voxel);
         }
         if t0 > t1 {
             return None;
         }
-        let longest = dir.x.abs().max(dir.y.abs()).max(dir.z.abs());
-        // Parameter length of one voxel along the longest axis.
-        let t_per_voxel = g.voxel_size / longest;
+        let stride = [axes[0].stride, axes[1].stride, axes[2].stride];
         let t_last = t1 + 1e-12;
         let mut t_start = t0;
         'restart: loop {
@@ -325,7 +368,9 @@ impl<'a> Occupancy<'a> {
             let (mut kx, mut tx) = axes[0].enter(start[0], from[0]);
             let (mut ky, mut ty) = axes[1].enter(start[1], from[1]);
             let (mut kz, mut tz) = axes[2].enter(start[2], from[2]);
-            let mut li = kx as usize * stride[0] + ky as usize * stride[1] + kz as usize;
+            let mut li = kx as usize * axes[0].len_stride
+                + ky as usize * axes[1].len_stride
+                + kz as usize * axes[2].len_stride;
             // Parameter at which the ray entered the current voxel.
             let mut t_enter = t_start;
             loop {
@@ -343,16 +388,16 @@ impl<'a> Occupancy<'a> {
                     continue 'restart;
                 }
                 // Advance along the axis whose boundary comes first (ties go to the later axis).
-                let (key, t_max, axis) = if tx < ty {
+                let (key, t_max, axis, step_li) = if tx < ty {
                     if tx < tz {
-                        (&mut kx, &mut tx, &axes[0])
+                        (&mut kx, &mut tx, axes[0], stride[0])
                     } else {
-                        (&mut kz, &mut tz, &axes[2])
+                        (&mut kz, &mut tz, axes[2], stride[2])
                     }
                 } else if ty < tz {
-                    (&mut ky, &mut ty, &axes[1])
+                    (&mut ky, &mut ty, axes[1], stride[1])
                 } else {
-                    (&mut kz, &mut tz, &axes[2])
+                    (&mut kz, &mut tz, axes[2], stride[2])
                 };
                 if *t_max > t_last {
                     return None;
@@ -363,14 +408,33 @@ impl<'a> Occupancy<'a> {
                     return None;
                 }
                 *t_max += axis.t_delta;
-                li = li.wrapping_add_signed(axis.stride);
+                li = li.wrapping_add_signed(step_li);
             }
         }
     }
 }
 
+/// How one axis limits a ray's segment to the box of occupied voxels.
+#[derive(Clone, Copy, Debug)]
+enum Clip {
+    /// The ray runs along the box's slab without crossing it: no limit.
+    Along,
+    /// The ray runs outside the slab: it misses the box.
+    Outside,
+    /// The parameters where the ray enters and leaves the slab.
+    Span(f64, f64),
+}
+
 /// One axis of a ray's traversal: constant along the ray.
 struct Axis {
+    /// The ray's direction component (`to − from`).
+    dir: f64,
+    clip: Clip,
+    /// Parameter length of one voxel along this axis (infinite where the ray does not move
+    /// along it).
+    t_voxel: f64,
+    /// The unsigned stride of the linear index.
+    len_stride: usize,
     step: i64,
     /// `1 / dir` (0 where the ray does not move along the axis).
     inv: f64,
@@ -383,7 +447,14 @@ struct Axis {
 }
 
 impl Axis {
-    fn new(g: &VoxelGrid, a: usize, dir: f64, stride: usize) -> Self {
+    fn new(
+        g: &VoxelGrid,
+        a: usize,
+        dir: f64,
+        stride: usize,
+        from: f64,
+        (lo, hi): (f64, f64),
+    ) -> Self {
         let (step, inv) = if dir > 0.0 {
             (1, 1.0 / dir)
         } else if dir < 0.0 {
@@ -391,7 +462,22 @@ impl Axis {
         } else {
             (0, 0.0)
         };
+        let clip = if dir.abs() < 1e-15 {
+            if from < lo || from > hi {
+                Clip::Outside
+            } else {
+                Clip::Along
+            }
+        } else {
+            let ta = (lo - from) * inv;
+            let tb = (hi - from) * inv;
+            Clip::Span(ta.min(tb), ta.max(tb))
+        };
         Self {
+            dir,
+            clip,
+            t_voxel: g.voxel_size / dir.abs(),
+            len_stride: stride,
             step,
             inv,
             t_delta: if step == 0 {
@@ -530,6 +616,39 @@ mod tests {
             }
         }
         assert!(hits > 1000, "{hits}");
+    }
+
+    #[test]
+    fn a_views_axis_tables_give_the_rays_computed_per_ray() {
+        let (surface, _) = cube_case();
+        let occupancy = Occupancy::new(&surface);
+        assert!(occupancy.lattice);
+        // Eyes on the grid's lattice planes too, where a ray runs along an axis.
+        let eyes = [
+            Point3::new(2.0, 0.3, -0.7),
+            Point3::new(0.0, 0.0, 3.0),
+            Point3::new(surface.points[0].position.x, -2.5, 0.4),
+            Point3::new(-1.1, 1.7, 1.3),
+        ];
+        let mut hits = 0;
+        for eye in eyes {
+            let axes = occupancy.lattice_axes(&eye);
+            for p in &surface.points {
+                let [kx, ky, kz] = p.key.map(|k| k as usize);
+                for jumps in [true, false] {
+                    let tabled =
+                        occupancy.walk(&eye, [&axes[0][kx], &axes[1][ky], &axes[2][kz]], jumps);
+                    let per_ray = occupancy.traverse(&eye, &p.position, jumps);
+                    assert_eq!(tabled, per_ray, "eye {eye:?} target {:?}", p.position);
+                    hits += usize::from(tabled.is_some());
+                }
+            }
+        }
+        assert!(hits > surface.len(), "{hits}");
+        // Points off their voxel centres take the per-ray path.
+        let mut moved = surface.clone();
+        moved.points[0].position.x += 1e-3;
+        assert!(!Occupancy::new(&moved).lattice);
     }
 
     #[test]
