@@ -22,9 +22,9 @@ use std::time::Instant;
 use highs::RowProblem;
 use serde::{Deserialize, Serialize};
 
+use super::bits::from_views;
 use super::{
-    bit, ones, popcount, set_bit, without_dominated, CoverRow, CoveringError, CoveringProblem,
-    HighsOutcome,
+    bit, ones, popcount, without_dominated, CoverRow, CoveringError, CoveringProblem, HighsOutcome,
 };
 
 /// How the coverage-only rows are met.
@@ -101,14 +101,6 @@ pub(super) struct CoverageOutcome {
     pub solver_calls: usize,
 }
 
-fn selection_bits(words: usize, selection: &[usize]) -> Vec<u64> {
-    let mut bits = vec![0u64; words];
-    for &v in selection {
-        set_bit(&mut bits, v);
-    }
-    bits
-}
-
 fn hits(row: &CoverRow, bits: &[u64]) -> bool {
     row.views.iter().zip(bits).any(|(a, b)| a & b != 0)
 }
@@ -128,7 +120,7 @@ impl CoveringProblem {
 
     /// Coverage rows that `selection` does not meet.
     pub(super) fn holes(&self, selection: &[usize]) -> Vec<CoverRow> {
-        let sel = selection_bits(self.words, selection);
+        let sel = from_views(self.words, selection);
         self.cover_rows
             .iter()
             .filter(|r| !hits(r, &sel))
@@ -521,7 +513,7 @@ fn greedy_cover(n: usize, words: usize, rows: &[CoverRow]) -> Vec<usize> {
             .filter(|&(j, _)| j != i)
             .map(|(_, &v)| v)
             .collect();
-        let bits = selection_bits(words, &without);
+        let bits = from_views(words, &without);
         if rows.iter().all(|r| hits(r, &bits)) {
             chosen = without;
         }

@@ -20,7 +20,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::{bit, ones, set_bit, CoveringProblem};
+use super::{bit, clear_bit, ones, set_bit, CoveringProblem};
 
 /// Moves tried by [`LocalSearch::repair`]. Repairs that succeed are quick (at most 70 moves
 /// over the six asset objects at α = 1, 6, 10); a failure is cheaper to settle by the LP
@@ -29,10 +29,6 @@ const REPAIR_MOVES: usize = 500;
 
 /// Moves a view stays out after being dropped (and in after being added).
 const TABU_TENURE: usize = 4;
-
-fn clear_bit(set: &mut [u64], i: usize) {
-    set[i / 64] &= !(1 << (i % 64));
-}
 
 /// The search state at one β.
 pub(super) struct LocalSearch<'a> {

@@ -51,12 +51,14 @@ use std::time::Instant;
 
 use serde::Serialize;
 
+mod bits;
 mod coverage;
 mod heuristic;
 mod local_search;
 mod model;
 mod problem;
 
+use bits::{bit, clear_bit, ones, popcount, set_bit};
 pub use coverage::CoverageRule;
 use heuristic::Guess;
 use local_search::LocalSearch;
@@ -263,32 +265,6 @@ pub enum CoveringError {
     /// Inputs disagree.
     #[error("invalid covering input: {0}")]
     Input(String),
-}
-
-fn bit(set: &[u64], i: usize) -> bool {
-    set[i / 64] & (1 << (i % 64)) != 0
-}
-
-fn set_bit(set: &mut [u64], i: usize) {
-    set[i / 64] |= 1 << (i % 64);
-}
-
-fn popcount(set: &[u64]) -> u32 {
-    set.iter().map(|w| w.count_ones()).sum()
-}
-
-fn ones(set: &[u64]) -> impl Iterator<Item = usize> + '_ {
-    set.iter().enumerate().flat_map(|(w, &word)| {
-        let mut bits = word;
-        std::iter::from_fn(move || {
-            if bits == 0 {
-                return None;
-            }
-            let b = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            Some(w * 64 + b)
-        })
-    })
 }
 
 impl CoveringProblem {
