@@ -296,14 +296,14 @@ impl<'a> Occupancy<'a> {
 
     /// The traversal; `jumps = false` steps through every voxel (the reference in tests).
     fn traverse(&self, from: &Point3<f64>, to: &Point3<f64>, jumps: bool) -> Option<usize> {
-        let g = &self.surface.grid;
         let dir = to - from;
-        let axes = [0, 1, 2].map(|a| self.ray_axis(g, a, dir[a], from[a]));
+        let axes = [0, 1, 2].map(|a| self.ray_axis(a, dir[a], from[a]));
         self.walk(from, [&axes[0], &axes[1], &axes[2]], jumps)
     }
 
     /// One axis of the ray from `from` with direction component `dir` along axis `a`.
-    fn ray_axis(&self, g: &VoxelGrid, a: usize, dir: f64, from: f64) -> Axis {
+    fn ray_axis(&self, a: usize, dir: f64, from: f64) -> Axis {
+        let g = &self.surface.grid;
         // Per axis and per ray: the step, the reciprocal direction, the parameter length of
         // one voxel and the signed stride of the linear index (multiplications by reciprocals
         // instead of divisions per voxel boundary). Only the entry voxel and its boundaries
@@ -331,7 +331,7 @@ impl<'a> Occupancy<'a> {
                     let mut key = [0u32; 3];
                     key[a] = k as u32;
                     let to = g.center(key)[a];
-                    self.ray_axis(g, a, to - eye[a], eye[a])
+                    self.ray_axis(a, to - eye[a], eye[a])
                 })
                 .collect()
         })
@@ -360,7 +360,6 @@ impl<'a> Occupancy<'a> {
         if t0 > t1 {
             return None;
         }
-        let stride = [axes[0].stride, axes[1].stride, axes[2].stride];
         let t_last = t1 + 1e-12;
         let mut t_start = t0;
         'restart: loop {
@@ -388,16 +387,16 @@ impl<'a> Occupancy<'a> {
                     continue 'restart;
                 }
                 // Advance along the axis whose boundary comes first (ties go to the later axis).
-                let (key, t_max, axis, step_li) = if tx < ty {
+                let (key, t_max, axis) = if tx < ty {
                     if tx < tz {
-                        (&mut kx, &mut tx, axes[0], stride[0])
+                        (&mut kx, &mut tx, axes[0])
                     } else {
-                        (&mut kz, &mut tz, axes[2], stride[2])
+                        (&mut kz, &mut tz, axes[2])
                     }
                 } else if ty < tz {
-                    (&mut ky, &mut ty, axes[1], stride[1])
+                    (&mut ky, &mut ty, axes[1])
                 } else {
-                    (&mut kz, &mut tz, axes[2], stride[2])
+                    (&mut kz, &mut tz, axes[2])
                 };
                 if *t_max > t_last {
                     return None;
@@ -408,7 +407,7 @@ impl<'a> Occupancy<'a> {
                     return None;
                 }
                 *t_max += axis.t_delta;
-                li = li.wrapping_add_signed(step_li);
+                li = li.wrapping_add_signed(axis.stride);
             }
         }
     }

@@ -668,9 +668,7 @@ impl CoveringProblem {
             let main_optimal = optimal;
             // Decided at the root above, or the cover of what the selection leaves unseen.
             let decided = joint_at_root.is_some();
-            let searched = joint_searched
-                .take()
-                .filter(|(from, _, _)| !decided && *from == best);
+            let searched = joint_searched.take().filter(|(from, _, _)| *from == best);
             let (mut out, searched) = match (joint_at_root.take(), searched) {
                 (Some(decided), _) => (decided, None),
                 (None, Some((_, cover, found))) => (cover, Some(found)),
