@@ -24,7 +24,8 @@ use serde::{Deserialize, Serialize};
 
 use super::bits::from_views;
 use super::{
-    bit, ones, popcount, without_dominated, CoverRow, CoveringError, CoveringProblem, HighsOutcome,
+    bit, ones, popcount, set_bit, without_dominated, CoverRow, CoveringError, CoveringProblem,
+    HighsOutcome,
 };
 
 /// How the coverage-only rows are met.
@@ -365,17 +366,43 @@ impl CoveringProblem {
         x_floor: usize,
     ) -> (RowProblem, usize, Vec<usize>) {
         let n = self.n_views;
-        let (on, _) = forced;
+        let (on, off) = forced;
         let (mut pb, x) = self.model_with_columns(beta, forced, true, 1.0, None);
-        let y: Vec<Option<highs::Col>> = (0..n)
-            .map(|v| {
-                (self.allowed[v] && !bit(on, v)).then(|| pb.add_integer_column(1.0, 0.0..=1.0))
-            })
+        let open: Vec<&CoverRow> = self.cover_rows.iter().filter(|r| !hits(r, on)).collect();
+        let y: Vec<Option<highs::Col>> = self
+            .extra_view_candidates(beta, forced, &open)
+            .into_iter()
+            .map(|needed| needed.then(|| pb.add_integer_column(1.0, 0.0..=1.0)))
             .collect();
-        for r in &self.cover_rows {
-            if hits(r, on) {
+        tracing::debug!(
+            extra_columns = y.iter().flatten().count(),
+            rows = open.len(),
+            "joint model"
+        );
+        // An extra view that conflicts with no selected covering view could be a covering view
+        // instead (the distance rule allows it, and it only helps the ⌈αC(p)⌉ rows), so some
+        // minimal selection has every extra view next to a selected covering view:
+        // `y_v ≤ Σ_{u conflicting with v} x_u`. This removes the twin selections that differ
+        // only in which of the two columns holds such a view (and tightens the relaxation).
+        for (v, yv) in y.iter().enumerate() {
+            let Some(yv) = *yv else { continue };
+            // A view forced off cannot be a covering view; one next to a view forced on
+            // meets the row already.
+            if bit(off, v) {
                 continue;
             }
+            let next_to: Vec<usize> = (0..n)
+                .filter(|&u| !bit(off, u) && self.conflict(v, u, beta))
+                .collect();
+            if next_to.iter().any(|&u| bit(on, u)) {
+                continue;
+            }
+            let terms: Vec<(highs::Col, f64)> = std::iter::once((yv, 1.0))
+                .chain(next_to.iter().map(|&u| (x[u], -1.0)))
+                .collect();
+            pb.add_row(..=0.0, &terms);
+        }
+        for r in open {
             let terms: Vec<(highs::Col, f64)> = ones(&r.views)
                 .flat_map(|v| std::iter::once(x[v]).chain(y[v]))
                 .map(|c| (c, 1.0))
@@ -402,6 +429,52 @@ impl CoveringProblem {
             }
         }
         (pb, next, y_index)
+    }
+}
+
+impl CoveringProblem {
+    /// The views that get an extra-view column in the joint model, among the allowed views not
+    /// forced on. Some minimal selection uses no other: a view that meets no `open` row is of no
+    /// use as an extra view; one whose open rows another candidate's include (the lowest index
+    /// among equals) can be replaced by that one; and a view that is not forced off and
+    /// conflicts with no view that may be selected could always be a covering view instead.
+    fn extra_view_candidates(
+        &self,
+        beta: f64,
+        (on, off): &(Vec<u64>, Vec<u64>),
+        open: &[&CoverRow],
+    ) -> Vec<bool> {
+        let n = self.n_views;
+        let row_words = open.len().div_ceil(64);
+        let candidate: Vec<bool> = (0..n).map(|v| self.allowed[v] && !bit(on, v)).collect();
+        // Each candidate's open rows, as a bit row over `open`.
+        let meets: Vec<Vec<u64>> = (0..n)
+            .map(|v| {
+                let mut set = vec![0u64; row_words];
+                if candidate[v] {
+                    for (i, r) in open.iter().enumerate() {
+                        if bit(&r.views, v) {
+                            set_bit(&mut set, i);
+                        }
+                    }
+                }
+                set
+            })
+            .collect();
+        let within = |a: &[u64], b: &[u64]| a.iter().zip(b).all(|(p, q)| p & !q == 0);
+        (0..n)
+            .map(|v| {
+                candidate[v]
+                    && popcount(&meets[v]) > 0
+                    && !(0..n).any(|w| {
+                        w != v
+                            && candidate[w]
+                            && within(&meets[v], &meets[w])
+                            && (w < v || !within(&meets[w], &meets[v]))
+                    })
+                    && (bit(off, v) || (0..n).any(|u| !bit(off, u) && self.conflict(v, u, beta)))
+            })
+            .collect()
     }
 }
 

@@ -385,3 +385,71 @@ fn the_stage_meets_the_joint_optimum_where_its_first_search_stops_above_the_floo
     }
     assert!(loose >= 12, "only {loose} instances had a loose relaxation");
 }
+
+#[test]
+fn the_joint_minimisation_meets_the_joint_optimum_with_its_reduced_extra_columns() {
+    // The joint model keeps extra-view columns only for views no other candidate dominates and
+    // that conflict with some selectable view, under `y_v ≤ Σ conflicting x_u`: on instances
+    // whose optimum needs extra views (some of them next to covering views), with and without
+    // a fixed view, and at β = 0 (no conflicts: no extra column at all), it must still find the
+    // brute-force joint optimum.
+    let (mut needs_extra, mut checked) = (0, 0);
+    for seed in 0..40u64 {
+        let n = 10 + (seed as usize % 4);
+        let (vis, reqs, positions) = instance(n, 30, seed);
+        for fixed in [&[][..], &[0][..]] {
+            let Ok(problem) =
+                CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], fixed, 4)
+            else {
+                continue;
+            };
+            if problem.cover_rows.is_empty() {
+                continue;
+            }
+            let Ok(sol) = problem.solve(&CoveringParams {
+                min_views: 4,
+                ..Default::default()
+            }) else {
+                continue;
+            };
+            for beta in [0.0, sol.beta] {
+                let Some(forced) = problem.propagate(beta) else {
+                    continue;
+                };
+                let Some(optimum) = brute_force_joint_selection(&problem, beta) else {
+                    continue;
+                };
+                let covering_alone = problem.is_feasible(&optimum, beta);
+                needs_extra += usize::from(!covering_alone && beta > 0.0);
+                let all: Vec<usize> = (0..n).filter(|&v| problem.allowed[v]).collect();
+                // Covering views feasible at β: every view without conflicts, else the
+                // stage's own.
+                let covering: Vec<usize> = if beta > 0.0 {
+                    sol.selected
+                        .iter()
+                        .copied()
+                        .filter(|v| !sol.coverage_views.contains(v))
+                        .collect()
+                } else {
+                    all.clone()
+                };
+                assert!(problem.is_feasible(&covering, beta), "seed {seed}");
+                let extra: Vec<usize> = all
+                    .iter()
+                    .copied()
+                    .filter(|v| !covering.contains(v))
+                    .collect();
+                let out = problem
+                    .solve_joint(beta, &forced, undecided(all, extra), 0, 60.0)
+                    .expect("solves");
+                assert_proven_joint(&problem, beta, &out, optimum.len(), seed);
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 40, "only {checked} instances checked");
+    assert!(
+        needs_extra >= 5,
+        "only {needs_extra} optima needed extra views"
+    );
+}
