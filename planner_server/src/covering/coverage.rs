@@ -12,7 +12,9 @@
 //!   that see what the selection leaves unseen (an exact set cover of those rows);
 //! - `joint`: the minimisation at β* counts both, `min Σx + Σy`, so a selection that sees the
 //!   pockets itself is preferred over one that needs extra views; started from the sequential
-//!   answer, HiGHS proves it minimal (or finds a smaller one).
+//!   answer, HiGHS proves it minimal (or finds a smaller one). Its extra views are only those
+//!   some minimal selection may need (`extra_view_candidates`), each next to a selected
+//!   covering view.
 
 use std::fmt;
 use std::str::FromStr;

@@ -195,6 +195,9 @@ pub(super) fn set_mip_options(
     Ok(())
 }
 
+/// The cut pool's soft limit in proofs without a node limit (HiGHS's default: 10 000).
+const PROOF_CUT_POOL: i32 = 50;
+
 /// HiGHS's MIP feasibility tolerance (its default `mip_feasibility_tolerance`), which it adds
 /// to an integral objective's cutoff.
 const CUTOFF_TOLERANCE: f64 = 1e-6;
@@ -278,6 +281,14 @@ pub(super) fn run_mip_nodes(
         model
             .try_set_option("mip_max_nodes", nodes)
             .map_err(|e| CoveringError::Solver(format!("mip_max_nodes: {e:?}")))?;
+    } else if matches!(goal, MipGoal::Proof { .. }) {
+        // A proof that may branch keeps HiGHS's cut pool small: above this many cuts the pool
+        // ages its cuts out sooner and the tableau separator (most of the separation work
+        // here) adds none, so each node's LPs and separation stay cheap. A root-only attempt
+        // keeps the default: there the cuts are what decides (README, covering stage).
+        model
+            .try_set_option("mip_pool_soft_limit", PROOF_CUT_POOL)
+            .map_err(|e| CoveringError::Solver(format!("mip_pool_soft_limit: {e:?}")))?;
     }
     if !start.is_empty() {
         let mut x = vec![0.0; columns];
