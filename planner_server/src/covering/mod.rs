@@ -36,9 +36,9 @@
 //! 6. The points without a row that some allowed candidate sees get coverage-only rows
 //!    ([`coverage`]), met by extra views the distance rule does not apply to, so they cannot
 //!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof
-//!    of step 5: the joint minimisation proves the total minimal by itself (first at the root
-//!    node alone, before step 5's extra local search, where its relaxation is within one view
-//!    of that proof; deciding there saves the search and the full solve); one that meets them
+//!    and the extra local search of step 5: the joint minimisation proves the total minimal by
+//!    itself and finds a smaller one where it exists (first at the root node alone, where its
+//!    relaxation is within one view of that proof; deciding there saves the full solve); one that meets them
 //!    all stays a candidate start for it when step 5 finds fewer covering views. Before that
 //!    minimisation a local search over the covering and coverage rows together looks for
 //!    covering views that meet every coverage row themselves (fewer views in all than covering
@@ -541,10 +541,12 @@ impl CoveringProblem {
         // covering views meeting every row could do better, which the reduced joint model
         // decides; neither the root attempt below (from the incumbent plus its extra views) nor
         // the search for fewer covering views can help then. Otherwise, where the joint
-        // relaxation is already within a view of the proof, the root node often decides it:
-        // then neither the extra local search (spent in vain where the incumbent is optimal)
-        // nor the full joint solve runs. Elsewhere a better covering selection likely exists,
-        // and the search below looks for it first.
+        // relaxation is already within a view of the proof, the root node often decides it,
+        // and the full joint solve does not run. The extra local search for fewer covering
+        // views does not run for such an incumbent either: the joint minimisation finds a
+        // smaller total itself where one exists, and the search would only give it a start
+        // (spent in vain where the incumbent is optimal; README, covering stage).
+        let leaves_holes = joint && !optimal && !self.holes(&best).is_empty();
         let mut joint_at_root = None;
         // The cover of the incumbent's holes and the joint local search's answer, with the
         // incumbent they were made for (reused below while that is still the incumbent).
@@ -553,8 +555,7 @@ impl CoveringProblem {
             coverage::CoverageOutcome,
             Option<Vec<usize>>,
         )> = None;
-        let mut reduced_decides = false;
-        if joint && !optimal && !self.holes(&best).is_empty() {
+        if leaves_holes {
             let t_root = Instant::now();
             let out = self.cover_holes(&best, params.limit_s())?;
             calls += out.solver_calls;
@@ -566,7 +567,7 @@ impl CoveringProblem {
                 floor,
                 params.seed.wrapping_add(23),
             );
-            reduced_decides = found.as_ref().is_some_and(|s| s.len() <= floor + 1);
+            let reduced_decides = found.as_ref().is_some_and(|s| s.len() <= floor + 1);
             // Its solves are counted here.
             let cover = coverage::CoverageOutcome {
                 solver_calls: 0,
@@ -599,7 +600,7 @@ impl CoveringProblem {
         // the optimum they find the better selection far sooner than HiGHS does. They are
         // bounded by move counts, not by time, so the answer does not depend on the machine's
         // speed or load; HiGHS then only has to prove it (its time limit is a safety net).
-        if !optimal && joint_at_root.is_none() && !reduced_decides {
+        if !optimal && !leaves_holes {
             for seed in 0..EXTRA_SEARCHES {
                 if best.len() <= floor {
                     break;
