@@ -368,13 +368,13 @@ impl CoveringProblem {
         x_floor: usize,
     ) -> (RowProblem, usize, Vec<usize>) {
         let n = self.n_views;
-        let (on, off) = forced;
+        let (on, _) = forced;
         let (mut pb, x) = self.model_with_columns(beta, forced, true, 1.0, None);
         let open: Vec<&CoverRow> = self.cover_rows.iter().filter(|r| !hits(r, on)).collect();
-        let y: Vec<Option<highs::Col>> = self
-            .extra_view_candidates(beta, forced, &open)
-            .into_iter()
-            .map(|needed| needed.then(|| pb.add_integer_column(1.0, 0.0..=1.0)))
+        let columns = self.extra_view_columns(beta, forced, &open);
+        let y: Vec<Option<highs::Col>> = columns
+            .iter()
+            .map(|c| c.as_ref().map(|_| pb.add_integer_column(1.0, 0.0..=1.0)))
             .collect();
         tracing::debug!(
             extra_columns = y.iter().flatten().count(),
@@ -386,23 +386,15 @@ impl CoveringProblem {
         // minimal selection has every extra view next to a selected covering view:
         // `y_v ≤ Σ_{u conflicting with v} x_u`. This removes the twin selections that differ
         // only in which of the two columns holds such a view (and tightens the relaxation).
-        for (v, yv) in y.iter().enumerate() {
-            let Some(yv) = *yv else { continue };
-            // A view forced off cannot be a covering view; one next to a view forced on
-            // meets the row already.
-            if bit(off, v) {
-                continue;
+        for (yv, next_to) in y.iter().zip(&columns) {
+            if let (Some(yv), Some(next_to)) = (*yv, next_to) {
+                if !next_to.is_empty() {
+                    let terms: Vec<(highs::Col, f64)> = std::iter::once((yv, 1.0))
+                        .chain(next_to.iter().map(|&u| (x[u], -1.0)))
+                        .collect();
+                    pb.add_row(..=0.0, &terms);
+                }
             }
-            let next_to: Vec<usize> = (0..n)
-                .filter(|&u| !bit(off, u) && self.conflict(v, u, beta))
-                .collect();
-            if next_to.iter().any(|&u| bit(on, u)) {
-                continue;
-            }
-            let terms: Vec<(highs::Col, f64)> = std::iter::once((yv, 1.0))
-                .chain(next_to.iter().map(|&u| (x[u], -1.0)))
-                .collect();
-            pb.add_row(..=0.0, &terms);
         }
         for r in open {
             let terms: Vec<(highs::Col, f64)> = ones(&r.views)
@@ -432,20 +424,19 @@ impl CoveringProblem {
         }
         (pb, next, y_index)
     }
-}
 
-impl CoveringProblem {
-    /// The views that get an extra-view column in the joint model, among the allowed views not
-    /// forced on. Some minimal selection uses no other: a view that meets no `open` row is of no
-    /// use as an extra view; one whose open rows another candidate's include (the lowest index
-    /// among equals) can be replaced by that one; and a view that is not forced off and
-    /// conflicts with no view that may be selected could always be a covering view instead.
-    fn extra_view_candidates(
+    /// The joint model's extra-view columns: for each view that gets one, the selectable views
+    /// it conflicts with, which its row `y_v ≤ Σ x_u` sums (empty: no row, for a view forced off,
+    /// which cannot be a covering view, and one next to a view forced on). Some minimal selection
+    /// uses no other extra view: one that meets no `open` row is of no use; one whose open rows
+    /// another candidate's include (the lowest index among equals) can be replaced by that one;
+    /// and one not forced off that conflicts with no selectable view could be a covering view.
+    fn extra_view_columns(
         &self,
         beta: f64,
         (on, off): &(Vec<u64>, Vec<u64>),
         open: &[&CoverRow],
-    ) -> Vec<bool> {
+    ) -> Vec<Option<Vec<usize>>> {
         let n = self.n_views;
         let row_words = open.len().div_ceil(64);
         let candidate: Vec<bool> = (0..n).map(|v| self.allowed[v] && !bit(on, v)).collect();
@@ -466,15 +457,28 @@ impl CoveringProblem {
         let within = |a: &[u64], b: &[u64]| a.iter().zip(b).all(|(p, q)| p & !q == 0);
         (0..n)
             .map(|v| {
-                candidate[v]
-                    && popcount(&meets[v]) > 0
-                    && !(0..n).any(|w| {
-                        w != v
-                            && candidate[w]
-                            && within(&meets[v], &meets[w])
-                            && (w < v || !within(&meets[w], &meets[v]))
-                    })
-                    && (bit(off, v) || (0..n).any(|u| !bit(off, u) && self.conflict(v, u, beta)))
+                let dominated = (0..n).any(|w| {
+                    w != v
+                        && candidate[w]
+                        && within(&meets[v], &meets[w])
+                        && (w < v || !within(&meets[w], &meets[v]))
+                });
+                if !candidate[v] || popcount(&meets[v]) == 0 || dominated {
+                    return None;
+                }
+                if bit(off, v) {
+                    return Some(Vec::new());
+                }
+                let next_to: Vec<usize> = (0..n)
+                    .filter(|&u| !bit(off, u) && self.conflict(v, u, beta))
+                    .collect();
+                if next_to.is_empty() {
+                    None
+                } else if next_to.iter().any(|&u| bit(on, u)) {
+                    Some(Vec::new())
+                } else {
+                    Some(next_to)
+                }
             })
             .collect()
     }
