@@ -228,7 +228,8 @@ pub fn run_robot(
 }
 
 /// The `robot.toml` of one simulated fleet robot: the same config types a real arm's file
-/// fills (sim and real differ by `driver` only).
+/// fills (sim and real differ by `driver` only), as a file in `config.out` holds it (its
+/// relative paths resolve against that folder).
 pub fn robot_config(
     config: &FleetConfig,
     robot: &str,
@@ -239,16 +240,22 @@ pub fn robot_config(
         protocol::Intrinsics::default().scaled_to(config.image_size.0, config.image_size.1);
     let mut robot_config = RobotConfig::sim(robot, PoseConfig::identity(), &intrinsics);
     robot_config.server.connect = config.connect.clone();
-    robot_config.server.tls_root_ca = config.tls_root_ca.clone();
+    // The file's relative paths resolve against `config.out` (its folder: see
+    // `run_robot_inner`), so the fleet's own paths are given relative to it, and a CA path
+    // from the command line (relative to the working directory) is made absolute.
+    robot_config.server.tls_root_ca = config
+        .tls_root_ca
+        .as_ref()
+        .map(|p| std::path::absolute(p).unwrap_or_else(|_| p.clone()));
     robot_config.server.reply_timeout_s = config.reply_timeout.as_secs_f64();
-    robot_config.agent.dataset_dir = Some(config.out.join(robot));
+    robot_config.agent.dataset_dir = Some(PathBuf::from(robot));
     robot_config.agent.jobs = 1;
     robot_config.sim = Some(SimDriverConfig {
         object: object.into(),
         object_xy: placement.xy,
         object_rpy: placement.rpy,
         object_radius: placement.radius,
-        world_dir: Some(config.out.join("world").join(robot)),
+        world_dir: Some(Path::new("world").join(robot)),
         masks: true,
     });
     robot_config
@@ -446,4 +453,38 @@ fn carved_seeds(
 
 fn write_object(dir: &Path, mesh: &protocol::Mesh) -> Result<(), String> {
     protocol::mesh_io::write_obj(mesh, &dir.join("object.obj")).map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_relative_out_gives_the_agent_and_the_worker_the_same_folders() {
+        // The demo's `--out out/demo` is relative: the agent's dataset and the simulated object
+        // the generative worker reads (`{out}/world/{robot}/object.obj`) must be where the
+        // fleet and the worker look, not under `out/demo/out/demo`.
+        let out = PathBuf::from("out/rel");
+        let mut config = FleetConfig::new(
+            vec!["tcp/127.0.0.1:7447".into()],
+            1,
+            vec!["duck".into()],
+            out.clone(),
+        );
+        config.tls_root_ca = Some(PathBuf::from("certs/ca.pem"));
+        let placement = Placement {
+            xy: [0.5, 0.0],
+            rpy: [0.0; 3],
+            radius: 0.1,
+        };
+        let loaded = robot_config(&config, "robot0", "duck", &placement)
+            .build(&config.out)
+            .expect("builds");
+        assert_eq!(loaded.config.agent.dataset_dir, Some(out.join("robot0")));
+        let world = loaded.config.sim.as_ref().and_then(|s| s.world_dir.clone());
+        assert_eq!(world, Some(out.join("world").join("robot0")));
+        let ca = loaded.config.server.tls_root_ca.expect("a CA path");
+        assert!(ca.is_absolute(), "{}", ca.display());
+        assert!(ca.ends_with("certs/ca.pem"), "{}", ca.display());
+    }
 }
