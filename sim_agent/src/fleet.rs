@@ -19,7 +19,7 @@ use protocol::monitoring::{JobRecord, StageTimes};
 use rand::SeedableRng;
 use robot_agent::agent::{open_client_with, run_job, AgentReport, ProgressHook};
 use robot_agent::arm::PoseConfig;
-use robot_agent::config::{RobotConfig, SimDriverConfig};
+use robot_agent::config::{LoadedRobot, RobotConfig, SimDriverConfig};
 use robot_agent::StopSignal;
 use serde::Serialize;
 use zenoh::Wait;
@@ -227,6 +227,10 @@ pub fn run_robot(
     }
 }
 
+/// The folder under the fleet's `out` holding each robot's simulated object
+/// (`{out}/world/{robot}/object.obj`), which the simulated generative worker reads.
+pub const WORLD_DIR: &str = "world";
+
 /// The `robot.toml` of one simulated fleet robot: the same config types a real arm's file
 /// fills (sim and real differ by `driver` only), as a file in `config.out` holds it (its
 /// relative paths resolve against that folder).
@@ -241,7 +245,7 @@ pub fn robot_config(
     let mut robot_config = RobotConfig::sim(robot, PoseConfig::identity(), &intrinsics);
     robot_config.server.connect = config.connect.clone();
     // The file's relative paths resolve against `config.out` (its folder: see
-    // `run_robot_inner`), so the fleet's own paths are given relative to it, and a CA path
+    // `loaded_robot`), so the fleet's own paths are given relative to it, and a CA path
     // from the command line (relative to the working directory) is made absolute.
     robot_config.server.tls_root_ca = config
         .tls_root_ca
@@ -255,10 +259,23 @@ pub fn robot_config(
         object_xy: placement.xy,
         object_rpy: placement.rpy,
         object_radius: placement.radius,
-        world_dir: Some(Path::new("world").join(robot)),
+        world_dir: Some(Path::new(WORLD_DIR).join(robot)),
         masks: true,
     });
     robot_config
+}
+
+/// [`robot_config`] built as a file in `config.out` would be: its relative paths resolved
+/// against that folder.
+fn loaded_robot(
+    config: &FleetConfig,
+    robot: &str,
+    object: &str,
+    placement: &Placement,
+) -> Result<LoadedRobot, String> {
+    robot_config(config, robot, object, placement)
+        .build(&config.out)
+        .map_err(|e| e.to_string())
 }
 
 fn run_robot_inner(
@@ -267,9 +284,7 @@ fn run_robot_inner(
     object: &str,
     placement: Placement,
 ) -> Result<RobotSummary, String> {
-    let loaded = robot_config(config, robot, object, &placement)
-        .build(&config.out)
-        .map_err(|e| e.to_string())?;
+    let loaded = loaded_robot(config, robot, object, &placement)?;
     let cell = sim_workcell(&loaded).map_err(|e| e.to_string())?;
     if let Some(world) = loaded
         .config
@@ -292,8 +307,11 @@ fn run_robot_inner(
         .server_client_config(&[], credentials)
         .and_then(|c| open_client_with(c, config.reply_timeout))
         .map_err(|e| e.to_string())?;
-    let dir = config.out.join(robot);
     let mut agent = loaded.agent_config(StopSignal::default());
+    let dir = agent
+        .out
+        .clone()
+        .ok_or_else(|| format!("{robot}: the fleet's config has no dataset folder"))?;
     agent.on_progress = config.on_progress.clone();
     agent.upload_drop_rate = config.upload_drop_rate;
     let result = run_job(&session, &agent, &mut arm);
@@ -477,12 +495,10 @@ mod tests {
             rpy: [0.0; 3],
             radius: 0.1,
         };
-        let loaded = robot_config(&config, "robot0", "duck", &placement)
-            .build(&config.out)
-            .expect("builds");
+        let loaded = loaded_robot(&config, "robot0", "duck", &placement).expect("builds");
         assert_eq!(loaded.config.agent.dataset_dir, Some(out.join("robot0")));
         let world = loaded.config.sim.as_ref().and_then(|s| s.world_dir.clone());
-        assert_eq!(world, Some(out.join("world").join("robot0")));
+        assert_eq!(world, Some(out.join(WORLD_DIR).join("robot0")));
         let ca = loaded.config.server.tls_root_ca.expect("a CA path");
         assert!(ca.is_absolute(), "{}", ca.display());
         assert!(ca.ends_with("certs/ca.pem"), "{}", ca.display());

@@ -284,7 +284,7 @@ pub(crate) fn demo(
     let worker = start_worker(WorkerConfig::new(
         vec![endpoint.clone()],
         "sim-worker",
-        out.join("world"),
+        out.join(sim_agent::fleet::WORLD_DIR),
     ))?;
     let mut config = FleetConfig::new(vec![endpoint], robots, objects, out.to_path_buf());
     config.test_views = test_views;

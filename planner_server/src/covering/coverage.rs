@@ -13,7 +13,7 @@
 //! - `joint`: the minimisation at β* counts both, `min Σx + Σy`, so a selection that sees the
 //!   pockets itself is preferred over one that needs extra views; started from the sequential
 //!   answer, HiGHS proves it minimal (or finds a smaller one). Its extra views are only those
-//!   some minimal selection may need (`extra_view_candidates`), each next to a selected
+//!   some minimal selection may need (`extra_view_columns`), each next to a selected
 //!   covering view.
 
 use std::fmt;
