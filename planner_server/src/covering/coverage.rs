@@ -259,27 +259,12 @@ impl CoveringProblem {
         x_floor: usize,
         time_limit: f64,
     ) -> Result<CoverageOutcome, CoveringError> {
-        self.solve_joint_with(beta, forced, start, x_floor, time_limit, JointEffort::Full)?
-            .ok_or_else(|| CoveringError::Solver("the joint minimisation gave no answer".into()))
-    }
-
-    /// [`Self::solve_joint`] with the given effort: `None` only when [`JointEffort::Root`] did
-    /// not decide.
-    pub(super) fn solve_joint_with(
-        &self,
-        beta: f64,
-        forced: &(Vec<u64>, Vec<u64>),
-        start: CoverageOutcome,
-        x_floor: usize,
-        time_limit: f64,
-        effort: JointEffort,
-    ) -> Result<Option<CoverageOutcome>, CoveringError> {
         let n = self.n_views;
         let k = start.selection.len();
         // A count of views that no selection can undercut needs no solve: the covering views
         // alone need `x_floor`, so no extra view on top of that many is minimal.
         if (start.extra.is_empty() && k <= x_floor) || k == 0 {
-            return Ok(Some(start));
+            return Ok(start);
         }
         // Fewer views in all than `x_floor + 1` means the covering views alone, `k − 1` of
         // them, meeting every coverage row too: the covering model with those rows added
@@ -311,51 +296,20 @@ impl CoveringProblem {
             (sel, extra)
         };
         let t = Instant::now();
-        let outcome = match effort {
-            JointEffort::Full => super::run_mip(
-                pb,
-                columns,
-                &[],
-                time_limit,
-                super::MipGoal::Proof { cap: k - 1 },
-            )?,
-            JointEffort::Root => match super::model::relaxation_bound(&pb)? {
-                None => HighsOutcome::Infeasible,
-                Some(lp) if ((lp - 1e-6).ceil().max(0.0) as usize) < k - 1 => {
-                    tracing::debug!(lp, k, "joint proof at the root: the bound is too far");
-                    return Ok(None);
-                }
-                Some(_) => {
-                    let root = super::model::run_mip_nodes(
-                        pb,
-                        columns,
-                        &[],
-                        time_limit,
-                        super::MipGoal::Proof { cap: k - 1 },
-                        Some(1),
-                    )?;
-                    match root {
-                        Some(outcome) => outcome,
-                        None => {
-                            tracing::debug!(
-                                ms = t.elapsed().as_secs_f64() * 1e3,
-                                k,
-                                "joint proof at the root: undecided"
-                            );
-                            return Ok(None);
-                        }
-                    }
-                }
-            },
-        };
+        let outcome = super::run_mip(
+            pb,
+            columns,
+            &[],
+            time_limit,
+            super::MipGoal::Proof { cap: k - 1 },
+        )?;
         tracing::debug!(
             ms = t.elapsed().as_secs_f64() * 1e3,
             k,
             reduced,
-            ?effort,
             "joint proof"
         );
-        Ok(Some(joint_result(start, outcome, read, beta, time_limit)))
+        Ok(joint_result(start, outcome, read, beta, time_limit))
     }
 
     /// The joint model with `Σx + Σy ≤ k − 1` and `Σx ≥ x_floor`: its problem, column count and
@@ -482,17 +436,6 @@ impl CoveringProblem {
             })
             .collect()
     }
-}
-
-/// How hard [`CoveringProblem::solve_joint_with`] tries.
-#[derive(Clone, Copy, Debug)]
-pub(super) enum JointEffort {
-    /// To the end (or the time limit: the safety net).
-    Full,
-    /// Where it is cheap to decide: only when the relaxation's bound is within one view of
-    /// proving the start minimal, and then at the root node only (a node limit, not a time
-    /// limit: deterministic).
-    Root,
 }
 
 /// The joint minimisation's answer from its HiGHS outcome: infeasible under the cap proves

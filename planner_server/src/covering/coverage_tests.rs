@@ -169,62 +169,6 @@ fn a_joint_start_one_above_the_covering_optimum_is_decided_exactly() {
 }
 
 #[test]
-fn the_root_attempt_decides_exactly_or_not_at_all() {
-    let (mut decided, mut refused) = (0, 0);
-    for (seed, problem, beta, x_opt) in joint_instances(0..40) {
-        let n = problem.n_views;
-        let forced = problem.propagate(beta).expect("feasible β");
-        let optimum = brute_force_joint_selection(&problem, beta).expect("joint optimum");
-        let covering = LocalSearch::new(&problem, beta, &forced.0, &forced.1, seed).minimise(
-            &(0..n).filter(|&v| !bit(&forced.1, v)).collect::<Vec<_>>(),
-            x_opt,
-            2_000,
-        );
-        let mut starts = Vec::new();
-        if optimum.len() == x_opt {
-            // One view above the optimum, which the covering views meet by themselves.
-            let spare = (0..n).find(|v| !optimum.contains(v)).expect("a spare view");
-            let mut start = optimum.clone();
-            start.push(spare);
-            starts.push((start, vec![spare], false));
-        }
-        // Every allowed view: far above the optimum, so the relaxation is too.
-        let all: Vec<usize> = (0..n).filter(|&v| problem.allowed[v]).collect();
-        let extra: Vec<usize> = all
-            .iter()
-            .copied()
-            .filter(|v| !covering.contains(v))
-            .collect();
-        starts.push((all, extra, optimum.len() + 1 < n));
-        for (start, extra, far) in starts {
-            let k = start.len();
-            let out = problem
-                .solve_joint_with(
-                    beta,
-                    &forced,
-                    undecided(start, extra),
-                    x_opt,
-                    60.0,
-                    JointEffort::Root,
-                )
-                .expect("solves");
-            let Some(out) = out else {
-                refused += usize::from(far);
-                continue;
-            };
-            assert!(!far, "seed {seed}: decided a start of {k} at the root");
-            assert_proven_joint(&problem, beta, &out, optimum.len(), seed);
-            decided += 1;
-        }
-    }
-    assert!(
-        decided >= 2,
-        "only {decided} starts were decided at the root"
-    );
-    assert!(refused >= 2, "only {refused} far starts were refused");
-}
-
-#[test]
 fn every_seen_point_is_covered_and_the_joint_rule_is_minimal() {
     let grid = beta_grid();
     let mut extra_seen = 0;

@@ -37,10 +37,8 @@
 //!    ([`coverage`]), met by extra views the distance rule does not apply to, so they cannot
 //!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof
 //!    and the extra local search of step 5: the joint minimisation proves the total minimal by
-//!    itself and finds a smaller one where it exists (first at the root node alone, where its
-//!    relaxation is within one view of that proof; deciding there saves the full solve); one
-//!    that meets them all stays a candidate start for it when step 5 finds fewer covering
-//!    views. Before that minimisation a local search over the covering and coverage rows
+//!    itself and finds a smaller one where it exists; one that meets them all stays a
+//!    candidate start for it when step 5 finds fewer covering views. Before that minimisation a local search over the covering and coverage rows
 //!    together looks for covering views that meet every coverage row themselves (fewer views
 //!    in all than covering views plus extra ones, and the minimisation's start); and when the
 //!    start is one view above the covering views' lower bound, fewer views in all can only be
@@ -535,19 +533,13 @@ impl CoveringProblem {
         let mut gap = 0.0;
         let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
         // Under the joint rule, an incumbent that leaves coverage rows unmet goes on to the
-        // joint minimisation, which proves the total minimal by itself. The joint local search
-        // runs first (it is cheap): where it finds covering views that meet every coverage row
-        // themselves with one view more than the covering views' lower bound, only that many
-        // covering views meeting every row could do better, which the reduced joint model
-        // decides; neither the root attempt below (from the incumbent plus its extra views) nor
-        // the search for fewer covering views can help then. Otherwise, where the joint
-        // relaxation is already within a view of the proof, the root node often decides it,
-        // and the full joint solve does not run. The extra local search for fewer covering
-        // views does not run for such an incumbent either: the joint minimisation finds a
-        // smaller total itself where one exists, and the search would only give it a start
-        // (spent in vain where the incumbent is optimal; README, covering stage).
+        // joint minimisation, which proves the total minimal by itself; the joint local search
+        // runs first (it is cheap) and gives it a smaller start where it finds covering views
+        // that meet every coverage row themselves. The extra local search for fewer covering
+        // views does not run for such an incumbent: the joint minimisation finds a smaller
+        // total itself where one exists, and the search would only give it a start (spent in
+        // vain where the incumbent is optimal; README, covering stage).
         let leaves_holes = joint && !optimal && !self.holes(&best).is_empty();
-        let mut joint_at_root = None;
         // The cover of the incumbent's holes and the joint local search's answer, with the
         // incumbent they were made for (reused below while that is still the incumbent).
         let mut joint_searched: Option<(
@@ -556,7 +548,6 @@ impl CoveringProblem {
             Option<Vec<usize>>,
         )> = None;
         if leaves_holes {
-            let t_root = Instant::now();
             let out = self.cover_holes(&best, params.limit_s())?;
             calls += out.solver_calls;
             let found = self.joint_search(
@@ -567,34 +558,12 @@ impl CoveringProblem {
                 floor,
                 params.seed.wrapping_add(23),
             );
-            let reduced_decides = found.as_ref().is_some_and(|s| s.len() <= floor + 1);
             // Its solves are counted here.
             let cover = coverage::CoverageOutcome {
                 solver_calls: 0,
-                ..out.clone()
+                ..out
             };
             joint_searched = Some((best.clone(), cover, found));
-            if !reduced_decides {
-                let (from, before) = (out.selection.len(), out.solver_calls);
-                joint_at_root = self.solve_joint_with(
-                    beta,
-                    &forced,
-                    out,
-                    floor,
-                    params.limit_s(),
-                    coverage::JointEffort::Root,
-                )?;
-                // The relaxation's solve, or the relaxation's and the root's.
-                calls += joint_at_root
-                    .as_ref()
-                    .map_or(1, |d| d.solver_calls - before);
-                tracing::debug!(
-                    ms = ms(t_root),
-                    from,
-                    decided = joint_at_root.is_some(),
-                    "joint proof at the root"
-                );
-            }
         }
         // More local searches with other seeds before HiGHS: where the first one stopped above
         // the optimum they find the better selection far sooner than HiGHS does. They are
@@ -667,18 +636,17 @@ impl CoveringProblem {
         if params.coverage != CoverageRule::Off && !self.cover_rows.is_empty() {
             let t_cov = Instant::now();
             let main_optimal = optimal;
-            // Decided at the root above, or the cover of what the selection leaves unseen.
-            let decided = joint_at_root.is_some();
+            // The cover of what the selection leaves unseen (made above for this incumbent, or
+            // now).
             let searched = joint_searched.take().filter(|(from, _, _)| *from == best);
-            let (mut out, searched) = match (joint_at_root.take(), searched) {
-                (Some(decided), _) => (decided, None),
-                (None, Some((_, cover, found))) => (cover, Some(found)),
-                (None, None) => (self.cover_holes(&best, params.limit_s())?, None),
+            let (mut out, searched) = match searched {
+                Some((_, cover, found)) => (cover, Some(found)),
+                None => (self.cover_holes(&best, params.limit_s())?, None),
             };
             // Under the joint rule, a selection that meets the coverage rows itself may need
             // fewer views in all than the covering views plus extra ones.
             let mut joint_found = false;
-            if joint && !decided && !out.extra.is_empty() {
+            if joint && !out.extra.is_empty() {
                 let found = match searched {
                     Some(found) => found,
                     None => self.joint_search(
@@ -715,11 +683,7 @@ impl CoveringProblem {
                 };
             }
             let needed_extra = out.selection.len() > best.len();
-            if decided {
-                // Its solves are counted above.
-                optimal = out.optimal;
-                out.solver_calls = 0;
-            } else if params.coverage == CoverageRule::Joint
+            if params.coverage == CoverageRule::Joint
                 && (!out.extra.is_empty() || joint_found || (main_optimal && needed_extra))
             {
                 let x_floor = if main_optimal { best.len() } else { floor };

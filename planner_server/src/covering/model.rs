@@ -195,7 +195,7 @@ pub(super) fn set_mip_options(
     Ok(())
 }
 
-/// The cut pool's soft limit in proofs without a node limit (HiGHS's default: 10 000).
+/// The cut pool's soft limit in proofs (HiGHS's default: 10 000).
 const PROOF_CUT_POOL: i32 = 50;
 
 /// HiGHS's MIP feasibility tolerance (its default `mip_feasibility_tolerance`), which it adds
@@ -220,12 +220,6 @@ pub(super) enum HighsOutcome {
         selection: Option<Vec<usize>>,
         bound: f64,
     },
-}
-
-/// The optimum of `pb`'s LP relaxation, or `None` when the relaxation is infeasible (then so is
-/// the integer model).
-pub(super) fn relaxation_bound(pb: &RowProblem) -> Result<Option<f64>, CoveringError> {
-    Ok(solve_relaxation(pb.clone())?.map(|s| s.objective_value()))
 }
 
 /// Solves `pb`'s LP relaxation (integer columns relaxed): the solved model, or `None` when it is
@@ -261,31 +255,12 @@ pub(super) fn run_mip(
     time_limit: f64,
     goal: MipGoal,
 ) -> Result<HighsOutcome, CoveringError> {
-    run_mip_nodes(pb, columns, start, time_limit, goal, None)?
-        .ok_or_else(|| CoveringError::Solver("a node limit stopped a solve without one".into()))
-}
-
-/// [`run_mip`] with at most `max_nodes` branch-and-bound nodes (deterministic, unlike the time
-/// limit): `None` when that limit stopped it before it decided.
-pub(super) fn run_mip_nodes(
-    pb: RowProblem,
-    columns: usize,
-    start: &[usize],
-    time_limit: f64,
-    goal: MipGoal,
-    max_nodes: Option<i32>,
-) -> Result<Option<HighsOutcome>, CoveringError> {
     let mut model = pb.optimise(Sense::Minimise);
     set_mip_options(&mut model, time_limit, goal)?;
-    if let Some(nodes) = max_nodes {
-        model
-            .try_set_option("mip_max_nodes", nodes)
-            .map_err(|e| CoveringError::Solver(format!("mip_max_nodes: {e:?}")))?;
-    } else if matches!(goal, MipGoal::Proof { .. }) {
-        // A proof that may branch keeps HiGHS's cut pool small: above this many cuts the pool
-        // ages its cuts out sooner and the tableau separator (most of the separation work
-        // here) adds none, so each node's LPs and separation stay cheap. A root-only attempt
-        // keeps the default: there the cuts are what decides (README, covering stage).
+    if matches!(goal, MipGoal::Proof { .. }) {
+        // A proof keeps HiGHS's cut pool small: above this many cuts the pool ages its cuts out
+        // sooner and the tableau separator (most of the separation work here) adds none, so
+        // each node's LPs and separation stay cheap (README, covering stage).
         model
             .try_set_option("mip_pool_soft_limit", PROOF_CUT_POOL)
             .map_err(|e| CoveringError::Solver(format!("mip_pool_soft_limit: {e:?}")))?;
@@ -310,11 +285,9 @@ pub(super) fn run_mip_nodes(
             .map(|(c, _)| c)
             .collect()
     };
-    Ok(Some(match solved.status() {
+    Ok(match solved.status() {
         HighsModelStatus::Optimal => HighsOutcome::Solved(ones(&solved)),
         HighsModelStatus::Infeasible => HighsOutcome::Infeasible,
-        // HiGHS reports its node limit as the solution limit.
-        HighsModelStatus::ReachedSolutionLimit if max_nodes.is_some() => return Ok(None),
         HighsModelStatus::ReachedTimeLimit => {
             let has_solution =
                 solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
@@ -334,5 +307,5 @@ pub(super) fn run_mip_nodes(
                 "unexpected status {other:?}"
             )))
         }
-    }))
+    })
 }
