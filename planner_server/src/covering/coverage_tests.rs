@@ -248,7 +248,7 @@ fn coverage_rows_implied_by_covering_rows_are_dropped() {
 /// Two odd cycles of views (points seen by neighbouring views, need 1: vertex covers, whose
 /// relaxation is half a view below the optimum per cycle), random chords, and coverage-only
 /// points seen by one view each: the first local search stops above the LP floor with holes,
-/// so the stage takes its joint route (joint search, root attempt or reduced model).
+/// so the stage takes its joint route (joint search, then the reduced or the full joint model).
 fn odd_cycle_instance(seed: u64) -> (Visibility, CoveringProblem) {
     use rand::{Rng, SeedableRng};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);

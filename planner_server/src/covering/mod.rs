@@ -38,12 +38,13 @@
 //!    change β. Under the joint rule, an incumbent that leaves such rows unmet skips the proof
 //!    and the extra local search of step 5: the joint minimisation proves the total minimal by
 //!    itself and finds a smaller one where it exists; one that meets them all stays a
-//!    candidate start for it when step 5 finds fewer covering views. Before that minimisation a local search over the covering and coverage rows
-//!    together looks for covering views that meet every coverage row themselves (fewer views
-//!    in all than covering views plus extra ones, and the minimisation's start); and when the
-//!    start is one view above the covering views' lower bound, fewer views in all can only be
-//!    that many covering views and no extra one, so the covering model with the coverage rows
-//!    added decides it, without the extra views' columns.
+//!    candidate start for it when step 5 finds fewer covering views. Before that minimisation
+//!    a local search over the covering and coverage rows together looks for covering views
+//!    that meet every coverage row themselves (fewer views in all than covering views plus
+//!    extra ones, and the minimisation's start); and when the start is one view above the
+//!    covering views' lower bound, fewer views in all can only be that many covering views and
+//!    no extra one, so the covering model with the coverage rows added decides it, without the
+//!    extra views' columns.
 
 use std::time::Instant;
 
