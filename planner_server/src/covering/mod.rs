@@ -534,38 +534,11 @@ impl CoveringProblem {
         let mut gap = 0.0;
         let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
         // Under the joint rule, an incumbent that leaves coverage rows unmet goes on to the
-        // joint minimisation, which proves the total minimal by itself; the joint local search
-        // runs first (it is cheap) and gives it a smaller start where it finds covering views
-        // that meet every coverage row themselves. The extra local search for fewer covering
-        // views does not run for such an incumbent: the joint minimisation finds a smaller
-        // total itself where one exists, and the search would only give it a start (spent in
-        // vain where the incumbent is optimal; README, covering stage).
+        // joint minimisation (below), which proves the total minimal by itself. The extra local
+        // search for fewer covering views does not run for such an incumbent: the joint
+        // minimisation finds a smaller total itself where one exists, and the search would only
+        // give it a start (spent in vain where the incumbent is optimal; README, covering stage).
         let leaves_holes = joint && !optimal && !self.holes(&best).is_empty();
-        // The cover of the incumbent's holes and the joint local search's answer, with the
-        // incumbent they were made for (reused below while that is still the incumbent).
-        let mut joint_searched: Option<(
-            Vec<usize>,
-            coverage::CoverageOutcome,
-            Option<Vec<usize>>,
-        )> = None;
-        if leaves_holes {
-            let out = self.cover_holes(&best, params.limit_s())?;
-            calls += out.solver_calls;
-            let found = self.joint_search(
-                beta,
-                &forced,
-                &best,
-                out.selection.len() - 1,
-                floor,
-                params.seed.wrapping_add(23),
-            );
-            // Its solves are counted here.
-            let cover = coverage::CoverageOutcome {
-                solver_calls: 0,
-                ..out
-            };
-            joint_searched = Some((best.clone(), cover, found));
-        }
         // More local searches with other seeds before HiGHS: where the first one stopped above
         // the optimum they find the better selection far sooner than HiGHS does. They are
         // bounded by move counts, not by time, so the answer does not depend on the machine's
@@ -637,28 +610,21 @@ impl CoveringProblem {
         if params.coverage != CoverageRule::Off && !self.cover_rows.is_empty() {
             let t_cov = Instant::now();
             let main_optimal = optimal;
-            // The cover of what the selection leaves unseen (made above for this incumbent, or
-            // now).
-            let searched = joint_searched.take().filter(|(from, _, _)| *from == best);
-            let (mut out, searched) = match searched {
-                Some((_, cover, found)) => (cover, Some(found)),
-                None => (self.cover_holes(&best, params.limit_s())?, None),
-            };
+            // The fewest extra views for what the selection leaves unseen.
+            let mut out = self.cover_holes(&best, params.limit_s())?;
             // Under the joint rule, a selection that meets the coverage rows itself may need
-            // fewer views in all than the covering views plus extra ones.
+            // fewer views in all than the covering views plus extra ones (the joint local
+            // search; its answer is the joint minimisation's start).
             let mut joint_found = false;
             if joint && !out.extra.is_empty() {
-                let found = match searched {
-                    Some(found) => found,
-                    None => self.joint_search(
-                        beta,
-                        &forced,
-                        &best,
-                        out.selection.len() - 1,
-                        floor,
-                        params.seed.wrapping_add(23),
-                    ),
-                };
+                let found = self.joint_search(
+                    beta,
+                    &forced,
+                    &best,
+                    out.selection.len() - 1,
+                    floor,
+                    params.seed.wrapping_add(23),
+                );
                 if let Some(s) = found {
                     joint_found = true;
                     out = coverage::CoverageOutcome {
