@@ -187,16 +187,23 @@ pub(super) fn set_mip_options(
         ] {
             let _ = model.try_set_option(name, false);
         }
-        // Branch on pseudocosts from the first node instead of strong branching each candidate
-        // until its pseudocost is reliable: in these proofs the strong-branching LPs were most
-        // of the tree's work (README, covering stage).
-        let _ = model.try_set_option("mip_pscost_minreliable", 0);
     }
+    // Branch on pseudocosts from the first node instead of strong branching each candidate
+    // until its pseudocost is reliable: in the proofs the strong-branching LPs were most of the
+    // tree's work, and a search is called where the local search found nothing, so it is
+    // mostly a proof of infeasibility too (README, covering stage).
+    let _ = model.try_set_option("mip_pscost_minreliable", 0);
+    // A small cut pool: above this many cuts the pool ages its cuts out sooner and the tableau
+    // separator (most of the separation work here) adds none, so each node's LPs and
+    // separation stay cheap (README, covering stage).
+    model
+        .try_set_option("mip_pool_soft_limit", CUT_POOL)
+        .map_err(|e| CoveringError::Solver(format!("mip_pool_soft_limit: {e:?}")))?;
     Ok(())
 }
 
-/// The cut pool's soft limit in proofs (HiGHS's default: 10 000).
-const PROOF_CUT_POOL: i32 = 50;
+/// The cut pool's soft limit (HiGHS's default: 10 000).
+const CUT_POOL: i32 = 50;
 
 /// HiGHS's MIP feasibility tolerance (its default `mip_feasibility_tolerance`), which it adds
 /// to an integral objective's cutoff.
@@ -257,14 +264,6 @@ pub(super) fn run_mip(
 ) -> Result<HighsOutcome, CoveringError> {
     let mut model = pb.optimise(Sense::Minimise);
     set_mip_options(&mut model, time_limit, goal)?;
-    if matches!(goal, MipGoal::Proof { .. }) {
-        // A proof keeps HiGHS's cut pool small: above this many cuts the pool ages its cuts out
-        // sooner and the tableau separator (most of the separation work here) adds none, so
-        // each node's LPs and separation stay cheap (README, covering stage).
-        model
-            .try_set_option("mip_pool_soft_limit", PROOF_CUT_POOL)
-            .map_err(|e| CoveringError::Solver(format!("mip_pool_soft_limit: {e:?}")))?;
-    }
     if !start.is_empty() {
         let mut x = vec![0.0; columns];
         for &c in start {
