@@ -8,13 +8,13 @@
 //! ≤ 16 views whose LP bound does not settle them at once); larger ones as a
 //! symmetric TSP with a zero-cost dummy node joined to the start (forcing the tour to open there)
 //! in HiGHS: degree constraints, subtour-elimination cuts separated on the LP relaxation (minimum
-//! cuts by Stoer–Wagner) and then blossom cuts (`cuts`) until none is violated, then integer
-//! solves with component cuts until the
-//! integer solution is one tour (the LP keeps its basis between rounds and receives the integer
-//! rounds' subtours too). The heuristic path (nearest neighbour, then the iterated 2-opt /
-//! Or-opt search of `tour`) is each integer solve's warm start, and the LP's reduced costs fix
-//! at 0 every edge that no path shorter than it can use; the LP bound alone closes the gap when
-//! the heuristic is already optimal.
+//! cuts by Stoer–Wagner) and then blossom cuts (`cuts`) until none is violated, then a branch
+//! and cut on that LP (one HiGHS model throughout, warm from the previous basis: branching
+//! changes column bounds, every node separates subtours and blossoms again). The heuristic path
+//! (nearest neighbour, then the iterated 2-opt / Or-opt search of `tour`) is the first
+//! incumbent, and the LP's reduced costs fix at 0 every edge that no path shorter than the
+//! incumbent can use (at the root for the whole tree, at each node for its subtree); the LP
+//! bound alone closes the gap when the heuristic is already optimal.
 
 use std::time::Instant;
 
@@ -168,8 +168,7 @@ fn nearest_neighbour(cost: &[f64], n: usize, start: usize) -> Vec<usize> {
 /// Paths over at most this many views are solved by Held–Karp alone.
 const LP_FIRST_MIN: usize = 13;
 /// Up to this many views, a path whose LP bound does not meet the heuristic is finished by
-/// Held–Karp (2^(n−1)·n² steps) instead of integer rounds: cheaper than HiGHS's setup for each
-/// of them.
+/// Held–Karp (2^(n−1)·n² steps) instead of the branch and cut.
 const HELD_KARP_MAX: usize = 16;
 
 /// LP rounds of subtour separation, at most (a safety net: they end when no cut is violated).
@@ -187,7 +186,7 @@ fn tsp_highs(
 }
 
 /// [`tsp_highs`] from a given heuristic path (a permutation starting at the start view), with
-/// Held–Karp instead of integer rounds up to `held_karp_max` views.
+/// Held–Karp instead of the branch and cut up to `held_karp_max` views.
 fn tsp_highs_from(
     cost: &[f64],
     n: usize,
@@ -234,29 +233,16 @@ fn tsp_highs_from(
         (terms, bound)
     };
     let mut combs: Vec<(Vec<usize>, Vec<usize>)> = Vec::new();
-    let build = |integer: bool,
-                 cuts: &[Vec<usize>],
-                 combs: &[(Vec<usize>, Vec<usize>)],
-                 usable: &[bool]| {
+    // The LP: one column per edge (the start's edge to the dummy fixed at 1, which opens the
+    // tour there) and a degree row of 2 per node.
+    let build = || {
         let mut pb = RowProblem::default();
         let cols: Vec<highs::Col> = edges
             .iter()
-            .zip(usable)
-            .map(|(e, &usable)| {
-                let c = edge_cost(e);
+            .map(|e| {
                 let fixed_open = e.1 == n && e.0 == start;
-                let bounds = if fixed_open {
-                    1.0..=1.0
-                } else if usable {
-                    0.0..=1.0
-                } else {
-                    0.0..=0.0
-                };
-                if integer {
-                    pb.add_integer_column(c, bounds)
-                } else {
-                    pb.add_column(c, bounds)
-                }
+                let bounds = if fixed_open { 1.0..=1.0 } else { 0.0..=1.0 };
+                pb.add_column(edge_cost(e), bounds)
             })
             .collect();
         for v in 0..m {
@@ -268,70 +254,33 @@ fn tsp_highs_from(
                 .collect();
             pb.add_row(2.0..=2.0, &terms);
         }
-        for s in cuts {
-            pb.add_row(2.0.., cut_terms(s, &cols));
-        }
-        for c in combs {
-            let (terms, bound) = blossom_terms(c, &cols);
-            pb.add_row(..=bound, terms);
-        }
         (pb, cols)
     };
     let remaining = |t0: Instant| (time_limit - t0.elapsed().as_secs_f64()).max(0.01);
-    // The heuristic path as a tour's edge values (the dummy closes it): it meets every cut, so
-    // it is a warm start for every integer solve.
-    let heuristic_x: Vec<f64> = {
-        let mut on = vec![false; m * m];
-        let last = heuristic[heuristic.len() - 1];
-        let closing = [(start, n), (last, n)];
-        for (a, b) in heuristic.windows(2).map(|w| (w[0], w[1])).chain(closing) {
-            on[a * m + b] = true;
-            on[b * m + a] = true;
-        }
-        edges
-            .iter()
-            .map(|&(i, j)| f64::from(u8::from(on[i * m + j])))
-            .collect()
-    };
     struct Solved {
         status: HighsModelStatus,
         x: Vec<f64>,
-        bound: f64,
         reduced_costs: Vec<f64>,
     }
-    // Solves `model` and hands it back (with its basis, so an LP with rows added starts warm).
-    let solve = |mut model: highs::Model,
-                 t0: Instant,
-                 warm: Option<&[f64]>|
-     -> Result<(Solved, highs::Model), PathError> {
-        for (name, value) in [
-            ("mip_rel_gap", 0.0),
-            ("mip_abs_gap", 1e-9),
-            ("time_limit", remaining(t0)),
-        ] {
+    // Solves `model` and hands it back (with its basis, so an LP with rows added or bounds
+    // changed starts warm).
+    let solve =
+        |mut model: highs::Model, t0: Instant| -> Result<(Solved, highs::Model), PathError> {
             model
-                .try_set_option(name, value)
-                .map_err(|e| PathError::Solver(format!("{name}: {e:?}")))?;
-        }
-        let _ = model.try_set_option("threads", 1);
-        if let Some(x) = warm {
-            // A rejected warm start only costs time.
-            let _ = model.try_set_solution(Some(x), None, None, None);
-        }
-        let solved = model
-            .try_solve()
-            .map_err(|e| PathError::Solver(format!("{e:?}")))?;
-        let solution = solved.get_solution();
-        let out = Solved {
-            status: solved.status(),
-            x: solution.columns().to_vec(),
-            bound: solved
-                .double_info_value(c"mip_dual_bound")
-                .unwrap_or(solved.objective_value()),
-            reduced_costs: solution.dual_columns().to_vec(),
+                .try_set_option("time_limit", remaining(t0))
+                .map_err(|e| PathError::Solver(format!("time_limit: {e:?}")))?;
+            let _ = model.try_set_option("threads", 1);
+            let solved = model
+                .try_solve()
+                .map_err(|e| PathError::Solver(format!("{e:?}")))?;
+            let solution = solved.get_solution();
+            let out = Solved {
+                status: solved.status(),
+                x: solution.columns().to_vec(),
+                reduced_costs: solution.dual_columns().to_vec(),
+            };
+            Ok((out, highs::Model::from(solved)))
         };
-        Ok((out, highs::Model::from(solved)))
-    };
     let support = |x: &[f64]| {
         let mut adj = vec![0.0; m * m];
         for (k, &(i, j)) in edges.iter().enumerate() {
@@ -340,152 +289,254 @@ fn tsp_highs_from(
         }
         adj
     };
-    let all_usable = vec![true; edges.len()];
     let mut lp_bound = 0.0;
-    let mut usable = all_usable.clone();
-    // One LP model: each round adds its cuts and starts from the previous basis.
-    let (pb, lp_cols) = build(false, &cuts, &combs, &all_usable);
+    let mut usable = vec![true; edges.len()];
+    // One LP model throughout: each round adds its cuts and starts from the previous basis,
+    // and the branch and cut below changes column bounds on it.
+    let (pb, lp_cols) = build();
     let mut lp_model = pb.optimise(Sense::Minimise);
-    let mut lp_rounds = 0;
-    // Cuts found since the LP was last solved (from the integer rounds' subtours).
-    let mut fresh: Vec<Vec<usize>> = Vec::new();
-    loop {
-        // LP rounds: fractional subtour cuts until none is violated.
-        while lp_rounds < MAX_LP_ROUNDS {
-            for c in fresh.drain(..) {
-                lp_model
-                    .try_add_row(2.0.., cut_terms(&c, &lp_cols))
-                    .map_err(|e| PathError::Solver(format!("adding a cut: {e:?}")))?;
-                cuts.push(c);
-            }
-            lp_rounds += 1;
-            let (lp, model) = solve(lp_model, t0, None)?;
-            lp_model = model;
-            if lp.status != HighsModelStatus::Optimal {
-                break;
-            }
-            lp_bound = edges.iter().zip(&lp.x).map(|(e, v)| edge_cost(e) * v).sum();
-            if lp_bound >= heuristic_cost - 1e-9 {
-                return Ok(PathSolution {
-                    order: heuristic,
-                    cost: heuristic_cost,
-                    gap: 0.0,
-                    method: "heuristic+lp-bound",
-                });
-            }
-            // Reduced-cost fixing: a tour through edge k costs at least the LP bound plus k's
-            // reduced cost (LP duality), so an edge that way above the heuristic's length is
-            // in no shorter path; every tour within that length keeps all its edges.
-            let slack = heuristic_cost - lp_bound + 1e-7 * heuristic_cost.max(1.0);
-            usable = lp.reduced_costs.iter().map(|&d| d <= slack).collect();
-            let adj = support(&lp.x);
-            let comps = components(&adj, m, 1e-6);
-            if comps.len() > 1 {
-                fresh = comps;
+    // Adds the cuts the LP point `x` violates (subtours, then blossoms) to the model; false
+    // when it violates none.
+    let separate = |model: &mut highs::Model,
+                    x: &[f64],
+                    cuts: &mut Vec<Vec<usize>>,
+                    combs: &mut Vec<(Vec<usize>, Vec<usize>)>|
+     -> Result<bool, PathError> {
+        let adj = support(x);
+        let mut subtours = components(&adj, m, 1e-6);
+        if subtours.len() == 1 {
+            let (w, side) = min_cut(&adj, m);
+            subtours = if w < 2.0 - 1e-6 {
+                vec![side]
             } else {
-                let (w, side) = min_cut(&adj, m);
-                if w < 2.0 - 1e-6 {
-                    fresh = vec![side];
-                }
-            }
-            if fresh.is_empty() {
-                // No subtour is violated: blossoms, if the LP point violates some.
-                let found = blossoms(&lp.x, &edges, m);
-                if found.is_empty() {
-                    break;
-                }
-                for c in found {
-                    let (terms, bound) = blossom_terms(&c, &lp_cols);
-                    lp_model
-                        .try_add_row(..=bound, terms)
-                        .map_err(|e| PathError::Solver(format!("adding a cut: {e:?}")))?;
-                    combs.push(c);
-                }
-            }
+                Vec::new()
+            };
         }
-        cuts.append(&mut fresh);
-        if n <= held_karp_max {
-            return Ok(held_karp(cost, n, start));
+        let add = |e: highs::HighsStatus| PathError::Solver(format!("adding a cut: {e:?}"));
+        if !subtours.is_empty() {
+            for s in subtours {
+                model
+                    .try_add_row(2.0.., cut_terms(&s, &lp_cols))
+                    .map_err(add)?;
+                cuts.push(s);
+            }
+            return Ok(true);
         }
-        // An integer round from the heuristic path over the usable edges.
-        if t0.elapsed().as_secs_f64() >= time_limit {
-            let gap = ((heuristic_cost - lp_bound) / heuristic_cost.max(1e-12)).max(0.0);
+        let new_combs = blossoms(x, &edges, m);
+        let any = !new_combs.is_empty();
+        for c in new_combs {
+            let (terms, bound) = blossom_terms(&c, &lp_cols);
+            model.try_add_row(..=bound, terms).map_err(add)?;
+            combs.push(c);
+        }
+        Ok(any)
+    };
+    // Root: LP rounds until no cut is violated.
+    for _ in 0..MAX_LP_ROUNDS {
+        let (lp, model) = solve(lp_model, t0)?;
+        lp_model = model;
+        if lp.status != HighsModelStatus::Optimal {
+            break;
+        }
+        lp_bound = edges.iter().zip(&lp.x).map(|(e, v)| edge_cost(e) * v).sum();
+        if lp_bound >= heuristic_cost - 1e-9 {
             return Ok(PathSolution {
                 order: heuristic,
                 cost: heuristic_cost,
-                gap,
-                method: "heuristic (time limit)",
+                gap: 0.0,
+                method: "heuristic+lp-bound",
             });
         }
-        let t_round = Instant::now();
-        let (mip, _) = solve(
-            build(true, &cuts, &combs, &usable)
-                .0
-                .optimise(Sense::Minimise),
-            t0,
-            Some(&heuristic_x),
-        )?;
-        tracing::debug!(
-            n,
-            cuts = cuts.len(),
-            usable = usable.iter().filter(|&&u| u).count(),
-            lp_bound,
-            heuristic_cost,
-            ms = t_round.elapsed().as_secs_f64() * 1e3,
-            "path: integer round"
-        );
-        match mip.status {
-            HighsModelStatus::Optimal => {}
-            HighsModelStatus::ReachedTimeLimit => {
-                let gap = ((heuristic_cost - mip.bound.max(lp_bound)) / heuristic_cost.max(1e-12))
-                    .max(0.0);
-                return Ok(PathSolution {
-                    order: heuristic,
-                    cost: heuristic_cost,
-                    gap,
-                    method: "heuristic (time limit)",
-                });
-            }
-            other => return Err(PathError::Solver(format!("unexpected status {other:?}"))),
+        // Reduced-cost fixing: a tour through edge k costs at least the LP bound plus k's
+        // reduced cost (LP duality), so an edge that way above the heuristic's length is
+        // in no shorter path; every tour within that length keeps all its edges.
+        let slack = heuristic_cost - lp_bound + 1e-7 * heuristic_cost.max(1.0);
+        usable = lp.reduced_costs.iter().map(|&d| d <= slack).collect();
+        if !separate(&mut lp_model, &lp.x, &mut cuts, &mut combs)? {
+            break;
         }
-        let adj = support(&mip.x);
-        let comps = components(&adj, m, 0.5);
-        if comps.len() > 1 {
-            // The subtours go to the LP too, which may then find more violated cuts.
-            fresh = comps;
-            continue;
-        }
-        // One tour through the dummy: read the path from start, leaving the dummy last.
-        let mut order = vec![start];
-        let mut prev = n;
-        let mut cur = start;
-        while order.len() < n {
-            let next = (0..m).find(|&v| {
-                v != prev && v != cur && adj[cur * m + v] > 0.5 && v != n && !order.contains(&v)
-            });
-            let Some(next) = next else { break };
-            order.push(next);
-            prev = cur;
-            cur = next;
-        }
-        if order.len() != n {
-            return Err(PathError::Solver("integer tour could not be read".into()));
-        }
-        let c = path_cost(cost, n, &order);
-        let (order, c) = if heuristic_cost <= c {
-            (heuristic, heuristic_cost)
+    }
+    if n <= held_karp_max {
+        return Ok(held_karp(cost, n, start));
+    }
+    // Branch and cut on the LP model over the usable edges, depth first: each node branches on
+    // the fractional edge whose fractional part costs the most (`min(x, 1 − x)` times its
+    // length), the branch that puts it into the path first; every node separates subtours and
+    // blossoms (global cuts, kept for every later node), and is pruned once its LP bound
+    // reaches the best path known. An integral LP point that violates no subtour cut is one
+    // tour through the dummy, i.e. a path. (Integer solves of the whole model, with the
+    // subtours they returned as cuts for the next, were far slower on some objects: each round
+    // was a branch and bound of its own, unaware of the cuts the next one needed; README,
+    // path stage.)
+    let open_bounds = |k: usize| -> (f64, f64) {
+        let (i, j) = edges[k];
+        if j == n && i == start {
+            (1.0, 1.0)
+        } else if usable[k] {
+            (0.0, 1.0)
         } else {
-            (order, c)
-        };
-        return Ok(PathSolution {
+            (0.0, 0.0)
+        }
+    };
+    for (k, &col) in lp_cols.iter().enumerate() {
+        if !usable[k] {
+            let (lo, hi) = open_bounds(k);
+            lp_model.change_column_bounds(col, lo..=hi);
+        }
+    }
+    let mut best: Option<(Vec<usize>, f64)> = None;
+    let mut best_cost = heuristic_cost;
+    // Each open node: its fixings (edge, value) and its parent's LP bound.
+    let mut stack: Vec<(Vec<(usize, f64)>, f64)> = vec![(Vec::new(), lp_bound)];
+    let mut applied: Vec<(usize, f64)> = Vec::new();
+    let mut nodes = 0usize;
+    let t_tree = Instant::now();
+    // The best path known when the tree stops early (the safety net), with the root's bound.
+    let stopped = |best: Option<(Vec<usize>, f64)>, method: &'static str| {
+        let (order, c) = best.unwrap_or_else(|| (heuristic.clone(), heuristic_cost));
+        PathSolution {
+            gap: ((c - lp_bound) / c.max(1e-12)).max(0.0),
             order,
             cost: c,
-            gap: 0.0,
-            method: "highs-tsp",
-        });
+            method,
+        }
+    };
+    while let Some((fixes, parent_bound)) = stack.pop() {
+        let prune_at = best_cost - 1e-9 * best_cost.max(1.0);
+        if parent_bound >= prune_at {
+            continue;
+        }
+        if t0.elapsed().as_secs_f64() >= time_limit {
+            return Ok(stopped(best, "heuristic (time limit)"));
+        }
+        nodes += 1;
+        for &(k, _) in &applied {
+            let (lo, hi) = open_bounds(k);
+            lp_model.change_column_bounds(lp_cols[k], lo..=hi);
+        }
+        for &(k, v) in &fixes {
+            lp_model.change_column_bounds(lp_cols[k], v..=v);
+        }
+        applied.clone_from(&fixes);
+        // The node's LP point once it violates no cut; `None` once it is pruned (infeasible,
+        // or its bound reached the best path known).
+        let mut node_lp = None;
+        let mut rounds = 0;
+        loop {
+            if rounds == MAX_LP_ROUNDS {
+                return Ok(stopped(best, "heuristic (separation limit)"));
+            }
+            rounds += 1;
+            let (lp, model) = solve(lp_model, t0)?;
+            lp_model = model;
+            match lp.status {
+                HighsModelStatus::Optimal => {}
+                HighsModelStatus::Infeasible => break,
+                HighsModelStatus::ReachedTimeLimit => {
+                    return Ok(stopped(best, "heuristic (time limit)"))
+                }
+                other => {
+                    return Err(PathError::Solver(format!(
+                        "branch and cut LP: unexpected status {other:?}"
+                    )))
+                }
+            }
+            let bound: f64 = edges.iter().zip(&lp.x).map(|(e, v)| edge_cost(e) * v).sum();
+            if bound >= prune_at {
+                break;
+            }
+            if !separate(&mut lp_model, &lp.x, &mut cuts, &mut combs)? {
+                node_lp = Some((lp.x, bound, lp.reduced_costs));
+                break;
+            }
+        }
+        let Some((x, bound, reduced_costs)) = node_lp else {
+            continue;
+        };
+        let fractional = x
+            .iter()
+            .enumerate()
+            .filter(|(_, &v)| v > 1e-6 && v < 1.0 - 1e-6)
+            .max_by(|a, b| {
+                let score = |(k, v): &(usize, &f64)| v.min(1.0 - **v) * edge_cost(&edges[*k]);
+                // Ties go to the lower index (`max_by` keeps the last of equals).
+                score(a).total_cmp(&score(b)).then(b.0.cmp(&a.0))
+            });
+        match fractional {
+            Some((k, _)) => {
+                // Reduced-cost fixing within the subtree: a path through an edge at 0 costs at
+                // least the node's bound plus its reduced cost (the cuts are valid for every
+                // tour), so an edge that way at or above the best path known is fixed at 0.
+                let mut inherited = fixes.clone();
+                for (e, (&d, &v)) in reduced_costs.iter().zip(&x).enumerate() {
+                    if e != k
+                        && v < 1e-9
+                        && bound + d >= prune_at
+                        && open_bounds(e).1 > 0.0
+                        && !fixes.iter().any(|f| f.0 == e)
+                    {
+                        inherited.push((e, 0.0));
+                    }
+                }
+                let child = |v: f64| {
+                    let mut f = inherited.clone();
+                    f.push((k, v));
+                    (f, bound)
+                };
+                stack.push(child(0.0));
+                stack.push(child(1.0));
+            }
+            None => {
+                let order = read_path(&support(&x), m, n, start)?;
+                let c = path_cost(cost, n, &order);
+                if c < best_cost {
+                    best_cost = c;
+                    best = Some((order, c));
+                }
+            }
+        }
     }
+    tracing::debug!(
+        n,
+        nodes,
+        cuts = cuts.len(),
+        blossoms = combs.len(),
+        usable = usable.iter().filter(|&&u| u).count(),
+        lp_bound,
+        heuristic_cost,
+        best_cost,
+        ms = t_tree.elapsed().as_secs_f64() * 1e3,
+        "path: branch and cut"
+    );
+    let (order, c) = best.unwrap_or((heuristic, heuristic_cost));
+    Ok(PathSolution {
+        order,
+        cost: c,
+        gap: 0.0,
+        method: "branch-and-cut",
+    })
 }
 
+/// The path from `start` in the tour of the integral edge values `adj` (over `m = n + 1`
+/// nodes, the dummy `n` last), leaving the dummy out.
+fn read_path(adj: &[f64], m: usize, n: usize, start: usize) -> Result<Vec<usize>, PathError> {
+    let mut order = vec![start];
+    let mut seen = vec![false; n];
+    seen[start] = true;
+    let mut cur = start;
+    while order.len() < n {
+        let next = (0..n).find(|&v| !seen[v] && adj[cur * m + v] > 0.5);
+        let Some(next) = next else { break };
+        seen[next] = true;
+        order.push(next);
+        cur = next;
+    }
+    if order.len() == n {
+        Ok(order)
+    } else {
+        Err(PathError::Solver("integer tour could not be read".into()))
+    }
+}
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -557,7 +608,7 @@ mod tests {
                     sol.cost,
                     brute
                 );
-                // The TSP route (integer rounds, no Held–Karp) must agree on the same instances.
+                // The TSP route (branch and cut, no Held–Karp) must agree on the same instances.
                 let from = heuristic_path(&cost, n, start);
                 let ilp = tsp_highs_from(&cost, n, from, 0, 10.0, Instant::now()).expect("solves");
                 assert!(
@@ -583,23 +634,24 @@ mod tests {
         }
     }
 
-    /// The TSP route fixes edges by reduced cost and starts from the heuristic: on instances
-    /// small enough for Held–Karp both must find the same length.
+    /// The TSP route fixes edges by reduced cost (at the root and in the tree) and starts from
+    /// the heuristic: on instances small enough for Held–Karp both must find the same length.
     #[test]
-    fn the_tsp_route_agrees_with_held_karp_up_to_thirteen_views() {
-        for n in 10..=13 {
+    fn the_tsp_route_agrees_with_held_karp_up_to_sixteen_views() {
+        let mut trees = 0;
+        for n in 10..=16 {
             for seed in 0..5 {
                 let cost = sphere_instance(n, 1000 + seed * 13 + n as u64);
                 let start = (seed as usize * 3) % n;
                 let dp = held_karp(&cost, n, start);
                 // From the searched heuristic (usually the optimum already) and from the plain
-                // nearest-neighbour path, which leaves the integer rounds work to do and loosens
+                // nearest-neighbour path, which leaves the branch and cut work to do and loosens
                 // the reduced-cost fixing.
                 for from in [
                     heuristic_path(&cost, n, start),
                     nearest_neighbour(&cost, n, start),
                 ] {
-                    // Integer rounds throughout (no Held–Karp below 13 views).
+                    // The branch and cut throughout (no Held–Karp below 13 views).
                     let ilp =
                         tsp_highs_from(&cost, n, from, 0, 30.0, Instant::now()).expect("solves");
                     assert_eq!(ilp.gap, 0.0, "n={n} seed={seed}: {}", ilp.method);
@@ -612,8 +664,14 @@ mod tests {
                         dp.cost
                     );
                     assert!((path_cost(&cost, n, &ilp.order) - ilp.cost).abs() < 1e-9);
+                    trees += usize::from(ilp.method == "branch-and-cut");
                 }
             }
         }
+        // Most nearest-neighbour starts are above the optimum and the LP bound below it.
+        assert!(
+            trees >= 20,
+            "only {trees} instances reached the branch and cut"
+        );
     }
 }
