@@ -262,17 +262,23 @@ fn tsp_highs_from(
         x: Vec<f64>,
         reduced_costs: Vec<f64>,
     }
+    // HiGHS's run clock adds up every solve of a model, and its time limit is read against that
+    // sum: each solve's limit is the time the model's solves have taken so far plus what is
+    // left of the stage's.
+    let solving = std::cell::Cell::new(0.0);
     // Solves `model` and hands it back (with its basis, so an LP with rows added or bounds
     // changed starts warm).
     let solve =
         |mut model: highs::Model, t0: Instant| -> Result<(Solved, highs::Model), PathError> {
             model
-                .try_set_option("time_limit", remaining(t0))
+                .try_set_option("time_limit", solving.get() + remaining(t0))
                 .map_err(|e| PathError::Solver(format!("time_limit: {e:?}")))?;
             let _ = model.try_set_option("threads", 1);
+            let t_solve = Instant::now();
             let solved = model
                 .try_solve()
                 .map_err(|e| PathError::Solver(format!("{e:?}")))?;
+            solving.set(solving.get() + t_solve.elapsed().as_secs_f64());
             let solution = solved.get_solution();
             let out = Solved {
                 status: solved.status(),
@@ -466,12 +472,14 @@ fn tsp_highs_from(
             Some((k, _)) => {
                 // Reduced-cost fixing within the subtree: a path through an edge at 0 costs at
                 // least the node's bound plus its reduced cost (the cuts are valid for every
-                // tour), so an edge that way at or above the best path known is fixed at 0.
+                // tour), so an edge that way above the best path known is fixed at 0 (with the
+                // root's margin for the reduced costs' tolerance).
+                let fix_above = best_cost + 1e-7 * best_cost.max(1.0);
                 let mut inherited = fixes.clone();
                 for (e, (&d, &v)) in reduced_costs.iter().zip(&x).enumerate() {
                     if e != k
                         && v < 1e-9
-                        && bound + d >= prune_at
+                        && bound + d > fix_above
                         && open_bounds(e).1 > 0.0
                         && !fixes.iter().any(|f| f.0 == e)
                     {
