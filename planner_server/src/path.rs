@@ -203,7 +203,6 @@ fn tsp_highs_from(
         .flat_map(|i| (i + 1..m).map(move |j| (i, j)))
         .collect();
     let edge_cost = |&(i, j): &(usize, usize)| if j == n { 0.0 } else { cost[i * n + j] };
-    let mut cuts: Vec<Vec<usize>> = Vec::new();
     // The edges crossing the cut around `s`, as row terms.
     let cut_terms = |s: &[usize], cols: &[highs::Col]| -> Vec<(highs::Col, f64)> {
         let mut inside = vec![false; m];
@@ -232,7 +231,6 @@ fn tsp_highs_from(
         let bound = blossom_bound(handle.len(), teeth.len());
         (terms, bound)
     };
-    let mut combs: Vec<(Vec<usize>, Vec<usize>)> = Vec::new();
     // The LP: one column per edge (the start's edge to the dummy fixed at 1, which opens the
     // tour there) and a degree row of 2 per node.
     let build = || {
@@ -297,17 +295,16 @@ fn tsp_highs_from(
     };
     let mut lp_bound = 0.0;
     let mut usable = vec![true; edges.len()];
+    // Subtour and blossom cuts added to the LP.
+    let mut cuts = 0usize;
+    let objective = |x: &[f64]| -> f64 { edges.iter().zip(x).map(|(e, v)| edge_cost(e) * v).sum() };
     // One LP model throughout: each round adds its cuts and starts from the previous basis,
     // and the branch and cut below changes column bounds on it.
     let (pb, lp_cols) = build();
     let mut lp_model = pb.optimise(Sense::Minimise);
-    // Adds the cuts the LP point `x` violates (subtours, then blossoms) to the model; false
-    // when it violates none.
-    let separate = |model: &mut highs::Model,
-                    x: &[f64],
-                    cuts: &mut Vec<Vec<usize>>,
-                    combs: &mut Vec<(Vec<usize>, Vec<usize>)>|
-     -> Result<bool, PathError> {
+    // Adds the cuts the LP point `x` violates (subtours, then blossoms) to the model: how many
+    // (0 when it violates none).
+    let separate = |model: &mut highs::Model, x: &[f64]| -> Result<usize, PathError> {
         let adj = support(x);
         let mut subtours = components(&adj, m, 1e-6);
         if subtours.len() == 1 {
@@ -320,22 +317,19 @@ fn tsp_highs_from(
         }
         let add = |e: highs::HighsStatus| PathError::Solver(format!("adding a cut: {e:?}"));
         if !subtours.is_empty() {
-            for s in subtours {
+            for s in &subtours {
                 model
-                    .try_add_row(2.0.., cut_terms(&s, &lp_cols))
+                    .try_add_row(2.0.., cut_terms(s, &lp_cols))
                     .map_err(add)?;
-                cuts.push(s);
             }
-            return Ok(true);
+            return Ok(subtours.len());
         }
-        let new_combs = blossoms(x, &edges, m);
-        let any = !new_combs.is_empty();
-        for c in new_combs {
-            let (terms, bound) = blossom_terms(&c, &lp_cols);
+        let combs = blossoms(x, &edges, m);
+        for c in &combs {
+            let (terms, bound) = blossom_terms(c, &lp_cols);
             model.try_add_row(..=bound, terms).map_err(add)?;
-            combs.push(c);
         }
-        Ok(any)
+        Ok(combs.len())
     };
     // Root: LP rounds until no cut is violated.
     for _ in 0..MAX_LP_ROUNDS {
@@ -344,7 +338,7 @@ fn tsp_highs_from(
         if lp.status != HighsModelStatus::Optimal {
             break;
         }
-        lp_bound = edges.iter().zip(&lp.x).map(|(e, v)| edge_cost(e) * v).sum();
+        lp_bound = objective(&lp.x);
         if lp_bound >= heuristic_cost - 1e-9 {
             return Ok(PathSolution {
                 order: heuristic,
@@ -358,7 +352,9 @@ fn tsp_highs_from(
         // in no shorter path; every tour within that length keeps all its edges.
         let slack = heuristic_cost - lp_bound + 1e-7 * heuristic_cost.max(1.0);
         usable = lp.reduced_costs.iter().map(|&d| d <= slack).collect();
-        if !separate(&mut lp_model, &lp.x, &mut cuts, &mut combs)? {
+        let added = separate(&mut lp_model, &lp.x)?;
+        cuts += added;
+        if added == 0 {
             break;
         }
     }
@@ -447,11 +443,13 @@ fn tsp_highs_from(
                     )))
                 }
             }
-            let bound: f64 = edges.iter().zip(&lp.x).map(|(e, v)| edge_cost(e) * v).sum();
+            let bound = objective(&lp.x);
             if bound >= prune_at {
                 break;
             }
-            if !separate(&mut lp_model, &lp.x, &mut cuts, &mut combs)? {
+            let added = separate(&mut lp_model, &lp.x)?;
+            cuts += added;
+            if added == 0 {
                 node_lp = Some((lp.x, bound, lp.reduced_costs));
                 break;
             }
@@ -507,8 +505,7 @@ fn tsp_highs_from(
     tracing::debug!(
         n,
         nodes,
-        cuts = cuts.len(),
-        blossoms = combs.len(),
+        cuts,
         usable = usable.iter().filter(|&&u| u).count(),
         lp_bound,
         heuristic_cost,
