@@ -84,9 +84,12 @@ pub fn shortest_open_path(
     tsp_highs(cost, n, start, time_limit)
 }
 
-/// Length of a path given as an order.
+/// Length of a path given as an order (`+0`, not the `−0` of an empty float sum, for a path of
+/// one view: a re-plan with nothing left to visit reports it).
 pub fn path_cost(cost: &[f64], n: usize, order: &[usize]) -> f64 {
-    order.windows(2).map(|w| cost[w[0] * n + w[1]]).sum()
+    order
+        .windows(2)
+        .fold(0.0, |length, w| length + cost[w[0] * n + w[1]])
 }
 
 fn held_karp(cost: &[f64], n: usize, start: usize) -> PathSolution {
@@ -547,6 +550,19 @@ mod tests {
     use super::*;
     use nalgebra::{Point3, Vector3};
     use rand::{Rng, SeedableRng};
+
+    #[test]
+    fn a_path_of_one_view_costs_positive_zero() {
+        // A re-plan with nothing left reports this cost; `Sum` of no floats is −0.
+        let sol = shortest_open_path(&[0.0], 1, 0, 1.0).expect("one view");
+        assert_eq!(sol.order, vec![0]);
+        assert!(
+            sol.cost == 0.0 && sol.cost.is_sign_positive(),
+            "{}",
+            sol.cost
+        );
+        assert_eq!(format!("{:.2}", sol.cost), "0.00");
+    }
 
     fn brute_force(cost: &[f64], n: usize, start: usize) -> f64 {
         fn rec(

@@ -187,6 +187,19 @@ pub(crate) fn fleet(
             r.proxy_backend.as_deref().unwrap_or("-"),
         );
     }
+    // The job record's movement cost is the latest revision's remainder (the protocol's
+    // `Replanned.movement_cost`), so the table says which rows are remainders.
+    let replanned: Vec<String> = results
+        .iter()
+        .filter(|r| r.error.is_none() && r.path_replans > 0)
+        .map(|r| format!("{} ({} re-plans)", r.robot, r.path_replans))
+        .collect();
+    if !replanned.is_empty() {
+        println!(
+            "movement of a re-planned job: the latest remainder's, from where the arm stood: {}",
+            replanned.join(", ")
+        );
+    }
     let done = results.len() - failed;
     let ok: Vec<_> = results.iter().filter(|r| r.error.is_none()).collect();
     if !ok.is_empty() {
