@@ -192,7 +192,10 @@ pub(crate) fn fleet(
     let replanned: Vec<String> = results
         .iter()
         .filter(|r| r.error.is_none() && r.path_replans > 0)
-        .map(|r| format!("{} ({} re-plans)", r.robot, r.path_replans))
+        .map(|r| {
+            let n = r.path_replans;
+            format!("{} ({n} re-plan{})", r.robot, if n == 1 { "" } else { "s" })
+        })
         .collect();
     if !replanned.is_empty() {
         println!(
