@@ -545,6 +545,7 @@ fn read_path(adj: &[f64], m: usize, n: usize, start: usize) -> Result<Vec<usize>
         Err(PathError::Solver("integer tour could not be read".into()))
     }
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;
