@@ -68,6 +68,10 @@ pub struct Core {
     pub(crate) busy_replies: usize,
     pub(crate) rate_limited: usize,
     pub(crate) grace_checked: bool,
+    /// When to ask the peers again about recovered jobs a peer-joined ask did not settle, and
+    /// how many more asks are left (a peer's routes can trail its liveliness token, so the
+    /// first ask may miss what it holds).
+    pub(crate) peer_recheck: Option<(Instant, u32)>,
     /// Robots whose token disappeared, to confirm (by a liveliness query) at the instant given.
     pub(crate) pending_losses: HashMap<String, Instant>,
     /// Handed-over jobs being rebuilt.
@@ -137,6 +141,7 @@ impl Core {
             busy_replies: 0,
             rate_limited: 0,
             grace_checked: false,
+            peer_recheck: None,
             pending_losses: HashMap::new(),
             adopting: HashSet::new(),
             adopted: 0,
@@ -194,7 +199,7 @@ impl Core {
                             server: server.clone(),
                         });
                         self.peers.insert(server.clone());
-                        self.on_peer_joined(server);
+                        self.on_peer_joined(server, now);
                     } else {
                         tracing::info!("peer server {server} left");
                         self.peers.remove(&server);
@@ -259,6 +264,7 @@ impl Core {
             self.out.push(Effect::CheckRobot { robot });
         }
         self.check_resume_grace(now);
+        self.check_peer_recheck(now);
         self.cancel_stalled(now);
         self.sweep_finished(now);
     }

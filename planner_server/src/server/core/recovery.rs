@@ -14,6 +14,14 @@ use super::{terminal, unix_ms, Core, Effect, Elsewhere, Replan, Work};
 use crate::localization::CarvingRegion;
 use crate::server::store::{LoadedJob, StoredRecord};
 
+/// Asks of the peers about unsettled recovered jobs after a peer joins, at most.
+const PEER_ASKS: u32 = 4;
+/// Time between those asks.
+const PEER_RECHECK: Duration = Duration::from_secs(1);
+/// How long an ask may stay unanswered before it is made again (the edge's queries time
+/// out well within it).
+const PEER_RECHECK_PENDING: Duration = Duration::from_secs(10);
+
 impl Core {
     /// Rebuilds the jobs found in the store.
     pub(crate) fn recover(&mut self, loaded: Vec<LoadedJob>, now: Instant) {
@@ -92,7 +100,7 @@ impl Core {
         purpose: Elsewhere,
         asked: Vec<String>,
         found: Vec<(String, String)>,
-        _now: Instant,
+        now: Instant,
     ) {
         for (job, server) in &found {
             let Some(j) = self.jobs.get_mut(job) else {
@@ -111,6 +119,17 @@ impl Core {
             tracing::info!("{job} moved to {server} while this server was down");
             self.persist(job);
             self.forget_inputs(job);
+        }
+        if purpose == Elsewhere::PeerJoined {
+            // Ask again (a few times) while some asked job is unsettled and a peer is there.
+            let unsettled = self.unsettled_jobs();
+            let open = asked.iter().any(|job| unsettled.contains(job));
+            self.peer_recheck = match self.peer_recheck {
+                Some((_, left)) if open && left > 0 && !self.peers.is_empty() => {
+                    Some((now + PEER_RECHECK, left - 1))
+                }
+                _ => None,
+            };
         }
         if purpose != Elsewhere::ResumeGrace {
             return;
@@ -142,7 +161,7 @@ impl Core {
     /// A peer server joined (or rejoined after this one restarted, or after a partition):
     /// recovered jobs not resumed here may be held there, and an active job may be active there
     /// too (its robot moved it while the two could not see each other).
-    pub(crate) fn on_peer_joined(&mut self, server: String) {
+    pub(crate) fn on_peer_joined(&mut self, server: String, now: Instant) {
         let active: Vec<(String, String)> = self
             .jobs
             .values()
@@ -155,20 +174,48 @@ impl Core {
                 jobs: active,
             });
         }
-        let unsettled: Vec<String> = self
-            .jobs
-            .values()
-            .filter(|j| {
-                (j.awaiting_robot && !terminal(j.record().stage)) || j.cancelled_on_recovery
-            })
-            .map(|j| j.record().job.clone())
-            .collect();
+        let unsettled = self.unsettled_jobs();
         if !unsettled.is_empty() {
+            // Pending until the answer schedules the next ask (or ends the asking).
+            self.peer_recheck = Some((now + PEER_RECHECK_PENDING, PEER_ASKS - 1));
             self.effect(Effect::FindJobsElsewhere {
                 purpose: Elsewhere::PeerJoined,
                 jobs: unsettled,
             });
         }
+    }
+
+    /// Recovered jobs neither resumed here nor found elsewhere yet (awaiting their robot, or
+    /// cancelled on recovery, which a peer may still hold).
+    fn unsettled_jobs(&self) -> Vec<String> {
+        self.jobs
+            .values()
+            .filter(|j| {
+                (j.awaiting_robot && !terminal(j.record().stage)) || j.cancelled_on_recovery
+            })
+            .map(|j| j.record().job.clone())
+            .collect()
+    }
+
+    /// The peer-joined ask again, once its time has come (see [`Core::peer_recheck`]).
+    pub(crate) fn check_peer_recheck(&mut self, now: Instant) {
+        let Some((at, left)) = self.peer_recheck else {
+            return;
+        };
+        if now < at {
+            return;
+        }
+        let unsettled = self.unsettled_jobs();
+        if unsettled.is_empty() || self.peers.is_empty() {
+            self.peer_recheck = None;
+            return;
+        }
+        // Pending until the answer schedules the next one (or ends the asking).
+        self.peer_recheck = Some((now + PEER_RECHECK_PENDING, left));
+        self.effect(Effect::FindJobsElsewhere {
+            purpose: Elsewhere::PeerJoined,
+            jobs: unsettled,
+        });
     }
 
     /// A job active here and held by a peer too, whose robot works with another server or on

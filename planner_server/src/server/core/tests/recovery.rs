@@ -10,7 +10,7 @@ use protocol::monitoring::AgentStatus;
 use protocol::Intrinsics;
 
 use super::{Harness, SERVER};
-use crate::server::core::{Core, Effect, Event};
+use crate::server::core::{Core, Effect, Elsewhere, Event};
 use crate::server::store::Store;
 
 #[test]
@@ -417,4 +417,123 @@ fn a_job_handed_over_before_its_reachability_gets_this_servers_view_space_for_it
     b.send("r1", &stale);
     assert_eq!(stages_sent(&b.take_sent()), ["view space"]);
     assert_eq!(b.stage(&job), Some(JobStage::Reference));
+}
+
+#[test]
+fn a_recovered_job_a_peer_holds_is_asked_about_again_when_the_first_ask_misses_it() {
+    let mut h = Harness::new();
+    let (job, _, _) = h.reach_executing("r1");
+    let config = h.core.config.clone();
+    let Harness { core, .. } = h;
+    drop(core);
+    // Restarted: the job waits for its robot, which meanwhile moved it to s2.
+    let store = Store::open(&config.state_dir).expect("store");
+    let mut now = Instant::now();
+    let mut core = Core::new(SERVER.into(), config, store, 1, now).expect("core");
+    let asks = |effects: &[Effect]| -> Vec<Vec<String>> {
+        effects
+            .iter()
+            .filter_map(|e| match e {
+                Effect::FindJobsElsewhere {
+                    purpose: Elsewhere::PeerJoined,
+                    jobs,
+                } => Some(jobs.clone()),
+                _ => None,
+            })
+            .collect()
+    };
+    let effects = core.handle(
+        Event::PeerToken {
+            server: "s2".into(),
+            present: true,
+        },
+        now,
+    );
+    assert_eq!(asks(&effects), vec![vec![job.clone()]]);
+    // Unanswered, nothing is asked again before the pending time.
+    now += std::time::Duration::from_secs(2);
+    assert!(asks(&core.handle(Event::Tick, now)).is_empty());
+    // s2's routes trail its token: the first ask finds nothing.
+    let effects = core.handle(
+        Event::JobsElsewhere {
+            purpose: Elsewhere::PeerJoined,
+            asked: vec![job.clone()],
+            found: Vec::new(),
+        },
+        now,
+    );
+    assert!(asks(&effects).is_empty());
+    assert_eq!(
+        core.job(&job).map(|j| j.record().stage),
+        Some(JobStage::Executing)
+    );
+    // A second later the job is asked about again, and this time s2 answers.
+    now += std::time::Duration::from_millis(1_100);
+    let effects = core.handle(Event::Tick, now);
+    assert_eq!(asks(&effects), vec![vec![job.clone()]]);
+    let effects = core.handle(
+        Event::JobsElsewhere {
+            purpose: Elsewhere::PeerJoined,
+            asked: vec![job.clone()],
+            found: vec![(job.clone(), "s2".into())],
+        },
+        now,
+    );
+    assert!(asks(&effects).is_empty());
+    assert_eq!(
+        core.job(&job).map(|j| j.record().stage),
+        Some(JobStage::HandedOver)
+    );
+    // Settled: no more asks.
+    now += std::time::Duration::from_secs(5);
+    assert!(asks(&core.handle(Event::Tick, now)).is_empty());
+}
+
+#[test]
+fn a_peer_joined_ask_is_made_a_bounded_number_of_times() {
+    let mut h = Harness::new();
+    let (job, _, _) = h.reach_executing("r1");
+    let config = h.core.config.clone();
+    let Harness { core, .. } = h;
+    drop(core);
+    let store = Store::open(&config.state_dir).expect("store");
+    let mut now = Instant::now();
+    let mut core = Core::new(SERVER.into(), config, store, 1, now).expect("core");
+    let mut asked = 0;
+    let mut effects = core.handle(
+        Event::PeerToken {
+            server: "s2".into(),
+            present: true,
+        },
+        now,
+    );
+    for _ in 0..20 {
+        let made = effects
+            .iter()
+            .filter(|e| {
+                matches!(
+                    e,
+                    Effect::FindJobsElsewhere {
+                        purpose: Elsewhere::PeerJoined,
+                        ..
+                    }
+                )
+            })
+            .count();
+        asked += made;
+        if made > 0 {
+            // Nobody holds it (its robot never came back anywhere).
+            let _ = core.handle(
+                Event::JobsElsewhere {
+                    purpose: Elsewhere::PeerJoined,
+                    asked: vec![job.clone()],
+                    found: Vec::new(),
+                },
+                now,
+            );
+        }
+        now += std::time::Duration::from_millis(1_100);
+        effects = core.handle(Event::Tick, now);
+    }
+    assert_eq!(asked, 4, "the job was asked about {asked} times");
 }
