@@ -419,29 +419,38 @@ fn a_job_handed_over_before_its_reachability_gets_this_servers_view_space_for_it
     assert_eq!(b.stage(&job), Some(JobStage::Reference));
 }
 
-#[test]
-fn a_recovered_job_a_peer_holds_is_asked_about_again_when_the_first_ask_misses_it() {
+/// A server restarted on the store of one that had a job executing: the core, the job (waiting
+/// for its robot), the start time and the store's folder (kept for the core's life).
+fn restarted_with_an_executing_job() -> (Core, String, Instant, tempfile::TempDir) {
     let mut h = Harness::new();
     let (job, _, _) = h.reach_executing("r1");
     let config = h.core.config.clone();
-    let Harness { core, .. } = h;
+    let Harness { core, _dir, .. } = h;
     drop(core);
-    // Restarted: the job waits for its robot, which meanwhile moved it to s2.
     let store = Store::open(&config.state_dir).expect("store");
-    let mut now = Instant::now();
-    let mut core = Core::new(SERVER.into(), config, store, 1, now).expect("core");
-    let asks = |effects: &[Effect]| -> Vec<Vec<String>> {
-        effects
-            .iter()
-            .filter_map(|e| match e {
-                Effect::FindJobsElsewhere {
-                    purpose: Elsewhere::PeerJoined,
-                    jobs,
-                } => Some(jobs.clone()),
-                _ => None,
-            })
-            .collect()
-    };
+    let now = Instant::now();
+    let core = Core::new(SERVER.into(), config, store, 1, now).expect("core");
+    (core, job, now, _dir)
+}
+
+/// The jobs of each peer-joined ask among `effects`.
+fn peer_asks(effects: &[Effect]) -> Vec<Vec<String>> {
+    effects
+        .iter()
+        .filter_map(|e| match e {
+            Effect::FindJobsElsewhere {
+                purpose: Elsewhere::PeerJoined,
+                jobs,
+            } => Some(jobs.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+#[test]
+fn a_recovered_job_a_peer_holds_is_asked_about_again_when_the_first_ask_misses_it() {
+    // Restarted: the job waits for its robot, which meanwhile moved it to s2.
+    let (mut core, job, mut now, _dir) = restarted_with_an_executing_job();
     let effects = core.handle(
         Event::PeerToken {
             server: "s2".into(),
@@ -449,10 +458,10 @@ fn a_recovered_job_a_peer_holds_is_asked_about_again_when_the_first_ask_misses_i
         },
         now,
     );
-    assert_eq!(asks(&effects), vec![vec![job.clone()]]);
+    assert_eq!(peer_asks(&effects), vec![vec![job.clone()]]);
     // Unanswered, nothing is asked again before the pending time.
     now += std::time::Duration::from_secs(2);
-    assert!(asks(&core.handle(Event::Tick, now)).is_empty());
+    assert!(peer_asks(&core.handle(Event::Tick, now)).is_empty());
     // s2's routes trail its token: the first ask finds nothing.
     let effects = core.handle(
         Event::JobsElsewhere {
@@ -462,7 +471,7 @@ fn a_recovered_job_a_peer_holds_is_asked_about_again_when_the_first_ask_misses_i
         },
         now,
     );
-    assert!(asks(&effects).is_empty());
+    assert!(peer_asks(&effects).is_empty());
     assert_eq!(
         core.job(&job).map(|j| j.record().stage),
         Some(JobStage::Executing)
@@ -470,7 +479,7 @@ fn a_recovered_job_a_peer_holds_is_asked_about_again_when_the_first_ask_misses_i
     // A second later the job is asked about again, and this time s2 answers.
     now += std::time::Duration::from_millis(1_100);
     let effects = core.handle(Event::Tick, now);
-    assert_eq!(asks(&effects), vec![vec![job.clone()]]);
+    assert_eq!(peer_asks(&effects), vec![vec![job.clone()]]);
     let effects = core.handle(
         Event::JobsElsewhere {
             purpose: Elsewhere::PeerJoined,
@@ -479,26 +488,19 @@ fn a_recovered_job_a_peer_holds_is_asked_about_again_when_the_first_ask_misses_i
         },
         now,
     );
-    assert!(asks(&effects).is_empty());
+    assert!(peer_asks(&effects).is_empty());
     assert_eq!(
         core.job(&job).map(|j| j.record().stage),
         Some(JobStage::HandedOver)
     );
     // Settled: no more asks.
     now += std::time::Duration::from_secs(5);
-    assert!(asks(&core.handle(Event::Tick, now)).is_empty());
+    assert!(peer_asks(&core.handle(Event::Tick, now)).is_empty());
 }
 
 #[test]
 fn a_peer_joined_ask_is_made_a_bounded_number_of_times() {
-    let mut h = Harness::new();
-    let (job, _, _) = h.reach_executing("r1");
-    let config = h.core.config.clone();
-    let Harness { core, .. } = h;
-    drop(core);
-    let store = Store::open(&config.state_dir).expect("store");
-    let mut now = Instant::now();
-    let mut core = Core::new(SERVER.into(), config, store, 1, now).expect("core");
+    let (mut core, job, mut now, _dir) = restarted_with_an_executing_job();
     let mut asked = 0;
     let mut effects = core.handle(
         Event::PeerToken {
@@ -508,18 +510,7 @@ fn a_peer_joined_ask_is_made_a_bounded_number_of_times() {
         now,
     );
     for _ in 0..20 {
-        let made = effects
-            .iter()
-            .filter(|e| {
-                matches!(
-                    e,
-                    Effect::FindJobsElsewhere {
-                        purpose: Elsewhere::PeerJoined,
-                        ..
-                    }
-                )
-            })
-            .count();
+        let made = peer_asks(&effects).len();
         asked += made;
         if made > 0 {
             // Nobody holds it (its robot never came back anywhere).
