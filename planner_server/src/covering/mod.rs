@@ -72,6 +72,11 @@ const EXTRA_SEARCHES: u64 = 1;
 /// has no solution, so this is mostly spent in vain where the incumbent is already optimal.
 const FIRST_SEARCH_MOVES: usize = 5_000;
 
+/// [`FIRST_SEARCH_MOVES`] under the joint coverage rule with coverage rows: the joint
+/// minimisation then counts every view and decides the total itself, so this search only gives
+/// it a start, and its last, mostly vain, size costs less (README, covering stage).
+const JOINT_FIRST_SEARCH_MOVES: usize = 2_000;
+
 /// Moves per size of each extra search (spent in vain where the incumbent is optimal already;
 /// with a quarter of them the soccer ball at α = 6 leaves its better selection to HiGHS).
 const EXTRA_SEARCH_MOVES: usize = 20_000;
@@ -512,7 +517,13 @@ impl CoveringProblem {
                 t_incumbent = ms(t0);
             }
         }
-        let first = (params.seed.wrapping_add(7), FIRST_SEARCH_MOVES);
+        let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
+        let first_moves = if joint {
+            JOINT_FIRST_SEARCH_MOVES
+        } else {
+            FIRST_SEARCH_MOVES
+        };
+        let first = (params.seed.wrapping_add(7), first_moves);
         if let Some(smaller) = self.search_smaller(beta, &forced, &best, lp_bound, first) {
             best = smaller;
             t_incumbent = ms(t0);
@@ -532,7 +543,6 @@ impl CoveringProblem {
         let mut floor = lp_bound.max(popcount(&forced.0) as usize);
         let mut optimal = best.len() <= floor;
         let mut gap = 0.0;
-        let joint = params.coverage == CoverageRule::Joint && !self.cover_rows.is_empty();
         // Under the joint rule, an incumbent that leaves coverage rows unmet goes on to the
         // joint minimisation (below), which proves the total minimal by itself. The extra local
         // search for fewer covering views does not run for such an incumbent: the joint
