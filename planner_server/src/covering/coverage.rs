@@ -30,6 +30,13 @@ use super::{
     HighsOutcome,
 };
 
+/// The joint proof's first solve keeps the covering rows that the start meets with at most this
+/// many views to spare ([`CoveringProblem::joint_proof`]).
+const KEPT_SLACK: u32 = 1;
+
+/// Duals of the joint LP relaxation above this count as nonzero.
+const DUAL_TOLERANCE: f64 = 1e-9;
+
 /// How the coverage-only rows are met.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -245,6 +252,73 @@ impl CoveringProblem {
         found
     }
 
+    /// Covering views `x` of `size` views whose unmet coverage rows need fewer extra views than
+    /// `start`'s: a local search over the covering and coverage rows together holding `size`
+    /// views, where every state that meets all covering rows is scored by its views plus a
+    /// greedy cover of the coverage rows it leaves unmet, until a total of `floor` (a lower
+    /// bound). Returns the best such `x` whose greedy total is below `total`.
+    pub(super) fn joint_start_search(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        start: &[usize],
+        total: usize,
+        floor: usize,
+        seed: u64,
+    ) -> Option<Vec<usize>> {
+        let t = Instant::now();
+        let whole = self.with_coverage_rows();
+        let first_soft = self.rows.len();
+        let mut best: Option<(usize, Vec<usize>)> = None;
+        let mut scored = 0usize;
+        // More covering views can leave fewer rows to extra views: every size below the total.
+        for size in start.len()..total.min(start.len() + super::JOINT_START_SIZES) {
+            if best.as_ref().is_some_and(|b| b.0 <= floor) {
+                break;
+            }
+            let mut fewest_unmet = usize::MAX;
+            let mut search = super::LocalSearch::new(&whole, beta, &forced.0, &forced.1, seed);
+            let mut start = start.to_vec();
+            // The start's views and the best views of what it leaves unmet, up to `size`.
+            let extra = greedy_cover(
+                self.n_views,
+                self.words,
+                &without_dominated(self.holes(&start)),
+            );
+            start.extend(extra.iter().take(size - start.len()));
+            search.explore(
+                &start,
+                size,
+                super::JOINT_START_MOVES,
+                first_soft,
+                |members, unmet| {
+                    if unmet.len() > fewest_unmet {
+                        return true;
+                    }
+                    fewest_unmet = unmet.len();
+                    scored += 1;
+                    let rows: Vec<CoverRow> =
+                        unmet.iter().map(|&r| whole.rows[r].clone()).collect();
+                    let extra =
+                        greedy_cover(self.n_views, self.words, &without_dominated(rows)).len();
+                    let score = members.len() + extra;
+                    if score < best.as_ref().map_or(total, |b| b.0) {
+                        best = Some((score, members.to_vec()));
+                    }
+                    score > floor
+                },
+            );
+        }
+        tracing::debug!(
+            ms = t.elapsed().as_secs_f64() * 1e3,
+            from = total,
+            to = best.as_ref().map(|b| b.0),
+            scored,
+            "joint start search"
+        );
+        best.map(|(_, x)| x).filter(|x| self.is_feasible(x, beta))
+    }
+
     /// The joint minimisation at `beta`: `min Σx + Σy` over the covering model's views `x`
     /// (distance rule, ⌈αC(p)⌉ rows) and extra views `y` (coverage rows only), from `start`
     /// (a sequential answer: `x` = `start.selection` minus `start.extra`). With `Σx + Σy ≤ k − 1`
@@ -258,6 +332,7 @@ impl CoveringProblem {
         start: CoverageOutcome,
         x_floor: usize,
         time_limit: f64,
+        seed: u64,
     ) -> Result<CoverageOutcome, CoveringError> {
         let n = self.n_views;
         let k = start.selection.len();
@@ -270,16 +345,23 @@ impl CoveringProblem {
         // them, meeting every coverage row too: the covering model with those rows added
         // decides it without the extra views' columns (`y_index` is then empty).
         let reduced = k - 1 <= x_floor;
-        let (pb, columns, y_index) = if reduced {
+        let t = Instant::now();
+        let (outcome, y_index, calls, start) = if reduced {
             let whole = self.with_coverage_rows();
-            (
-                whole.model(beta, forced, true, 1.0, Some(k - 1)),
-                n,
-                Vec::new(),
-            )
+            let pb = whole.model(beta, forced, true, 1.0, Some(k - 1));
+            let goal = super::MipGoal::Proof { cap: k - 1 };
+            let outcome = super::run_mip(pb, n, &[], time_limit, goal)?;
+            (outcome, Vec::new(), 1, start)
         } else {
-            self.joint_model(beta, forced, k, x_floor)
+            self.joint_proof(beta, forced, start, x_floor, time_limit, seed)?
         };
+        tracing::debug!(
+            ms = t.elapsed().as_secs_f64() * 1e3,
+            k,
+            reduced,
+            calls,
+            "joint proof"
+        );
         let read = |cols: &[usize]| -> (Vec<usize>, Vec<usize>) {
             let mut sel = Vec::new();
             let mut extra = Vec::new();
@@ -295,21 +377,143 @@ impl CoveringProblem {
             sel.extend(extra.iter().copied());
             (sel, extra)
         };
+        let start = CoverageOutcome {
+            solver_calls: start.solver_calls + calls - 1,
+            ..start
+        };
+        Ok(joint_result(start, outcome, read, beta, time_limit))
+    }
+
+    /// The joint proof that no selection beats `start`. The joint LP relaxation bounds the
+    /// total from below; the joint start search ([`Self::joint_start_search`], stopping at that
+    /// bound) looks for a smaller start; a start at the bound is minimal without a MIP. Then
+    /// HiGHS solves the joint model over part of the covering rows: those the start meets with
+    /// at most [`KEPT_SLACK`] views to spare and those with a nonzero dual in the relaxation (so
+    /// its relaxation has the same bound), stopped at its first selection within the cap. No
+    /// such selection proves the start minimal; otherwise the whole model decides, from that
+    /// selection as incumbent where it meets every row. Every solve and search is
+    /// deterministic. Returns the outcome for the returned start's count, the column of each
+    /// view's `y`, the HiGHS solves and the start.
+    fn joint_proof(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        start: CoverageOutcome,
+        x_floor: usize,
+        time_limit: f64,
+        seed: u64,
+    ) -> Result<(HighsOutcome, Vec<usize>, usize, CoverageOutcome), CoveringError> {
+        let rows = self.residual_rows(forced);
+        let k = start.selection.len();
+        let (lp, _, y_index) = self.joint_model(beta, forced, k, x_floor, &rows);
+        let Some(lp) = super::model::solve_relaxation(lp)? else {
+            // No selection within the cap at all.
+            return Ok((HighsOutcome::Infeasible, y_index, 1, start));
+        };
+        let solution = lp.get_solution();
+        let lp_floor = (solution.columns().iter().sum::<f64>() - 1e-6)
+            .ceil()
+            .max(0.0) as usize;
+        if k <= lp_floor {
+            return Ok((HighsOutcome::Infeasible, y_index, 1, start));
+        }
+        let mut start = start;
+        let covering: Vec<usize> = start
+            .selection
+            .iter()
+            .copied()
+            .filter(|v| !start.extra.contains(v))
+            .collect();
+        if let Some(x) = self.joint_start_search(beta, forced, &covering, k, lp_floor, seed) {
+            let other = self.cover_holes(&x, time_limit)?;
+            if other.selection.len() < start.selection.len() {
+                start = CoverageOutcome {
+                    solver_calls: start.solver_calls + other.solver_calls,
+                    optimal: false,
+                    bound: start.bound,
+                    ..other
+                };
+            }
+        }
+        let k = start.selection.len();
+        if k <= lp_floor {
+            return Ok((HighsOutcome::Infeasible, y_index, 1, start));
+        }
+        let covering: Vec<usize> = start
+            .selection
+            .iter()
+            .copied()
+            .filter(|v| !start.extra.contains(v))
+            .collect();
+        let start_bits = from_views(self.words, &covering);
+        // The covering rows come first in the model, in their order.
+        let kept: Vec<bool> = rows
+            .iter()
+            .zip(solution.dual_rows())
+            .map(|(r, dual)| {
+                let seen: u32 = r
+                    .views
+                    .iter()
+                    .zip(&start_bits)
+                    .map(|(a, b)| (a & b).count_ones())
+                    .sum();
+                seen <= r.need + KEPT_SLACK || dual.abs() > DUAL_TOLERANCE
+            })
+            .collect();
+        let subset: Vec<CoverRow> = rows
+            .iter()
+            .zip(&kept)
+            .filter(|(_, &kept)| kept)
+            .map(|(r, _)| r.clone())
+            .collect();
+        let (part, columns, _) = self.joint_model(beta, forced, k, x_floor, &subset);
         let t = Instant::now();
         let outcome = super::run_mip(
-            pb,
+            part,
             columns,
             &[],
             time_limit,
-            super::MipGoal::Proof { cap: k - 1 },
+            super::MipGoal::Refute { cap: k - 1 },
         )?;
         tracing::debug!(
             ms = t.elapsed().as_secs_f64() * 1e3,
             k,
-            reduced,
-            "joint proof"
+            kept = subset.len(),
+            of = rows.len(),
+            decided = matches!(outcome, HighsOutcome::Infeasible),
+            "joint proof over part of the rows"
         );
-        Ok(joint_result(start, outcome, read, beta, time_limit))
+        let incumbent = match outcome {
+            HighsOutcome::Solved(cols) if self.meets_rows(&cols, &rows) => cols,
+            HighsOutcome::Solved(_) => Vec::new(),
+            HighsOutcome::TimeLimit { selection, bound } => {
+                // The smaller model's bound holds for the whole one; its selection only where
+                // it meets every row.
+                let selection = selection.filter(|cols| self.meets_rows(cols, &rows));
+                let outcome = HighsOutcome::TimeLimit { selection, bound };
+                return Ok((outcome, y_index, 1, start));
+            }
+            HighsOutcome::Infeasible => return Ok((outcome, y_index, 1, start)),
+        };
+        let (pb, columns, _) = self.joint_model(beta, forced, k, x_floor, &rows);
+        let goal = super::MipGoal::Proof { cap: k - 1 };
+        let outcome = super::run_mip(pb, columns, &incumbent, time_limit, goal)?;
+        Ok((outcome, y_index, 2, start))
+    }
+
+    /// Whether a joint selection's covering views (its columns below `n_views`) meet `rows`.
+    fn meets_rows(&self, cols: &[usize], rows: &[CoverRow]) -> bool {
+        let x: Vec<usize> = cols.iter().copied().filter(|&c| c < self.n_views).collect();
+        let bits = from_views(self.words, &x);
+        rows.iter().all(|r| {
+            let seen: u32 = r
+                .views
+                .iter()
+                .zip(&bits)
+                .map(|(a, b)| (a & b).count_ones())
+                .sum();
+            seen >= r.need
+        })
     }
 
     /// The joint model with `Σx + Σy ≤ k − 1` and `Σx ≥ x_floor`: its problem, column count and
@@ -320,10 +524,11 @@ impl CoveringProblem {
         forced: &(Vec<u64>, Vec<u64>),
         k: usize,
         x_floor: usize,
+        rows: &[CoverRow],
     ) -> (RowProblem, usize, Vec<usize>) {
         let n = self.n_views;
         let (on, _) = forced;
-        let (mut pb, x) = self.model_with_columns(beta, forced, true, 1.0, None);
+        let (mut pb, x) = self.model_with_rows(beta, forced, true, 1.0, None, rows);
         let open: Vec<&CoverRow> = self.cover_rows.iter().filter(|r| !hits(r, on)).collect();
         let columns = self.extra_view_columns(beta, forced, &open);
         let y: Vec<Option<highs::Col>> = columns

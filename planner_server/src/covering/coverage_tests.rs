@@ -159,7 +159,7 @@ fn a_joint_start_one_above_the_covering_optimum_is_decided_exactly() {
         }
         for (start, extra, expected) in starts {
             let out = problem
-                .solve_joint(beta, &forced, undecided(start, extra), x_opt, 60.0)
+                .solve_joint(beta, &forced, undecided(start, extra), x_opt, 60.0, 0)
                 .expect("solves");
             assert_proven_joint(&problem, beta, &out, expected, seed);
             decided += 1;
@@ -384,7 +384,7 @@ fn the_joint_minimisation_meets_the_joint_optimum_with_its_reduced_extra_columns
                     .filter(|v| !covering.contains(v))
                     .collect();
                 let out = problem
-                    .solve_joint(beta, &forced, undecided(all, extra), 0, 60.0)
+                    .solve_joint(beta, &forced, undecided(all, extra), 0, 60.0, 0)
                     .expect("solves");
                 assert_proven_joint(&problem, beta, &out, optimum.len(), seed);
                 checked += 1;

@@ -352,6 +352,17 @@ impl<'a> LocalSearch<'a> {
 
     /// Runs up to `moves` moves keeping at most `size` views; `true` once every row is met.
     fn run(&mut self, size: usize, moves: usize) -> bool {
+        self.run_observed(size, moves, |_| true)
+    }
+
+    /// [`Self::run`], showing `observe` the state after every move; it stops the search by
+    /// returning `false`.
+    fn run_observed(
+        &mut self,
+        size: usize,
+        moves: usize,
+        mut observe: impl FnMut(&Self) -> bool,
+    ) -> bool {
         let mut displaced = Vec::new();
         for _ in 0..moves {
             if self.short.is_empty() {
@@ -403,6 +414,9 @@ impl<'a> LocalSearch<'a> {
                     }
                     self.remove(drop.map_or(v, |(_, _, u)| u));
                 }
+            }
+            if !observe(self) {
+                break;
             }
             for i in 0..self.short.len() {
                 let r = self.short[i];
@@ -460,6 +474,30 @@ impl<'a> LocalSearch<'a> {
         self.run(size, REPAIR_MOVES).then(|| self.members.clone())
     }
 
+    /// Moves from `start` holding at most `size` views, showing `visit` every state in which
+    /// all rows below `first_soft` are met: its views and its unmet rows (all `first_soft` or
+    /// above); `visit` returns whether to go on. `None` when `start` cannot be loaded or shrunk
+    /// to `size`.
+    pub(super) fn explore(
+        &mut self,
+        start: &[usize],
+        size: usize,
+        moves: usize,
+        first_soft: usize,
+        mut visit: impl FnMut(&[usize], &[usize]) -> bool,
+    ) -> Option<()> {
+        self.load(start)?;
+        while self.members.len() > size {
+            if !self.shrink() {
+                return None;
+            }
+        }
+        self.run_observed(size, moves, |s| {
+            !s.short.iter().all(|&r| r >= first_soft) || visit(&s.members, &s.short)
+        });
+        Some(())
+    }
+
     /// Starting from the feasible `start`, the smallest feasible selection the search finds
     /// with `moves` moves per size, stopping at `floor` views (a lower bound on the optimum).
     pub(super) fn minimise(&mut self, start: &[usize], floor: usize, moves: usize) -> Vec<usize> {
@@ -508,6 +546,61 @@ mod tests {
             assert_eq!(stopped.len(), all.len() - 1);
             assert!(problem.is_feasible(&stopped, 0.0));
         }
+    }
+
+    #[test]
+    fn explore_shows_only_states_meeting_the_hard_rows_and_stops_when_asked() {
+        let beta = 0.0;
+        let mut shown = 0;
+        for seed in 0..8u64 {
+            let (problem, _) = seeded_problem(seed, 1);
+            let words = problem.words;
+            let (on, off) = (vec![0; words], vec![0; words]);
+            // The second half of the rows is soft: states may leave it unmet.
+            let first_soft = problem.rows.len() / 2;
+            let hard = CoveringProblem {
+                rows: problem.rows[..first_soft].to_vec(),
+                ..problem.clone()
+            };
+            let all: Vec<usize> = (0..problem.n_views).collect();
+            // A small selection meeting the hard rows, which leaves some soft row unmet.
+            let start = LocalSearch::new(&hard, beta, &on, &off, seed).minimise(&all, 0, 2_000);
+            if !hard.is_feasible(&start, beta) || problem.is_feasible(&start, beta) {
+                continue;
+            }
+            let mut visits = 0;
+            let mut search = LocalSearch::new(&problem, beta, &on, &off, seed);
+            let loaded = search.explore(&start, start.len(), 500, first_soft, |members, unmet| {
+                visits += 1;
+                assert!(members.len() <= start.len(), "seed {seed}: too many views");
+                assert!(
+                    hard.is_feasible(members, beta),
+                    "seed {seed}: a hard row unmet"
+                );
+                assert!(unmet.iter().all(|&r| r >= first_soft));
+                for &r in unmet {
+                    let seen = ones(&problem.rows[r].views)
+                        .filter(|v| members.contains(v))
+                        .count();
+                    assert!(
+                        seen < problem.rows[r].need as usize,
+                        "seed {seed}: row {r} met"
+                    );
+                }
+                true
+            });
+            assert!(loaded.is_some());
+            shown += visits;
+            // Stopped at the first state shown.
+            let mut after_stop = 0;
+            let mut search = LocalSearch::new(&problem, beta, &on, &off, seed);
+            search.explore(&start, start.len(), 500, first_soft, |_, _| {
+                after_stop += 1;
+                false
+            });
+            assert!(after_stop <= 1, "seed {seed}: went on after being stopped");
+        }
+        assert!(shown > 0, "no state was shown");
     }
 
     #[test]

@@ -44,7 +44,10 @@
 //!    extra ones, and the minimisation's start); and when the start is one view above the
 //!    covering views' lower bound, fewer views in all can only be that many covering views and
 //!    no extra one, so the covering model with the coverage rows added decides it, without the
-//!    extra views' columns.
+//!    extra views' columns. Otherwise the joint LP relaxation bounds the total, a joint start
+//!    search (covering views scored with the extra views their holes need) looks for a smaller
+//!    start, and HiGHS first proves the start over part of the covering rows, stopped at its
+//!    first selection within the cap ([`coverage`]).
 
 use std::time::Instant;
 
@@ -80,6 +83,13 @@ const JOINT_FIRST_SEARCH_MOVES: usize = 2_000;
 /// Moves per size of each extra search (spent in vain where the incumbent is optimal already;
 /// with a quarter of them the soccer ball at α = 6 leaves its better selection to HiGHS).
 const EXTRA_SEARCH_MOVES: usize = 20_000;
+
+/// Moves of the joint start search per size (covering views whose holes need fewer extra
+/// views).
+const JOINT_START_MOVES: usize = 2_000;
+
+/// Sizes the joint start search tries: the covering views' count and this many above it, less.
+const JOINT_START_SIZES: usize = 3;
 
 /// Moves per size of the joint search (coverage rows met by the covering views themselves).
 const JOINT_SEARCH_MOVES: usize = 5_000;
@@ -664,7 +674,14 @@ impl CoveringProblem {
                 && (!out.extra.is_empty() || joint_found || (main_optimal && needed_extra))
             {
                 let x_floor = if main_optimal { best.len() } else { floor };
-                out = self.solve_joint(beta, &forced, out, x_floor, params.limit_s())?;
+                out = self.solve_joint(
+                    beta,
+                    &forced,
+                    out,
+                    x_floor,
+                    params.limit_s(),
+                    params.seed.wrapping_add(29),
+                )?;
                 optimal = out.optimal;
             } else {
                 // Sequential, or nothing to add: the covering proof stands, and the extra

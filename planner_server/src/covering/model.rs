@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use highs::{HighsModelStatus, RowProblem, Sense};
 
-use super::{bit, ones, CoveringError, CoveringProblem};
+use super::{bit, ones, CoverRow, CoveringError, CoveringProblem};
 
 impl CoveringProblem {
     /// Greedy clique cover of the conflict graph's edges among views not forced off.
@@ -73,6 +73,21 @@ impl CoveringProblem {
         cost: f64,
         cap: Option<usize>,
     ) -> (RowProblem, Vec<highs::Col>) {
+        let rows = self.residual_rows(forced);
+        self.model_with_rows(beta, forced, integer, cost, cap, &rows)
+    }
+
+    /// [`Self::model_with_columns`] with the given covering rows (the residual rows after the
+    /// fixings, or some of them) in place of all residual rows, first and in their order.
+    pub(super) fn model_with_rows(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        integer: bool,
+        cost: f64,
+        cap: Option<usize>,
+        rows: &[CoverRow],
+    ) -> (RowProblem, Vec<highs::Col>) {
         let (on, off) = forced;
         let mut pb = RowProblem::default();
         let cols: Vec<highs::Col> = (0..self.n_views)
@@ -91,7 +106,7 @@ impl CoveringProblem {
                 }
             })
             .collect();
-        for r in self.residual_rows(forced) {
+        for r in rows {
             let terms: Vec<(highs::Col, f64)> = ones(&r.views).map(|v| (cols[v], 1.0)).collect();
             pb.add_row(f64::from(r.need).., &terms);
         }
@@ -168,7 +183,7 @@ pub(super) fn set_mip_options(
     // Presolve finds little in these models (a few fixed columns, no rows) and costs more
     // than it saves (README, covering stage).
     let _ = model.try_set_option("presolve", "off");
-    if let MipGoal::Proof { cap } = goal {
+    if let MipGoal::Proof { cap } | MipGoal::Refute { cap } = goal {
         // The cap is a row, so HiGHS has no incumbent and hence no cutoff: no reduced-cost
         // fixing, no objective propagation. Give it the cutoff it would set itself after
         // finding `cap + 1` views (`cap` plus its feasibility tolerance, so a selection of
@@ -187,6 +202,11 @@ pub(super) fn set_mip_options(
         ] {
             let _ = model.try_set_option(name, false);
         }
+    }
+    if let MipGoal::Refute { .. } = goal {
+        model
+            .try_set_option("mip_max_improving_sols", 1)
+            .map_err(|e| CoveringError::Solver(format!("mip_max_improving_sols: {e:?}")))?;
     }
     // Branch on pseudocosts from the first node instead of strong branching each candidate
     // until its pseudocost is reliable: in the proofs the strong-branching LPs were most of the
@@ -212,15 +232,18 @@ const CUTOFF_TOLERANCE: f64 = 1e-6;
 /// What a HiGHS call is for: `Search` finds a feasible selection (β probes, small covers),
 /// `Proof` shows that nothing beats a known selection: the model's objective counts views, has
 /// the row `objective ≤ cap` (one view fewer than the best known), and the solve looks for a
-/// selection within it.
+/// selection within it. `Refute` is `Proof` stopped at its first selection within the cap (not
+/// necessarily the smallest): a proof over some of the rows, whose selection is then checked
+/// against the others.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum MipGoal {
     Search,
     Proof { cap: usize },
+    Refute { cap: usize },
 }
 
 pub(super) enum HighsOutcome {
-    /// Optimal; the columns at 1.
+    /// Optimal (for `Refute`: the first selection within the cap); the columns at 1.
     Solved(Vec<usize>),
     Infeasible,
     TimeLimit {
@@ -231,7 +254,9 @@ pub(super) enum HighsOutcome {
 
 /// Solves `pb`'s LP relaxation (integer columns relaxed): the solved model, or `None` when it is
 /// infeasible.
-fn solve_relaxation(pb: RowProblem) -> Result<Option<highs::SolvedModel>, CoveringError> {
+pub(super) fn solve_relaxation(
+    pb: RowProblem,
+) -> Result<Option<highs::SolvedModel>, CoveringError> {
     let mut model = pb.optimise(Sense::Minimise);
     let _ = model.try_set_option("threads", 1);
     // Measured on the duck: 6–16 ms per relaxation without presolve, 10–18 ms with it.
@@ -284,14 +309,18 @@ pub(super) fn run_mip(
             .map(|(c, _)| c)
             .collect()
     };
+    let feasible = solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
     Ok(match solved.status() {
         HighsModelStatus::Optimal => HighsOutcome::Solved(ones(&solved)),
+        HighsModelStatus::ReachedSolutionLimit
+            if feasible && matches!(goal, MipGoal::Refute { .. }) =>
+        {
+            HighsOutcome::Solved(ones(&solved))
+        }
         HighsModelStatus::Infeasible => HighsOutcome::Infeasible,
         HighsModelStatus::ReachedTimeLimit => {
-            let has_solution =
-                solved.primal_solution_status() == highs::HighsSolutionStatus::Feasible;
             HighsOutcome::TimeLimit {
-                selection: has_solution.then(|| ones(&solved)),
+                selection: feasible.then(|| ones(&solved)),
                 // Only a finite bound says something (a stop leaves open nodes below the
                 // cutoff); anything else is read as no bound at all.
                 bound: solved
