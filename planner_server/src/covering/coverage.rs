@@ -111,8 +111,28 @@ pub(super) struct CoverageOutcome {
     pub solver_calls: usize,
 }
 
+impl CoverageOutcome {
+    /// The covering views: the selection without the extra views.
+    fn covering_views(&self) -> Vec<usize> {
+        self.selection
+            .iter()
+            .copied()
+            .filter(|v| !self.extra.contains(v))
+            .collect()
+    }
+}
+
 fn hits(row: &CoverRow, bits: &[u64]) -> bool {
     row.views.iter().zip(bits).any(|(a, b)| a & b != 0)
+}
+
+/// How many of `row`'s views are in `bits`.
+fn seen_by(row: &CoverRow, bits: &[u64]) -> u32 {
+    row.views
+        .iter()
+        .zip(bits)
+        .map(|(a, b)| (a & b).count_ones())
+        .sum()
 }
 
 impl CoveringProblem {
@@ -418,12 +438,7 @@ impl CoveringProblem {
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         }
         let mut start = start;
-        let covering: Vec<usize> = start
-            .selection
-            .iter()
-            .copied()
-            .filter(|v| !start.extra.contains(v))
-            .collect();
+        let covering = start.covering_views();
         if let Some(x) = self.joint_start_search(beta, forced, &covering, k, lp_floor, seed) {
             let other = self.cover_holes(&x, time_limit)?;
             if other.selection.len() < start.selection.len() {
@@ -439,25 +454,13 @@ impl CoveringProblem {
         if k <= lp_floor {
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         }
-        let covering: Vec<usize> = start
-            .selection
-            .iter()
-            .copied()
-            .filter(|v| !start.extra.contains(v))
-            .collect();
-        let start_bits = from_views(self.words, &covering);
+        let start_bits = from_views(self.words, &start.covering_views());
         // The covering rows come first in the model, in their order.
         let kept: Vec<bool> = rows
             .iter()
             .zip(solution.dual_rows())
             .map(|(r, dual)| {
-                let seen: u32 = r
-                    .views
-                    .iter()
-                    .zip(&start_bits)
-                    .map(|(a, b)| (a & b).count_ones())
-                    .sum();
-                seen <= r.need + KEPT_SLACK || dual.abs() > DUAL_TOLERANCE
+                seen_by(r, &start_bits) <= r.need + KEPT_SLACK || dual.abs() > DUAL_TOLERANCE
             })
             .collect();
         let subset: Vec<CoverRow> = rows
@@ -505,15 +508,7 @@ impl CoveringProblem {
     fn meets_rows(&self, cols: &[usize], rows: &[CoverRow]) -> bool {
         let x: Vec<usize> = cols.iter().copied().filter(|&c| c < self.n_views).collect();
         let bits = from_views(self.words, &x);
-        rows.iter().all(|r| {
-            let seen: u32 = r
-                .views
-                .iter()
-                .zip(&bits)
-                .map(|(a, b)| (a & b).count_ones())
-                .sum();
-            seen >= r.need
-        })
+        rows.iter().all(|r| seen_by(r, &bits) >= r.need)
     }
 
     /// The joint model with `Σx + Σy ≤ k − 1` and `Σx ≥ x_floor`: its problem, column count and
