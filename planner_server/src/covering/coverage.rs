@@ -19,7 +19,7 @@
 use std::fmt;
 use std::str::FromStr;
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use highs::RowProblem;
 use serde::{Deserialize, Serialize};
@@ -423,6 +423,14 @@ impl CoveringProblem {
         time_limit: f64,
         seed: u64,
     ) -> Result<(HighsOutcome, Vec<usize>, usize, CoverageOutcome), CoveringError> {
+        // One safety net for the whole proof: each solve gets what is left of it.
+        let deadline = Instant::now() + Duration::from_secs_f64(time_limit.max(0.0));
+        let left = || {
+            deadline
+                .saturating_duration_since(Instant::now())
+                .as_secs_f64()
+                .max(0.001)
+        };
         let rows = self.residual_rows(forced);
         let k = start.selection.len();
         let (lp, _, y_index) = self.joint_model(beta, forced, k, x_floor, &rows);
@@ -440,7 +448,7 @@ impl CoveringProblem {
         let mut start = start;
         let covering = start.covering_views();
         if let Some(x) = self.joint_start_search(beta, forced, &covering, k, lp_floor, seed) {
-            let other = self.cover_holes(&x, time_limit)?;
+            let other = self.cover_holes(&x, left())?;
             if other.selection.len() < start.selection.len() {
                 start = CoverageOutcome {
                     solver_calls: start.solver_calls + other.solver_calls,
@@ -475,7 +483,7 @@ impl CoveringProblem {
             part,
             columns,
             &[],
-            time_limit,
+            left(),
             super::MipGoal::Refute { cap: k - 1 },
         )?;
         tracing::debug!(
@@ -500,7 +508,7 @@ impl CoveringProblem {
         };
         let (pb, columns, _) = self.joint_model(beta, forced, k, x_floor, &rows);
         let goal = super::MipGoal::Proof { cap: k - 1 };
-        let outcome = super::run_mip(pb, columns, &incumbent, time_limit, goal)?;
+        let outcome = super::run_mip(pb, columns, &incumbent, left(), goal)?;
         Ok((outcome, y_index, 2, start))
     }
 
