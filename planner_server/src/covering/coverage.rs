@@ -433,8 +433,11 @@ impl CoveringProblem {
         };
         let rows = self.residual_rows(forced);
         let k = start.selection.len();
-        let (lp, _, y_index) = self.joint_model(beta, forced, k, x_floor, &rows);
-        let Some(lp) = super::model::solve_relaxation(lp)? else {
+        // The whole model, built once: its relaxation now, the model itself where the round
+        // below does not decide.
+        let (whole, whole_columns, y_index) = self.joint_model(beta, forced, k, x_floor, &rows);
+        let first_k = k;
+        let Some(lp) = super::model::solve_relaxation(whole.clone())? else {
             // No selection within the cap at all.
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         };
@@ -506,9 +509,14 @@ impl CoveringProblem {
             }
             HighsOutcome::Infeasible => return Ok((outcome, y_index, 1, start)),
         };
-        let (pb, columns, _) = self.joint_model(beta, forced, k, x_floor, &rows);
+        // The cap goes below the start, which the search may have made smaller.
+        let whole = if k < first_k {
+            self.joint_model(beta, forced, k, x_floor, &rows).0
+        } else {
+            whole
+        };
         let goal = super::MipGoal::Proof { cap: k - 1 };
-        let outcome = super::run_mip(pb, columns, &incumbent, left(), goal)?;
+        let outcome = super::run_mip(whole, whole_columns, &incumbent, left(), goal)?;
         Ok((outcome, y_index, 2, start))
     }
 

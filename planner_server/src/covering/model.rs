@@ -60,25 +60,14 @@ impl CoveringProblem {
         cost: f64,
         cap: Option<usize>,
     ) -> RowProblem {
-        self.model_with_columns(beta, forced, integer, cost, cap).0
-    }
-
-    /// [`Self::model`] with its columns (one per view, in view order), for callers that add
-    /// columns and rows of their own.
-    pub(super) fn model_with_columns(
-        &self,
-        beta: f64,
-        forced: &(Vec<u64>, Vec<u64>),
-        integer: bool,
-        cost: f64,
-        cap: Option<usize>,
-    ) -> (RowProblem, Vec<highs::Col>) {
         let rows = self.residual_rows(forced);
         self.model_with_rows(beta, forced, integer, cost, cap, &rows)
+            .0
     }
 
-    /// [`Self::model_with_columns`] with the given covering rows (the residual rows after the
-    /// fixings, or some of them) in place of all residual rows, first and in their order.
+    /// [`Self::model`] over the given covering rows (the residual rows after the fixings, or
+    /// some of them), first and in their order, with its columns (one per view, in view order)
+    /// for callers that add columns and rows of their own.
     pub(super) fn model_with_rows(
         &self,
         beta: f64,
