@@ -10,7 +10,7 @@ use super::{bit, ones, set_bit, CoveringError, CoveringProblem, ProbeMethod};
 /// What the heuristic learned about one β.
 pub(super) enum Guess {
     Found(Vec<usize>, ProbeMethod),
-    Infeasible,
+    Infeasible(ProbeMethod),
     Unknown,
 }
 
@@ -160,8 +160,8 @@ impl CoveringProblem {
     }
 
     /// The heuristics at `beta`: the local search from `start` (a selection feasible at a
-    /// smaller β); else an infeasible LP relaxation proves the β infeasible; else the LP-guided
-    /// randomised greedy.
+    /// smaller β); else the clique bound or an infeasible LP relaxation proves the β
+    /// infeasible; else the LP-guided randomised greedy.
     pub(super) fn heuristic(
         &self,
         beta: f64,
@@ -174,8 +174,11 @@ impl CoveringProblem {
         if let Some(s) = start.and_then(|start| self.local_search(beta, forced, start, seed)) {
             return Ok(Guess::Found(s, ProbeMethod::LocalSearch));
         }
+        if self.clique_bound_infeasible(beta, forced) {
+            return Ok(Guess::Infeasible(ProbeMethod::CliqueBound));
+        }
         let Some(guide) = self.solve_lp(beta, forced)? else {
-            return Ok(Guess::Infeasible);
+            return Ok(Guess::Infeasible(ProbeMethod::Relaxation));
         };
         let best = self.guided_greedy(beta, forced, &guide, restarts, seed);
         Ok(best.map_or(Guess::Unknown, |s| Guess::Found(s, ProbeMethod::Heuristic)))

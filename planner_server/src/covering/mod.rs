@@ -15,13 +15,14 @@
 //!    `r_p ≥ r_q` make q redundant).
 //! 2. Per β, unit propagation (a row whose available views equal its need forces them on, which
 //!    forces their conflict neighbours off) proves many β infeasible without a solver.
-//! 3. Walking up one grid step at a time from the best known β, a short local search
-//!    ([`local_search`]) repairs the selection found below into one feasible at the probed β
-//!    (a few dozen moves when it exists). Failing that,
-//!    the LP relaxation (with the clique inequalities of step 4) proves the β infeasible when it
-//!    is itself infeasible; otherwise its fractional values steer a randomised greedy
-//!    construction. A selection's own smallest spacing ratio `min d(v,v') / max(d_min)` proves
-//!    every grid β below it feasible at once.
+//! 3. Walking up one grid step at a time from the best known β (from plain greedy
+//!    constructions at β = 0), a short local search ([`local_search`]) repairs the selection
+//!    found below into one feasible at the probed β (a few dozen moves when it exists). Failing
+//!    that, a row whose open views split into fewer cliques of the conflict graph than it still
+//!    needs views proves the β infeasible without a solve; else the LP relaxation (with the
+//!    clique inequalities of step 4) does when it is itself infeasible; otherwise its
+//!    fractional values steer a randomised greedy construction. A selection's own smallest
+//!    spacing ratio `min d(v,v') / max(d_min)` proves every grid β below it feasible at once.
 //! 4. HiGHS answers the remaining probes as pure feasibility problems, with the distance rule as
 //!    clique inequalities of the conflict graph (a much tighter relaxation than pairwise rows)
 //!    and the rows left after applying the propagated fixings.
@@ -89,7 +90,7 @@ const EXTRA_SEARCH_MOVES: usize = 20_000;
 const JOINT_START_MOVES: usize = 2_000;
 
 /// Sizes the joint start search tries: the covering views' count and this many above it, less.
-const JOINT_START_SIZES: usize = 3;
+const JOINT_START_SIZES: usize = 2;
 
 /// Moves per size of the joint search (coverage rows met by the covering views themselves).
 const JOINT_SEARCH_MOVES: usize = 5_000;
@@ -194,6 +195,9 @@ impl Default for CoveringParams {
 pub enum ProbeMethod {
     /// Unit propagation proved it infeasible.
     Propagation,
+    /// A row's open views split into fewer cliques of the conflict graph than it still needs
+    /// views (no solve).
+    CliqueBound,
     /// The greedy heuristic found a selection.
     Heuristic,
     /// The local search found a selection (from one at a smaller β).
@@ -211,6 +215,7 @@ impl ProbeMethod {
     pub fn name(self) -> &'static str {
         match self {
             Self::Propagation => "propagation",
+            Self::CliqueBound => "clique_bound",
             Self::Heuristic => "heuristic",
             Self::LocalSearch => "local_search",
             Self::Relaxation => "relaxation",
@@ -319,12 +324,22 @@ impl CoveringProblem {
         let mut calls = 0usize;
         let mut certified = true;
         let forced0 = self.propagate(0.0).ok_or(CoveringError::Infeasible)?;
-        let mut best =
-            match self.heuristic(0.0, &forced0, None, params.heuristic_restarts, params.seed)? {
-                Guess::Found(s, _) => Some(s),
-                Guess::Infeasible => return Err(CoveringError::Infeasible),
-                Guess::Unknown => None,
-            };
+        // With the β search on, the start at β = 0 only seeds the walk up the grid (the LP at
+        // β* steers the final selection), so plain greedy constructions make it without an LP.
+        let unguided = params
+            .distance_constraints
+            .then(|| self.guided_greedy(0.0, &forced0, &[], params.heuristic_restarts, params.seed))
+            .flatten();
+        let mut best = match unguided {
+            Some(s) => Some(s),
+            None => {
+                match self.heuristic(0.0, &forced0, None, params.heuristic_restarts, params.seed)? {
+                    Guess::Found(s, _) => Some(s),
+                    Guess::Infeasible(_) => return Err(CoveringError::Infeasible),
+                    Guess::Unknown => None,
+                }
+            }
+        };
         if best.is_none() {
             calls += 1;
             match self.solve_highs(0.0, &forced0, None, params.limit_s())? {
@@ -380,14 +395,14 @@ impl CoveringProblem {
                             params.seed.wrapping_add(mid as u64),
                         )?
                     }
-                    None => Guess::Infeasible,
+                    None => Guess::Infeasible(ProbeMethod::Propagation),
                 };
                 match found {
-                    Guess::Infeasible => {
+                    Guess::Infeasible(method) => {
                         probes.push(BetaProbe {
                             beta: grid[mid],
                             feasible: false,
-                            method: ProbeMethod::Relaxation,
+                            method,
                             ms: ms(t),
                         });
                         b = mid;
@@ -463,6 +478,17 @@ impl CoveringProblem {
                 best = s;
                 t_incumbent = ms(t0);
                 step *= 2;
+                continue;
+            }
+            if self.clique_bound_infeasible(grid[mid], &forced) {
+                hi = mid;
+                bracketed = true;
+                probes.push(BetaProbe {
+                    beta: grid[mid],
+                    feasible: false,
+                    method: ProbeMethod::CliqueBound,
+                    ms: ms(t),
+                });
                 continue;
             }
             calls += 1;

@@ -1,7 +1,7 @@
 //! Building the covering model: rows from visibility and requirements, the β-independent row
 //! reduction, the geometry of the distance rule, feasibility checks and unit propagation.
 
-use super::{bit, coverage, popcount, set_bit, CoverRow, CoveringError, CoveringProblem};
+use super::{bit, coverage, ones, popcount, set_bit, CoverRow, CoveringError, CoveringProblem};
 use crate::visibility::Visibility;
 
 impl CoveringProblem {
@@ -244,6 +244,59 @@ impl CoveringProblem {
                 return Some((on, off));
             }
         }
+    }
+
+    /// Whether some row cannot be met at `beta` under the fixings `forced` because its open
+    /// views hold too few mutually conflict-free views: views that pairwise conflict (a clique
+    /// of the conflict graph) hold at most one selected view, so a partition of a row's open
+    /// views into fewer cliques than the views it still needs proves the β infeasible. The
+    /// partition is greedy (each view joins the first clique it conflicts with entirely), in
+    /// ascending and in descending view order; a row either order proves suffices. This is a
+    /// single-row case of what the LP relaxation with clique inequalities proves, without a
+    /// solve.
+    pub(super) fn clique_bound_infeasible(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>)) -> bool {
+        let (on, off) = forced;
+        let conflicts: Vec<Vec<u64>> = (0..self.n_views)
+            .map(|v| {
+                let mut set = vec![0u64; self.words];
+                for u in 0..self.n_views {
+                    if self.conflict(v, u, beta) {
+                        set_bit(&mut set, u);
+                    }
+                }
+                set
+            })
+            .collect();
+        // The views every member of a clique conflicts with: those that may join it.
+        let mut joinable: Vec<Vec<u64>> = Vec::new();
+        let mut fewer_cliques = |views: &mut dyn Iterator<Item = usize>, deficit: usize| {
+            joinable.clear();
+            for v in views {
+                if let Some(c) = joinable.iter_mut().find(|c| bit(c, v)) {
+                    c.iter_mut().zip(&conflicts[v]).for_each(|(a, b)| *a &= b);
+                } else if joinable.len() + 1 >= deficit {
+                    return false;
+                } else {
+                    joinable.push(conflicts[v].clone());
+                }
+            }
+            true
+        };
+        self.rows.iter().any(|r| {
+            let open: Vec<u64> = (0..self.words)
+                .map(|w| r.views[w] & !off[w] & !on[w])
+                .collect();
+            let have: u32 = (0..self.words)
+                .map(|w| (r.views[w] & on[w]).count_ones())
+                .sum();
+            let Some(deficit) = r.need.checked_sub(have).filter(|&d| d > 0) else {
+                return false;
+            };
+            let deficit = deficit as usize;
+            let ascending: Vec<usize> = ones(&open).collect();
+            fewer_cliques(&mut ascending.iter().copied(), deficit)
+                || fewer_cliques(&mut ascending.iter().rev().copied(), deficit)
+        })
     }
 }
 

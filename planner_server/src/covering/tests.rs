@@ -106,6 +106,7 @@ fn beta_search_and_optimum_match_brute_force() {
 fn probe_method_names_are_the_serde_names() {
     for m in [
         ProbeMethod::Propagation,
+        ProbeMethod::CliqueBound,
         ProbeMethod::Heuristic,
         ProbeMethod::LocalSearch,
         ProbeMethod::Relaxation,
@@ -180,4 +181,72 @@ fn a_proof_finds_a_selection_of_exactly_its_cap_and_nothing_below_the_optimum() 
             "seed {seed}: a selection below the brute-force optimum"
         );
     }
+}
+
+#[test]
+fn the_clique_bound_proves_a_row_short_of_spaced_views_and_never_a_feasible_beta() {
+    // Views 0, 1 and 2 a tenth apart, 3 and 4 far away; point 0 needs two of 0–2.
+    let positions: Vec<Point3<f64>> = [0.0, 0.1, 0.2, 10.0, 20.0]
+        .iter()
+        .map(|&x| Point3::new(x, 0.0, 0.0))
+        .collect();
+    let mut vis = Visibility::new(2, 5);
+    for v in 0..3 {
+        vis.set(0, v);
+    }
+    vis.set(1, 3);
+    vis.set(1, 4);
+    let problem =
+        CoveringProblem::new(&vis, &[2, 1], &positions, &[true; 5], &[], 0).expect("valid");
+    // At β = 2 the three views pairwise conflict (a clique): at most one of them is selected,
+    // which propagation alone does not see (three views are open for a need of two).
+    let forced = problem
+        .propagate(2.0)
+        .expect("propagation leaves β = 2 open");
+    assert!(problem.clique_bound_infeasible(2.0, &forced));
+    // At β = 1 views 0 and 2 do not conflict: two of them can be selected.
+    let forced = problem.propagate(1.0).expect("feasible");
+    assert!(!problem.clique_bound_infeasible(1.0, &forced));
+    assert!(problem.is_feasible(&[0, 2, 4], 1.0));
+
+    // On random instances the bound never rules out a β that has a feasible selection. Every
+    // point is seen by more views than it needs, so propagation forces nothing at first and
+    // leaves the larger β values to the bound.
+    let grid = beta_grid();
+    let mut proved = 0;
+    for seed in 0..20u64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = 10;
+        let positions: Vec<Point3<f64>> = (0..n)
+            .map(|_| {
+                let a = rng.random::<f64>() * std::f64::consts::TAU;
+                Point3::new(a.cos(), a.sin(), 0.3 * rng.random::<f64>())
+            })
+            .collect();
+        let mut vis = Visibility::new(12, n);
+        let mut reqs = Vec::new();
+        for p in 0..12 {
+            let seen = rng.random_range(5..=8);
+            let mut views: Vec<usize> = (0..n).collect();
+            for k in 0..seen {
+                let j = rng.random_range(k..n);
+                views.swap(k, j);
+                vis.set(p, views[k]);
+            }
+            reqs.push(rng.random_range(2..=3));
+        }
+        let problem =
+            CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 0).expect("valid");
+        let (beta_max, _) = brute_force(&problem, &grid);
+        for &beta in &grid {
+            let Some(forced) = problem.propagate(beta) else {
+                continue;
+            };
+            if problem.clique_bound_infeasible(beta, &forced) {
+                assert!(beta > beta_max, "seed {seed}: β {beta} is feasible");
+                proved += 1;
+            }
+        }
+    }
+    assert!(proved > 0, "the bound proved no β of the random instances");
 }
