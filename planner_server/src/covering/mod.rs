@@ -445,52 +445,55 @@ impl CoveringProblem {
                 (lo + step).min(hi - 1)
             };
             let t = Instant::now();
-            let Some(forced) = self.propagate(grid[mid]) else {
-                hi = mid;
-                bracketed = true;
-                probes.push(BetaProbe {
-                    beta: grid[mid],
-                    feasible: false,
-                    method: ProbeMethod::Propagation,
-                    ms: ms(t),
-                });
-                continue;
+            // Ok: still open after the propagation, the local search and the clique bound.
+            let open = match self.propagate(grid[mid]) {
+                None => Err(ProbeMethod::Propagation),
+                Some(forced) => {
+                    let searched_here = std::mem::replace(&mut searched[mid], true);
+                    let found = if searched_here {
+                        None
+                    } else {
+                        self.local_search(
+                            grid[mid],
+                            &forced,
+                            &best,
+                            params.seed.wrapping_add(mid as u64),
+                        )
+                    };
+                    if let Some(s) = found {
+                        probes.push(BetaProbe {
+                            beta: grid[mid],
+                            feasible: true,
+                            method: ProbeMethod::LocalSearch,
+                            ms: ms(t),
+                        });
+                        lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
+                        best = s;
+                        t_incumbent = ms(t0);
+                        step *= 2;
+                        continue;
+                    }
+                    if self.clique_bound_infeasible(grid[mid], &forced) {
+                        Err(ProbeMethod::CliqueBound)
+                    } else {
+                        Ok(forced)
+                    }
+                }
             };
-            let searched_here = std::mem::replace(&mut searched[mid], true);
-            let found = if searched_here {
-                None
-            } else {
-                self.local_search(
-                    grid[mid],
-                    &forced,
-                    &best,
-                    params.seed.wrapping_add(mid as u64),
-                )
+            let forced = match open {
+                Ok(forced) => forced,
+                Err(method) => {
+                    hi = mid;
+                    bracketed = true;
+                    probes.push(BetaProbe {
+                        beta: grid[mid],
+                        feasible: false,
+                        method,
+                        ms: ms(t),
+                    });
+                    continue;
+                }
             };
-            if let Some(s) = found {
-                probes.push(BetaProbe {
-                    beta: grid[mid],
-                    feasible: true,
-                    method: ProbeMethod::LocalSearch,
-                    ms: ms(t),
-                });
-                lo = self.largest_beta_index(&s, &grid).max(mid).min(hi - 1);
-                best = s;
-                t_incumbent = ms(t0);
-                step *= 2;
-                continue;
-            }
-            if self.clique_bound_infeasible(grid[mid], &forced) {
-                hi = mid;
-                bracketed = true;
-                probes.push(BetaProbe {
-                    beta: grid[mid],
-                    feasible: false,
-                    method: ProbeMethod::CliqueBound,
-                    ms: ms(t),
-                });
-                continue;
-            }
             calls += 1;
             let outcome = self.solve_highs(grid[mid], &forced, None, params.limit_s())?;
             let (feasible, method, selection) = match outcome {
