@@ -251,9 +251,8 @@ impl CoveringProblem {
     /// of the conflict graph) hold at most one selected view, so a partition of a row's open
     /// views into fewer cliques than the views it still needs proves the β infeasible. The
     /// partition is greedy (each view joins the first clique it conflicts with entirely), in
-    /// ascending and in descending view order; a row either order proves suffices. This is a
-    /// single-row case of what the LP relaxation with clique inequalities proves, without a
-    /// solve.
+    /// ascending and in descending view order; a row either order proves suffices. It is the
+    /// LP relaxation's clique argument applied to one row at a time, without a solve.
     pub(super) fn clique_bound_infeasible(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>)) -> bool {
         let (on, off) = forced;
         let conflicts: Vec<Vec<u64>> = (0..self.n_views)

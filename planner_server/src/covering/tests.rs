@@ -210,8 +210,8 @@ fn the_clique_bound_proves_a_row_short_of_spaced_views_and_never_a_feasible_beta
     assert!(problem.is_feasible(&[0, 2, 4], 1.0));
 
     // On random instances the bound never rules out a β that has a feasible selection. Every
-    // point is seen by more views than it needs, so propagation forces nothing at first and
-    // leaves the larger β values to the bound.
+    // point is seen by more views than it needs, so rows alone force nothing; a fixed view (every
+    // other seed) and an unreachable one (every third) give the bound forced views to count.
     let grid = beta_grid();
     let mut proved = 0;
     for seed in 0..20u64 {
@@ -235,8 +235,16 @@ fn the_clique_bound_proves_a_row_short_of_spaced_views_and_never_a_feasible_beta
             }
             reqs.push(rng.random_range(2..=3));
         }
+        let fixed: Vec<usize> = if seed % 2 == 0 {
+            vec![seed as usize % n]
+        } else {
+            vec![]
+        };
+        let allowed: Vec<bool> = (0..n)
+            .map(|v| seed % 3 != 0 || v != (seed as usize + 3) % n)
+            .collect();
         let problem =
-            CoveringProblem::new(&vis, &reqs, &positions, &vec![true; n], &[], 0).expect("valid");
+            CoveringProblem::new(&vis, &reqs, &positions, &allowed, &fixed, 0).expect("valid");
         let (beta_max, _) = brute_force(&problem, &grid);
         for &beta in &grid {
             let Some(forced) = problem.propagate(beta) else {
