@@ -87,17 +87,7 @@ impl<'a> LocalSearch<'a> {
                 row_views[r].push(v as u32);
             }
         }
-        let conflicts = (0..n)
-            .map(|v| {
-                let mut set = vec![0u64; problem.words];
-                for u in 0..n {
-                    if problem.conflict(v, u, beta) {
-                        set_bit(&mut set, u);
-                    }
-                }
-                set
-            })
-            .collect();
+        let conflicts = problem.conflict_sets(beta);
         let mut search = Self {
             problem,
             view_rows,

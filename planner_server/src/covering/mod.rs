@@ -326,18 +326,13 @@ impl CoveringProblem {
         let forced0 = self.propagate(0.0).ok_or(CoveringError::Infeasible)?;
         // With the β search on, the start at β = 0 only seeds the walk up the grid (the LP at
         // β* steers the final selection), so plain greedy constructions make it without an LP.
-        let unguided = params
-            .distance_constraints
-            .then(|| self.guided_greedy(0.0, &forced0, &[], params.heuristic_restarts, params.seed))
-            .flatten();
-        let mut best = match unguided {
-            Some(s) => Some(s),
-            None => {
-                match self.heuristic(0.0, &forced0, None, params.heuristic_restarts, params.seed)? {
-                    Guess::Found(s, _) => Some(s),
-                    Guess::Infeasible(_) => return Err(CoveringError::Infeasible),
-                    Guess::Unknown => None,
-                }
+        let mut best = if params.distance_constraints {
+            self.guided_greedy(0.0, &forced0, &[], params.heuristic_restarts, params.seed)
+        } else {
+            match self.heuristic(0.0, &forced0, None, params.heuristic_restarts, params.seed)? {
+                Guess::Found(s, _) => Some(s),
+                Guess::Infeasible(_) => return Err(CoveringError::Infeasible),
+                Guess::Unknown => None,
             }
         };
         if best.is_none() {

@@ -246,16 +246,9 @@ impl CoveringProblem {
         }
     }
 
-    /// Whether some row cannot be met at `beta` under the fixings `forced` because its open
-    /// views hold too few mutually conflict-free views: views that pairwise conflict (a clique
-    /// of the conflict graph) hold at most one selected view, so a partition of a row's open
-    /// views into fewer cliques than the views it still needs proves the β infeasible. The
-    /// partition is greedy (each view joins the first clique it conflicts with entirely), in
-    /// ascending and in descending view order; a row either order proves suffices. It is the
-    /// LP relaxation's clique argument applied to one row at a time, without a solve.
-    pub(super) fn clique_bound_infeasible(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>)) -> bool {
-        let (on, off) = forced;
-        let conflicts: Vec<Vec<u64>> = (0..self.n_views)
+    /// Each view's conflict neighbours at `beta`, as a bitset over views.
+    pub(super) fn conflict_sets(&self, beta: f64) -> Vec<Vec<u64>> {
+        (0..self.n_views)
             .map(|v| {
                 let mut set = vec![0u64; self.words];
                 for u in 0..self.n_views {
@@ -265,7 +258,19 @@ impl CoveringProblem {
                 }
                 set
             })
-            .collect();
+            .collect()
+    }
+
+    /// Whether some row cannot be met at `beta` under the fixings `forced` because its open
+    /// views hold too few mutually conflict-free views: views that pairwise conflict (a clique
+    /// of the conflict graph) hold at most one selected view, so a partition of a row's open
+    /// views into fewer cliques than the views it still needs proves the β infeasible. The
+    /// partition is greedy (each view joins the first clique it conflicts with entirely), in
+    /// ascending and in descending view order; a row either order proves suffices. It is the
+    /// LP relaxation's clique argument applied to one row at a time, without a solve.
+    pub(super) fn clique_bound_infeasible(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>)) -> bool {
+        let (on, off) = forced;
+        let conflicts = self.conflict_sets(beta);
         // The views every member of a clique conflicts with: those that may join it.
         let mut joinable: Vec<Vec<u64>> = Vec::new();
         let mut fewer_cliques = |views: &mut dyn Iterator<Item = usize>, deficit: usize| {
