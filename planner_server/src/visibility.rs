@@ -214,46 +214,15 @@ impl<'a> Occupancy<'a> {
     fn new(surface: &'a SurfaceSet) -> Self {
         let g = &surface.grid;
         let dims = g.dims;
-        let stride = [dims[1] * dims[2], dims[2], 1];
-        let mut clearance = vec![u8::MAX; g.len()];
-        let mut frontier = Vec::with_capacity(surface.points.len());
         let mut key_min = [u32::MAX; 3];
         let mut key_max = [0u32; 3];
         for p in &surface.points {
-            let li = g.linear(p.key);
-            clearance[li] = 0;
-            frontier.push(p.key);
             for a in 0..3 {
                 key_min[a] = key_min[a].min(p.key[a]);
                 key_max[a] = key_max[a].max(p.key[a]);
             }
         }
-        // Breadth-first dilation over the 26-neighbourhood gives the L∞ distance.
-        let mut level = 0u8;
-        while !frontier.is_empty() && level < u8::MAX - 1 {
-            level += 1;
-            let mut next = Vec::new();
-            for key in &frontier {
-                for dx in -1i64..=1 {
-                    for dy in -1i64..=1 {
-                        for dz in -1i64..=1 {
-                            let n = [key[0] as i64 + dx, key[1] as i64 + dy, key[2] as i64 + dz];
-                            if (0..3).any(|a| n[a] < 0 || n[a] >= dims[a] as i64) {
-                                continue;
-                            }
-                            let li = n[0] as usize * stride[0]
-                                + n[1] as usize * stride[1]
-                                + n[2] as usize;
-                            if clearance[li] == u8::MAX {
-                                clearance[li] = level;
-                                next.push([n[0] as u32, n[1] as u32, n[2] as u32]);
-                            }
-                        }
-                    }
-                }
-            }
-            frontier = next;
-        }
+        let clearance = chessboard_distance(dims, surface.points.iter().map(|p| p.key));
         let (box_min, box_max) = if surface.points.is_empty() {
             (g.origin, g.origin)
         } else {
@@ -411,6 +380,68 @@ impl<'a> Occupancy<'a> {
             }
         }
     }
+}
+
+/// The L∞ distance in voxels (at most `u8::MAX`) from every voxel of a grid of `dims` to the
+/// nearest `occupied` one, by the two-pass chamfer transform with the 26-neighbourhood at
+/// unit weights: a forward raster pass takes each voxel's 13 neighbours before it, a backward
+/// pass the 13 after it. That is exact for this metric (the steps of a shortest path can be
+/// reordered so that every step forward comes before every step back). The passes run on a
+/// copy padded by one voxel of `u8::MAX`, so no neighbour needs a bounds test.
+fn chessboard_distance(dims: [usize; 3], occupied: impl Iterator<Item = [u32; 3]>) -> Vec<u8> {
+    let padded = [dims[0] + 2, dims[1] + 2, dims[2] + 2];
+    let stride = [padded[1] * padded[2], padded[2], 1];
+    let at = |x: usize, y: usize, z: usize| (x + 1) * stride[0] + (y + 1) * stride[1] + z + 1;
+    let mut field = vec![u8::MAX; padded[0] * padded[1] * padded[2]];
+    for key in occupied {
+        field[at(key[0] as usize, key[1] as usize, key[2] as usize)] = 0;
+    }
+    // Offsets of the neighbours before a voxel in raster order; those after are their negations.
+    let mut before = Vec::with_capacity(13);
+    for dx in -1isize..=1 {
+        for dy in -1isize..=1 {
+            for dz in -1isize..=1 {
+                let offset = dx * stride[0] as isize + dy * stride[1] as isize + dz;
+                if offset < 0 {
+                    before.push(offset.unsigned_abs());
+                }
+            }
+        }
+    }
+    for x in 0..dims[0] {
+        for y in 0..dims[1] {
+            let row = at(x, y, 0);
+            for i in row..row + dims[2] {
+                let nearest = before
+                    .iter()
+                    .map(|&o| field[i - o])
+                    .min()
+                    .unwrap_or(u8::MAX);
+                field[i] = field[i].min(nearest.saturating_add(1));
+            }
+        }
+    }
+    for x in (0..dims[0]).rev() {
+        for y in (0..dims[1]).rev() {
+            let row = at(x, y, 0);
+            for i in (row..row + dims[2]).rev() {
+                let nearest = before
+                    .iter()
+                    .map(|&o| field[i + o])
+                    .min()
+                    .unwrap_or(u8::MAX);
+                field[i] = field[i].min(nearest.saturating_add(1));
+            }
+        }
+    }
+    let mut out = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
+    for x in 0..dims[0] {
+        for y in 0..dims[1] {
+            let row = at(x, y, 0);
+            out.extend_from_slice(&field[row..row + dims[2]]);
+        }
+    }
+    out
 }
 
 /// How one axis limits a ray's segment to the box of occupied voxels.
@@ -615,6 +646,49 @@ mod tests {
             }
         }
         assert!(hits > 1000, "{hits}");
+    }
+
+    #[test]
+    fn the_chamfer_transform_gives_the_chessboard_distance_to_the_nearest_occupied_voxel() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for case in 0..30 {
+            let dims = [
+                rng.random_range(1..9usize),
+                rng.random_range(1..9usize),
+                rng.random_range(1..9usize),
+            ];
+            let count = if case == 0 {
+                0
+            } else {
+                rng.random_range(1..6usize)
+            };
+            let occupied: Vec<[u32; 3]> = (0..count)
+                .map(|_| dims.map(|d| rng.random_range(0..d) as u32))
+                .collect();
+            let field = chessboard_distance(dims, occupied.iter().copied());
+            let mut i = 0;
+            for x in 0..dims[0] {
+                for y in 0..dims[1] {
+                    for z in 0..dims[2] {
+                        let expected = occupied
+                            .iter()
+                            .map(|k| {
+                                [x, y, z]
+                                    .iter()
+                                    .zip(k)
+                                    .map(|(&a, &b)| a.abs_diff(b as usize))
+                                    .max()
+                                    .unwrap_or(0)
+                            })
+                            .min()
+                            .map_or(u8::MAX, |d| d.min(255) as u8);
+                        assert_eq!(field[i], expected, "case {case} at {x} {y} {z}");
+                        i += 1;
+                    }
+                }
+            }
+        }
     }
 
     #[test]
