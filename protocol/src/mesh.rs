@@ -38,32 +38,61 @@ impl Texture {
         {
             return DEFAULT_COLOR;
         }
-        // Hot in the renderer: no libm floor and no integer division (u, v ∈ [0, 1) after the
-        // wrap, so the neighbours are at most one texel outside and wrap by a comparison).
+        // No libm floor and no integer division: u, v ∈ [0, 1] after the wrap, so the texel
+        // coordinates are at least −0.5 and the neighbours at most one texel outside.
         let u = uv[0] - fast_floor(uv[0]);
         let v = uv[1] - fast_floor(uv[1]);
-        let x = u * w as f32 - 0.5;
-        let y = (1.0 - v) * h as f32 - 0.5;
-        let x0f = fast_floor(x);
-        let y0f = fast_floor(y);
-        let fx = x - x0f;
-        let fy = y - y0f;
-        let x0 = wrap_texel(x0f as i64, w);
-        let x1 = wrap_texel(x0f as i64 + 1, w);
-        let y0 = wrap_texel(y0f as i64, h);
-        let y1 = wrap_texel(y0f as i64 + 1, h);
-        let (r0, r1) = (3 * y0 * w, 3 * y1 * w);
-        let (i00, i10, i01, i11) = (r0 + 3 * x0, r0 + 3 * x1, r1 + 3 * x0, r1 + 3 * x1);
-        let rgb = &self.rgb;
+        let (x0, fx) = texel_below(u * w as f32 - 0.5);
+        let (y0, fy) = texel_below((1.0 - v) * h as f32 - 0.5);
+        let (x0, x1) = texel_pair(x0, w);
+        let (y0, y1) = texel_pair(y0, h);
+        // Bytes become floats by a table read: the same values as the conversion, without the
+        // conversion instruction's dependency on its previous register contents.
+        let texel = |row: usize, col: usize| -> [f32; 3] {
+            let at = 3 * (row * w + col);
+            let p = &self.rgb[at..at + 3];
+            [0, 1, 2].map(|c| BYTE_AS_F32[usize::from(p[c])])
+        };
+        let (c00, c10, c01, c11) = (texel(y0, x0), texel(y0, x1), texel(y1, x0), texel(y1, x1));
         let mut out = [0.0; 3];
         for (c, o) in out.iter_mut().enumerate() {
-            let top = f32::from(rgb[i00 + c]) * (1.0 - fx) + f32::from(rgb[i10 + c]) * fx;
-            let bottom = f32::from(rgb[i01 + c]) * (1.0 - fx) + f32::from(rgb[i11 + c]) * fx;
+            let top = c00[c] * (1.0 - fx) + c10[c] * fx;
+            let bottom = c01[c] * (1.0 - fx) + c11[c] * fx;
             *o = (top * (1.0 - fy) + bottom * fy) * (1.0 / 255.0);
         }
         out
     }
 }
+
+/// For `x ≥ −0.5`: `⌊x⌋` (so −1 or more) and `x − ⌊x⌋`; below zero the floor is −1, above it
+/// the truncation.
+#[inline]
+fn texel_below(x: f32) -> (i64, f32) {
+    let k = if x < 0.0 { -1 } else { x as i64 };
+    (k, x - k as f32)
+}
+
+/// Texel `k ∈ [−1, n − 1]` and the next one, wrapped into `[0, n)` (textures repeat).
+#[inline]
+fn texel_pair(k: i64, n: usize) -> (usize, usize) {
+    if k < 0 {
+        (n - 1, 0)
+    } else {
+        let k = k as usize;
+        (k, if k + 1 == n { 0 } else { k + 1 })
+    }
+}
+
+/// Every byte value as `f32` (exact).
+static BYTE_AS_F32: [f32; 256] = {
+    let mut table = [0.0; 256];
+    let mut i = 0;
+    while i < 256 {
+        table[i] = i as f32;
+        i += 1;
+    }
+    table
+};
 
 /// A texel index at most one texel outside `[0, n)` wrapped into it (textures repeat); the
 /// samplers' neighbours never reach further, so a comparison replaces the division.
@@ -592,6 +621,49 @@ mod tests {
         m.positions[0].x = f64::NAN;
         assert_eq!(m.validate(), Err(MeshError::NonFinite(0)));
         assert_eq!(Mesh::default().validate(), Err(MeshError::Empty));
+    }
+
+    /// The sampler before its texel arithmetic was shortened: the same sums in the same order.
+    fn reference_sample(t: &Texture, uv: [f32; 2]) -> [f32; 3] {
+        let (w, h) = (t.width as usize, t.height as usize);
+        let u = uv[0] - fast_floor(uv[0]);
+        let v = uv[1] - fast_floor(uv[1]);
+        let x = u * w as f32 - 0.5;
+        let y = (1.0 - v) * h as f32 - 0.5;
+        let (x0f, y0f) = (fast_floor(x), fast_floor(y));
+        let (fx, fy) = (x - x0f, y - y0f);
+        let (x0, x1) = (wrap_texel(x0f as i64, w), wrap_texel(x0f as i64 + 1, w));
+        let (y0, y1) = (wrap_texel(y0f as i64, h), wrap_texel(y0f as i64 + 1, h));
+        let at = |row: usize, col: usize, c: usize| f32::from(t.rgb[3 * (row * w + col) + c]);
+        [0, 1, 2].map(|c| {
+            let top = at(y0, x0, c) * (1.0 - fx) + at(y0, x1, c) * fx;
+            let bottom = at(y1, x0, c) * (1.0 - fx) + at(y1, x1, c) * fx;
+            (top * (1.0 - fy) + bottom * fy) * (1.0 / 255.0)
+        })
+    }
+
+    #[test]
+    fn texture_sampling_gives_the_reference_bits_at_any_uv() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for (width, height) in [(1u32, 1u32), (2, 1), (7, 5), (64, 33)] {
+            let t = Texture {
+                width,
+                height,
+                rgb: (0..3 * width * height)
+                    .map(|_| rng.random::<u8>())
+                    .collect(),
+            };
+            let edges = [0.0f32, 1.0, -1.0, 0.5, -1e-9, 1.0 - 1e-7, 3.0, -2.5];
+            for k in 0..4000 {
+                let uv = if k < edges.len() * edges.len() {
+                    [edges[k % edges.len()], edges[k / edges.len()]]
+                } else {
+                    [rng.random_range(-4.0..4.0), rng.random_range(-4.0..4.0)]
+                };
+                let (ours, theirs) = (t.sample(uv), reference_sample(&t, uv));
+                assert_eq!(ours.map(f32::to_bits), theirs.map(f32::to_bits), "{uv:?}");
+            }
+        }
     }
 
     #[test]
