@@ -15,11 +15,12 @@ pub(super) enum Guess {
 }
 
 impl CoveringProblem {
-    /// Randomised greedy construction at `beta`, then redundant views pruned.
+    /// Randomised greedy construction at the β whose conflict sets
+    /// ([`CoveringProblem::conflict_sets`]) are `conflicts`, then redundant views pruned.
     pub(super) fn greedy(
         &self,
-        beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
+        conflicts: &[Vec<u64>],
         rng: &mut ChaCha8Rng,
         guide: &[f64],
         noise: f64,
@@ -28,12 +29,13 @@ impl CoveringProblem {
         let (on, off) = forced;
         let mut chosen = on.clone();
         let mut blocked = off.clone();
-        for v in ones(on).collect::<Vec<_>>() {
-            for u in 0..n {
-                if self.conflict(v, u, beta) {
-                    set_bit(&mut blocked, u);
-                }
+        let block = |blocked: &mut [u64], v: usize| {
+            for (b, c) in blocked.iter_mut().zip(&conflicts[v]) {
+                *b |= c;
             }
+        };
+        for v in ones(on) {
+            block(&mut blocked, v);
         }
         let mut score = vec![0.0f64; n];
         loop {
@@ -82,8 +84,10 @@ impl CoveringProblem {
                         if score[v] <= 0.0 {
                             continue;
                         }
-                        let penalty: f64 = (0..n)
-                            .filter(|&u| u != v && score[u] > 0.0 && self.conflict(v, u, beta))
+                        // Over the conflict set in ascending order: the same sum as over
+                        // every view, without testing each pair's distance.
+                        let penalty: f64 = ones(&conflicts[v])
+                            .filter(|&u| score[u] > 0.0)
                             .map(|u| score[u])
                             .sum();
                         // The LP relaxation's value of the view steers the choice.
@@ -100,11 +104,7 @@ impl CoveringProblem {
                 }
             };
             set_bit(&mut chosen, pick);
-            for u in 0..n {
-                if self.conflict(pick, u, beta) {
-                    set_bit(&mut blocked, u);
-                }
-            }
+            block(&mut blocked, pick);
         }
         let mut selection: Vec<usize> = ones(&chosen).collect();
         self.prune(&mut selection);
@@ -194,6 +194,7 @@ impl CoveringProblem {
         seed: u64,
     ) -> Option<Vec<usize>> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let conflicts = self.conflict_sets(beta);
         let mut best: Option<Vec<usize>> = None;
         for k in 0..restarts.max(1) {
             // The first run follows the LP exactly; later ones perturb it, then drop it.
@@ -204,7 +205,7 @@ impl CoveringProblem {
             } else {
                 (guide, 0.3)
             };
-            if let Some(s) = self.greedy(beta, forced, &mut rng, g, noise) {
+            if let Some(s) = self.greedy(forced, &conflicts, &mut rng, g, noise) {
                 if best.as_ref().is_none_or(|b| s.len() < b.len()) {
                     best = Some(s);
                 }
