@@ -66,17 +66,62 @@ pub fn neighbour_offsets(radius: f64) -> Vec<[i64; 3]> {
     out
 }
 
-/// Indices of the points within the radius of point `i` (itself included).
-fn neighbourhood(surface: &SurfaceSet, i: usize, offsets: &[[i64; 3]], out: &mut Vec<usize>) {
-    out.clear();
-    let k = surface.points[i].key;
-    for o in offsets {
-        if let Some(j) = surface.point_at([
-            i64::from(k[0]) + o[0],
-            i64::from(k[1]) + o[1],
-            i64::from(k[2]) + o[2],
-        ]) {
-            out.push(j);
+/// The lattice offsets strictly inside a radius ([`neighbour_offsets`]) with their offsets in a
+/// surface set's linear voxel index: a point at least `reach` voxels inside every face of the
+/// grid finds its neighbours without a bounds test per offset.
+struct Neighbourhood {
+    offsets: Vec<[i64; 3]>,
+    linear: Vec<isize>,
+    reach: i64,
+}
+
+impl Neighbourhood {
+    fn new(surface: &SurfaceSet, radius_voxels: f64) -> Self {
+        let offsets = neighbour_offsets(radius_voxels);
+        let dims = surface.grid.dims.map(|d| d as isize);
+        let linear = offsets
+            .iter()
+            .map(|o| (o[0] as isize * dims[1] + o[1] as isize) * dims[2] + o[2] as isize)
+            .collect();
+        let reach = offsets
+            .iter()
+            .flat_map(|o| o.iter().map(|c| c.abs()))
+            .max()
+            .unwrap_or(0);
+        Self {
+            offsets,
+            linear,
+            reach,
+        }
+    }
+
+    /// Indices of the points within the radius of point `i` (itself included), in the order
+    /// of the offsets.
+    fn collect(&self, surface: &SurfaceSet, i: usize, out: &mut Vec<usize>) {
+        out.clear();
+        let k = surface.points[i].key;
+        let inside = k
+            .iter()
+            .zip(&surface.grid.dims)
+            .all(|(&c, &d)| i64::from(c) >= self.reach && i64::from(c) + self.reach < d as i64);
+        if inside {
+            let at = surface.grid.linear(k);
+            for &o in &self.linear {
+                let j = surface.index[at.wrapping_add_signed(o)];
+                if j != u32::MAX {
+                    out.push(j as usize);
+                }
+            }
+            return;
+        }
+        for o in &self.offsets {
+            if let Some(j) = surface.point_at([
+                i64::from(k[0]) + o[0],
+                i64::from(k[1]) + o[1],
+                i64::from(k[2]) + o[2],
+            ]) {
+                out.push(j);
+            }
         }
     }
 }
@@ -87,11 +132,11 @@ pub fn pca_normals(
     radius_voxels: f64,
     viewpoint: &Point3<f64>,
 ) -> Vec<[f32; 3]> {
-    let offsets = neighbour_offsets(radius_voxels);
+    let neighbourhood = Neighbourhood::new(surface, radius_voxels);
     let mut nb = Vec::new();
     (0..surface.len())
         .map(|i| {
-            neighbourhood(surface, i, &offsets, &mut nb);
+            neighbourhood.collect(surface, i, &mut nb);
             let p = surface.points[i].position;
             if nb.len() < 3 {
                 return [f32::NAN; 3];
@@ -184,6 +229,7 @@ fn angle_bin(y: f32, x: f32) -> u8 {
 
 /// PCL's pair bins for the ordered pair `(a, b)`: `(geometric bin, colour bin − 125)`, or `None`
 /// where PCL skips the pair.
+#[inline]
 pub fn pair_bins(
     pa: [f32; 3],
     na: [f32; 3],
@@ -250,6 +296,8 @@ struct PairCache {
     entries: Vec<u16>,
 }
 
+// A cache entry holds a pair's geometric bin in its low byte and its colour bin in its high
+// byte (both below 125), or one of these markers, whose bytes are both 125 or more.
 const NOT_COMPUTED: u16 = u16::MAX;
 const SKIPPED: u16 = u16::MAX - 1;
 
@@ -306,7 +354,7 @@ struct Pfhrgb<'a> {
     surface: &'a SurfaceSet,
     normals: &'a [[f32; 3]],
     positions: Vec<[f32; 3]>,
-    offsets: Vec<[i64; 3]>,
+    neighbourhood: Neighbourhood,
     cache: PairCache,
     neighbours: Vec<usize>,
     /// The neighbours' key codes ([`PairCache::code`]).
@@ -315,7 +363,7 @@ struct Pfhrgb<'a> {
 
 impl<'a> Pfhrgb<'a> {
     fn new(surface: &'a SurfaceSet, normals: &'a [[f32; 3]], radius_voxels: f64) -> Self {
-        let offsets = neighbour_offsets(radius_voxels);
+        let neighbourhood = Neighbourhood::new(surface, radius_voxels);
         Self {
             surface,
             normals,
@@ -330,8 +378,8 @@ impl<'a> Pfhrgb<'a> {
                     ]
                 })
                 .collect(),
-            cache: PairCache::new(surface.len(), &offsets),
-            offsets,
+            cache: PairCache::new(surface.len(), &neighbourhood.offsets),
+            neighbourhood,
             neighbours: Vec::new(),
             codes: Vec::new(),
         }
@@ -345,7 +393,8 @@ impl<'a> Pfhrgb<'a> {
         if !finite(&self.normals[q]) {
             return false;
         }
-        neighbourhood(self.surface, q, &self.offsets, &mut self.neighbours);
+        self.neighbourhood
+            .collect(self.surface, q, &mut self.neighbours);
         let normals = self.normals;
         self.neighbours.retain(|&j| finite(&normals[j]));
         let points = &self.surface.points;
@@ -357,15 +406,17 @@ impl<'a> Pfhrgb<'a> {
         );
         let centre = self.cache.centre();
         let slots = self.cache.slots;
+        // Counts per byte of the cached entry, so no count needs a test: the bins below 125 are
+        // PCL's, and a skipped pair's bytes (a point paired with itself is one: its points
+        // coincide) land above them.
+        let mut geometric = [0u32; 256];
+        let mut colour = [0u32; 256];
         for (&a, &code_a) in self.neighbours.iter().zip(&self.codes) {
-            let row = a * slots;
+            let to_slot = centre - code_a;
+            let row = &mut self.cache.entries[a * slots..(a + 1) * slots];
             for (&b, &code_b) in self.neighbours.iter().zip(&self.codes) {
-                if a == b {
-                    continue;
-                }
-                let at = (code_b - code_a + centre) as usize;
-                let slot = row + self.cache.slot_of[at] as usize;
-                let mut entry = self.cache.entries[slot];
+                let slot = self.cache.slot_of[(code_b + to_slot) as usize] as usize;
+                let mut entry = row[slot];
                 if entry == NOT_COMPUTED {
                     entry = match pair_bins(
                         self.positions[a],
@@ -378,14 +429,15 @@ impl<'a> Pfhrgb<'a> {
                         Some((g, c)) => u16::from(g) | (u16::from(c) << 8),
                         None => SKIPPED,
                     };
-                    self.cache.entries[slot] = entry;
+                    row[slot] = entry;
                 }
-                if entry != SKIPPED {
-                    hist[(entry & 0xff) as usize] += 1;
-                    hist[125 + (entry >> 8) as usize] += 1;
-                }
+                let [g, c] = entry.to_le_bytes();
+                geometric[usize::from(g)] += 1;
+                colour[usize::from(c)] += 1;
             }
         }
+        hist[..125].copy_from_slice(&geometric[..125]);
+        hist[125..].copy_from_slice(&colour[..125]);
         true
     }
 }
@@ -494,6 +546,35 @@ mod tests {
             }
         }
         SurfaceSet::from_points(grid, &pts).expect("points")
+    }
+
+    #[test]
+    fn neighbourhoods_are_the_points_at_every_offset_near_the_grid_faces_too() {
+        // Points on the grid's faces, edges and corners (the checked path) and inside it (the
+        // unchecked one), against a lookup of every offset.
+        let grid = VoxelGrid::cube(Point3::origin(), 1.0, 9);
+        let mut pts = Vec::new();
+        for x in 0..9u32 {
+            for y in 0..9u32 {
+                for z in 0..9u32 {
+                    if (x * 7 + y * 3 + z * 5) % 4 != 0 {
+                        pts.push((grid.center([x, y, z]), [0, 0, 0], Vector3::zeros()));
+                    }
+                }
+            }
+        }
+        let surface = SurfaceSet::from_points(grid, &pts).expect("points");
+        let neighbourhood = Neighbourhood::new(&surface, 2.5);
+        let mut got = Vec::new();
+        for i in 0..surface.len() {
+            neighbourhood.collect(&surface, i, &mut got);
+            let k = surface.points[i].key.map(i64::from);
+            let expected: Vec<usize> = neighbour_offsets(2.5)
+                .iter()
+                .filter_map(|o| surface.point_at([k[0] + o[0], k[1] + o[1], k[2] + o[2]]))
+                .collect();
+            assert_eq!(got, expected, "point {i} at {k:?}");
+        }
     }
 
     #[test]
