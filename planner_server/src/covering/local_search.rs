@@ -184,12 +184,23 @@ impl<'a> LocalSearch<'a> {
         }
     }
 
-    /// Changes row `r`'s cover by one, keeping the short and tight sets current.
+    /// Changes row `r`'s cover by one, keeping the short and tight sets current. Most changes
+    /// leave both unchanged (a view is in many rows that are met several times over), so that
+    /// test is inlined into the moves and the update is not.
+    #[inline]
     fn cover_changed(&mut self, r: usize, up: bool) {
         let need = self.problem.rows[r].need;
         let before = self.cover[r];
         let after = if up { before + 1 } else { before - 1 };
         self.cover[r] = after;
+        // A cover of one more or one less changes a state only next to the need.
+        if before.abs_diff(need) <= 1 && after.abs_diff(need) <= 1 {
+            self.state_changed(r, before, after, need);
+        }
+    }
+
+    #[inline(never)]
+    fn state_changed(&mut self, r: usize, before: u32, after: u32, need: u32) {
         if (before < need) != (after < need) {
             self.set_short(r, after < need);
         }
