@@ -72,6 +72,7 @@ pub fn neighbour_offsets(radius: f64) -> Vec<[i64; 3]> {
 struct Neighbourhood {
     offsets: Vec<[i64; 3]>,
     linear: Vec<isize>,
+    /// The largest offset component.
     reach: i64,
 }
 
@@ -302,13 +303,10 @@ const NOT_COMPUTED: u16 = u16::MAX;
 const SKIPPED: u16 = u16::MAX - 1;
 
 impl PairCache {
-    fn new(points: usize, offsets: &[[i64; 3]]) -> Self {
-        let max_component = offsets
-            .iter()
-            .flat_map(|o| o.iter().map(|c| c.abs()))
-            .max()
-            .unwrap_or(0);
-        let reach = 2 * max_component;
+    fn new(points: usize, neighbourhood: &Neighbourhood) -> Self {
+        let offsets = &neighbourhood.offsets;
+        // Two neighbours of one query differ by at most twice a neighbour's offset.
+        let reach = 2 * neighbourhood.reach;
         let side = (2 * reach + 1) as usize;
         let cube = |d: [i64; 3]| {
             ((d[0] + reach) as usize * side + (d[1] + reach) as usize) * side
@@ -378,7 +376,7 @@ impl<'a> Pfhrgb<'a> {
                     ]
                 })
                 .collect(),
-            cache: PairCache::new(surface.len(), &neighbourhood.offsets),
+            cache: PairCache::new(surface.len(), &neighbourhood),
             neighbourhood,
             neighbours: Vec::new(),
             codes: Vec::new(),
