@@ -106,29 +106,10 @@ impl CoveringProblem {
     /// forced-off views leave, met rows go, and rows the others dominate go (HiGHS runs without
     /// presolve, which would otherwise find these).
     pub(super) fn residual_rows(&self, forced: &(Vec<u64>, Vec<u64>)) -> Vec<CoverRow> {
-        let (on, off) = forced;
         let rows = self
             .rows
             .iter()
-            .filter_map(|r| {
-                let have: u32 = r
-                    .views
-                    .iter()
-                    .zip(on)
-                    .map(|(a, b)| (a & b).count_ones())
-                    .sum();
-                let views: Vec<u64> = r
-                    .views
-                    .iter()
-                    .zip(on)
-                    .zip(off)
-                    .map(|((a, b), c)| a & !b & !c)
-                    .collect();
-                (have < r.need).then(|| CoverRow {
-                    views,
-                    need: r.need - have,
-                })
-            })
+            .filter_map(|r| residual_row(r, forced))
             .collect();
         without_dominated(rows)
     }
@@ -269,7 +250,6 @@ impl CoveringProblem {
     /// ascending and in descending view order; a row either order proves suffices. It is the
     /// LP relaxation's clique argument applied to one row at a time, without a solve.
     pub(super) fn clique_bound_infeasible(&self, beta: f64, forced: &(Vec<u64>, Vec<u64>)) -> bool {
-        let (on, off) = forced;
         let conflicts = self.conflict_sets(beta);
         // The views every member of a clique conflicts with: those that may join it.
         let mut joinable: Vec<Vec<u64>> = Vec::new();
@@ -287,21 +267,36 @@ impl CoveringProblem {
             true
         };
         self.rows.iter().any(|r| {
-            let open: Vec<u64> = (0..self.words)
-                .map(|w| r.views[w] & !off[w] & !on[w])
-                .collect();
-            let have: u32 = (0..self.words)
-                .map(|w| (r.views[w] & on[w]).count_ones())
-                .sum();
-            let Some(deficit) = r.need.checked_sub(have).filter(|&d| d > 0) else {
+            let Some(residual) = residual_row(r, forced) else {
                 return false;
             };
-            let deficit = deficit as usize;
-            let ascending: Vec<usize> = ones(&open).collect();
+            let deficit = residual.need as usize;
+            let ascending: Vec<usize> = ones(&residual.views).collect();
             fewer_cliques(&mut ascending.iter().copied(), deficit)
                 || fewer_cliques(&mut ascending.iter().rev().copied(), deficit)
         })
     }
+}
+
+/// Row `r` under the fixings `forced` (views on, views off): its views neither on nor off and
+/// what it still needs beyond its views that are on; `None` when those already meet it.
+fn residual_row(r: &CoverRow, (on, off): &(Vec<u64>, Vec<u64>)) -> Option<CoverRow> {
+    let have: u32 = r
+        .views
+        .iter()
+        .zip(on)
+        .map(|(a, b)| (a & b).count_ones())
+        .sum();
+    (have < r.need).then(|| CoverRow {
+        views: r
+            .views
+            .iter()
+            .zip(on)
+            .zip(off)
+            .map(|((a, b), c)| a & !b & !c)
+            .collect(),
+        need: r.need - have,
+    })
 }
 
 /// Merges identical rows (keeping the largest need) and drops rows another row dominates
