@@ -21,10 +21,10 @@ use std::str::FromStr;
 
 use std::time::{Duration, Instant};
 
-use highs::RowProblem;
 use serde::{Deserialize, Serialize};
 
 use super::bits::from_views;
+use super::linear::LinearModel;
 use super::{
     bit, ones, popcount, set_bit, without_dominated, CoverRow, CoveringError, CoveringProblem,
     HighsOutcome,
@@ -180,23 +180,15 @@ impl CoveringProblem {
         let (extra, optimal, bound) = if greedy.len() <= 1 {
             (greedy, true, 1.0)
         } else {
-            let mut pb = RowProblem::default();
-            let cols: Vec<highs::Col> = (0..self.n_views)
-                .map(|_| pb.add_integer_column(1.0, 0.0..=1.0))
-                .collect();
+            let mut model = LinearModel::default();
+            for _ in 0..self.n_views {
+                model.add_column(1.0, 0.0, 1.0, true);
+            }
             for r in &holes {
-                let terms: Vec<(highs::Col, f64)> =
-                    ones(&r.views).map(|v| (cols[v], 1.0)).collect();
-                pb.add_row(1.0.., &terms);
+                model.add_row(1.0, f64::INFINITY, ones(&r.views).map(|v| (v, 1.0)));
             }
             calls += 1;
-            match super::run_mip(
-                pb,
-                self.n_views,
-                &greedy,
-                time_limit,
-                super::MipGoal::Search,
-            )? {
+            match super::run_mip(&model, &greedy, time_limit, super::MipGoal::Search)? {
                 HighsOutcome::Solved(s) if s.len() <= greedy.len() => {
                     let k = s.len() as f64;
                     (s, true, k)
@@ -368,9 +360,9 @@ impl CoveringProblem {
         let t = Instant::now();
         let (outcome, y_index, calls, start) = if reduced {
             let whole = self.with_coverage_rows();
-            let pb = whole.model(beta, forced, true, 1.0, Some(k - 1));
+            let model = whole.model(beta, forced, true, 1.0, Some(k - 1));
             let goal = super::MipGoal::Proof { cap: k - 1 };
-            let outcome = super::run_mip(pb, n, &[], time_limit, goal)?;
+            let outcome = super::run_mip(&model, &[], time_limit, goal)?;
             (outcome, Vec::new(), 1, start)
         } else {
             self.joint_proof(beta, forced, start, x_floor, time_limit, seed)?
@@ -435,16 +427,13 @@ impl CoveringProblem {
         let k = start.selection.len();
         // The whole model, built once: its relaxation now, the model itself where the round
         // below does not decide.
-        let (whole, whole_columns, y_index) = self.joint_model(beta, forced, k, x_floor, &rows);
+        let (whole, y_index) = self.joint_model(beta, forced, k, x_floor, &rows);
         let first_k = k;
-        let Some(lp) = super::model::solve_relaxation(whole.clone())? else {
+        let Some(lp) = whole.solve_relaxation()? else {
             // No selection within the cap at all.
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         };
-        let solution = lp.get_solution();
-        let lp_floor = (solution.columns().iter().sum::<f64>() - 1e-6)
-            .ceil()
-            .max(0.0) as usize;
+        let lp_floor = lp.count_bound();
         if k <= lp_floor {
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         }
@@ -469,7 +458,7 @@ impl CoveringProblem {
         // The covering rows come first in the model, in their order.
         let kept: Vec<bool> = rows
             .iter()
-            .zip(solution.dual_rows())
+            .zip(&lp.row_duals)
             .map(|(r, dual)| {
                 seen_by(r, &start_bits) <= r.need + KEPT_SLACK || dual.abs() > DUAL_TOLERANCE
             })
@@ -480,15 +469,9 @@ impl CoveringProblem {
             .filter(|(_, &kept)| kept)
             .map(|(r, _)| r.clone())
             .collect();
-        let (part, columns, _) = self.joint_model(beta, forced, k, x_floor, &subset);
+        let (part, _) = self.joint_model(beta, forced, k, x_floor, &subset);
         let t = Instant::now();
-        let outcome = super::run_mip(
-            part,
-            columns,
-            &[],
-            left(),
-            super::MipGoal::Refute { cap: k - 1 },
-        )?;
+        let outcome = super::run_mip(&part, &[], left(), super::MipGoal::Refute { cap: k - 1 })?;
         tracing::debug!(
             ms = t.elapsed().as_secs_f64() * 1e3,
             k,
@@ -516,7 +499,7 @@ impl CoveringProblem {
             whole
         };
         let goal = super::MipGoal::Proof { cap: k - 1 };
-        let outcome = super::run_mip(whole, whole_columns, &incumbent, left(), goal)?;
+        let outcome = super::run_mip(&whole, &incumbent, left(), goal)?;
         Ok((outcome, y_index, 2, start))
     }
 
@@ -527,8 +510,8 @@ impl CoveringProblem {
         rows.iter().all(|r| seen_by(r, &bits) >= r.need)
     }
 
-    /// The joint model with `Σx + Σy ≤ k − 1` and `Σx ≥ x_floor`: its problem, column count and
-    /// the column of each view's `y` (`usize::MAX`: none).
+    /// The joint model with `Σx + Σy ≤ k − 1` and `Σx ≥ x_floor` (its columns: `x` in view
+    /// order, then the `y`s) and the column of each view's `y` (`usize::MAX`: none).
     fn joint_model(
         &self,
         beta: f64,
@@ -536,15 +519,16 @@ impl CoveringProblem {
         k: usize,
         x_floor: usize,
         rows: &[CoverRow],
-    ) -> (RowProblem, usize, Vec<usize>) {
+    ) -> (LinearModel, Vec<usize>) {
         let n = self.n_views;
         let (on, _) = forced;
-        let (mut pb, x) = self.model_with_rows(beta, forced, true, 1.0, None, rows);
+        let mut model = self.model_with_rows(beta, forced, true, 1.0, None, rows);
         let open: Vec<&CoverRow> = self.cover_rows.iter().filter(|r| !hits(r, on)).collect();
         let columns = self.extra_view_columns(beta, forced, &open);
-        let y: Vec<Option<highs::Col>> = columns
+        // The y columns follow the x columns (column v is view v's x), in view order.
+        let y: Vec<Option<usize>> = columns
             .iter()
-            .map(|c| c.as_ref().map(|_| pb.add_integer_column(1.0, 0.0..=1.0)))
+            .map(|c| c.as_ref().map(|_| model.add_column(1.0, 0.0, 1.0, true)))
             .collect();
         tracing::debug!(
             extra_columns = y.iter().flatten().count(),
@@ -559,40 +543,24 @@ impl CoveringProblem {
         for (yv, next_to) in y.iter().zip(&columns) {
             if let (Some(yv), Some(next_to)) = (*yv, next_to) {
                 if !next_to.is_empty() {
-                    let terms: Vec<(highs::Col, f64)> = std::iter::once((yv, 1.0))
-                        .chain(next_to.iter().map(|&u| (x[u], -1.0)))
-                        .collect();
-                    pb.add_row(..=0.0, &terms);
+                    let terms =
+                        std::iter::once((yv, 1.0)).chain(next_to.iter().map(|&u| (u, -1.0)));
+                    model.add_row(f64::NEG_INFINITY, 0.0, terms);
                 }
             }
         }
         for r in open {
-            let terms: Vec<(highs::Col, f64)> = ones(&r.views)
-                .flat_map(|v| std::iter::once(x[v]).chain(y[v]))
-                .map(|c| (c, 1.0))
-                .collect();
-            pb.add_row(1.0.., &terms);
+            let terms = ones(&r.views)
+                .flat_map(|v| std::iter::once(v).chain(y[v]))
+                .map(|c| (c, 1.0));
+            model.add_row(1.0, f64::INFINITY, terms);
         }
-        let total: Vec<(highs::Col, f64)> = x
-            .iter()
-            .copied()
-            .chain(y.iter().flatten().copied())
-            .map(|c| (c, 1.0))
-            .collect();
-        pb.add_row(..=(k - 1) as f64, &total);
-        let covering: Vec<(highs::Col, f64)> = x.iter().map(|&c| (c, 1.0)).collect();
-        pb.add_row(x_floor as f64.., &covering);
-        // The cap is one below the start's count, so the start is no warm start; y columns
-        // follow the x columns in view order.
-        let mut y_index = vec![usize::MAX; n];
-        let mut next = n;
-        for (v, c) in y.iter().enumerate() {
-            if c.is_some() {
-                y_index[v] = next;
-                next += 1;
-            }
-        }
-        (pb, next, y_index)
+        let all = (0..n).chain(y.iter().flatten().copied()).map(|c| (c, 1.0));
+        model.add_row(f64::NEG_INFINITY, (k - 1) as f64, all);
+        model.add_row(x_floor as f64, f64::INFINITY, (0..n).map(|c| (c, 1.0)));
+        // The cap is one below the start's count, so the start is no warm start.
+        let y_index = y.iter().map(|c| c.unwrap_or(usize::MAX)).collect();
+        (model, y_index)
     }
 
     /// The joint model's extra-view columns: for each view that gets one, the selectable views

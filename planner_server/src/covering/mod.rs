@@ -57,6 +57,7 @@ use serde::Serialize;
 mod bits;
 mod coverage;
 mod heuristic;
+mod linear;
 mod local_search;
 mod model;
 mod problem;

@@ -4,8 +4,9 @@
 
 use std::time::Instant;
 
-use highs::{HighsModelStatus, RowProblem, Sense};
+use highs::{HighsModelStatus, Sense};
 
+use super::linear::LinearModel;
 use super::{bit, ones, CoverRow, CoveringError, CoveringProblem};
 
 impl CoveringProblem {
@@ -50,8 +51,8 @@ impl CoveringProblem {
         cliques
     }
 
-    /// The model at `beta` as HiGHS rows: covering rows over views not forced off, the distance
-    /// rule as clique inequalities, and optionally `Σx ≤ cap`.
+    /// The model at `beta`: covering rows over views not forced off, the distance rule as
+    /// clique inequalities, and optionally `Σx ≤ cap`.
     pub(super) fn model(
         &self,
         beta: f64,
@@ -59,15 +60,14 @@ impl CoveringProblem {
         integer: bool,
         cost: f64,
         cap: Option<usize>,
-    ) -> RowProblem {
+    ) -> LinearModel {
         let rows = self.residual_rows(forced);
         self.model_with_rows(beta, forced, integer, cost, cap, &rows)
-            .0
     }
 
     /// [`Self::model`] over the given covering rows (the residual rows after the fixings, or
-    /// some of them), first and in their order, with its columns (one per view, in view order)
-    /// for callers that add columns and rows of their own.
+    /// some of them), first and in their order; column `v` is view `v`'s, for callers that
+    /// add columns and rows of their own.
     pub(super) fn model_with_rows(
         &self,
         beta: f64,
@@ -76,38 +76,37 @@ impl CoveringProblem {
         cost: f64,
         cap: Option<usize>,
         rows: &[CoverRow],
-    ) -> (RowProblem, Vec<highs::Col>) {
+    ) -> LinearModel {
         let (on, off) = forced;
-        let mut pb = RowProblem::default();
-        let cols: Vec<highs::Col> = (0..self.n_views)
-            .map(|v| {
-                let bounds = if bit(on, v) {
-                    1.0..=1.0
-                } else if bit(off, v) {
-                    0.0..=0.0
-                } else {
-                    0.0..=1.0
-                };
-                if integer {
-                    pb.add_integer_column(cost, bounds)
-                } else {
-                    pb.add_column(cost, bounds)
-                }
-            })
-            .collect();
+        let mut model = LinearModel::default();
+        for v in 0..self.n_views {
+            let (lower, upper) = if bit(on, v) {
+                (1.0, 1.0)
+            } else if bit(off, v) {
+                (0.0, 0.0)
+            } else {
+                (0.0, 1.0)
+            };
+            model.add_column(cost, lower, upper, integer);
+        }
         for r in rows {
-            let terms: Vec<(highs::Col, f64)> = ones(&r.views).map(|v| (cols[v], 1.0)).collect();
-            pb.add_row(f64::from(r.need).., &terms);
+            model.add_row(
+                f64::from(r.need),
+                f64::INFINITY,
+                ones(&r.views).map(|v| (v, 1.0)),
+            );
         }
         for clique in self.conflict_cliques(beta, off) {
-            let terms: Vec<(highs::Col, f64)> = clique.iter().map(|&v| (cols[v], 1.0)).collect();
-            pb.add_row(..=1.0, &terms);
+            model.add_row(f64::NEG_INFINITY, 1.0, clique.iter().map(|&v| (v, 1.0)));
         }
         if let Some(cap) = cap {
-            let terms: Vec<(highs::Col, f64)> = cols.iter().map(|&c| (c, 1.0)).collect();
-            pb.add_row(..=cap as f64, &terms);
+            model.add_row(
+                f64::NEG_INFINITY,
+                cap as f64,
+                (0..self.n_views).map(|v| (v, 1.0)),
+            );
         }
-        (pb, cols)
+        model
     }
 
     /// LP relaxation at `beta` minimising Σx: the fractional solution, or `None` when even the
@@ -117,8 +116,8 @@ impl CoveringProblem {
         beta: f64,
         forced: &(Vec<u64>, Vec<u64>),
     ) -> Result<Option<Vec<f64>>, CoveringError> {
-        let pb = self.model(beta, forced, false, 1.0, None);
-        Ok(solve_relaxation(pb)?.map(|s| s.get_solution().columns().to_vec()))
+        let model = self.model(beta, forced, false, 1.0, None);
+        Ok(model.solve_relaxation()?.map(|lp| lp.columns))
     }
 
     /// Solves the model at `beta` with HiGHS: without `cap`, a pure feasibility search; with
@@ -135,9 +134,9 @@ impl CoveringProblem {
             Some(cap) => (1.0, MipGoal::Proof { cap }),
             None => (0.0, MipGoal::Search),
         };
-        let pb = self.model(beta, forced, true, cost, cap);
+        let model = self.model(beta, forced, true, cost, cap);
         let t_solve = Instant::now();
-        let outcome = run_mip(pb, self.n_views, &[], time_limit, goal)?;
+        let outcome = run_mip(&model, &[], time_limit, goal)?;
         tracing::debug!(
             beta,
             ?cap,
@@ -241,42 +240,16 @@ pub(super) enum HighsOutcome {
     },
 }
 
-/// Solves `pb`'s LP relaxation (integer columns relaxed): the solved model, or `None` when it is
-/// infeasible.
-pub(super) fn solve_relaxation(
-    pb: RowProblem,
-) -> Result<Option<highs::SolvedModel>, CoveringError> {
-    let mut model = pb.optimise(Sense::Minimise);
-    let _ = model.try_set_option("threads", 1);
-    // Measured on the duck: 6–16 ms per relaxation without presolve, 10–18 ms with it.
-    let _ = model.try_set_option("presolve", "off");
-    model
-        .try_set_option("solve_relaxation", true)
-        .map_err(|e| CoveringError::Solver(format!("solve_relaxation: {e:?}")))?;
-    let solved = model
-        .try_solve()
-        .map_err(|e| CoveringError::Solver(format!("{e:?}")))?;
-    Ok(match solved.status() {
-        HighsModelStatus::Optimal => Some(solved),
-        HighsModelStatus::Infeasible => None,
-        other => {
-            return Err(CoveringError::Solver(format!(
-                "LP relaxation: unexpected status {other:?}"
-            )))
-        }
-    })
-}
-
 /// Solves a MIP with the covering stage's HiGHS settings, `start` (columns at 1, none: no warm
-/// start) as warm start; `columns` is the model's column count.
+/// start) as warm start.
 pub(super) fn run_mip(
-    pb: RowProblem,
-    columns: usize,
+    linear: &LinearModel,
     start: &[usize],
     time_limit: f64,
     goal: MipGoal,
 ) -> Result<HighsOutcome, CoveringError> {
-    let mut model = pb.optimise(Sense::Minimise);
+    let columns = linear.n_columns();
+    let mut model = linear.problem().optimise(Sense::Minimise);
     set_mip_options(&mut model, time_limit, goal)?;
     if !start.is_empty() {
         let mut x = vec![0.0; columns];
