@@ -20,7 +20,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::{bit, clear_bit, ones, set_bit, CoveringProblem};
+use super::{bit, clear_bit, ones, popcount, set_bit, CoveringProblem};
 
 /// Moves tried by [`LocalSearch::repair`]. Repairs that succeed are quick (at most 70 moves
 /// over the six asset objects at α = 1, 6, 10); a failure is cheaper to settle by the LP
@@ -77,14 +77,26 @@ impl<'a> LocalSearch<'a> {
         let n = problem.n_views;
         let n_rows = problem.rows.len();
         let row_words = n_rows.div_ceil(64).max(1);
-        let mut view_rows = vec![Vec::new(); n];
+        // Each list allocated once at its length.
+        let row_views: Vec<Vec<u32>> = problem
+            .rows
+            .iter()
+            .map(|row| {
+                let mut views = Vec::with_capacity(popcount(&row.views) as usize);
+                views.extend(ones(&row.views).map(|v| v as u32));
+                views
+            })
+            .collect();
+        let mut rows_of = vec![0usize; n];
+        for &v in row_views.iter().flatten() {
+            rows_of[v as usize] += 1;
+        }
+        let mut view_rows: Vec<Vec<u32>> = rows_of.iter().map(|&k| Vec::with_capacity(k)).collect();
         let mut view_row_bits = vec![vec![0u64; row_words]; n];
-        let mut row_views = vec![Vec::new(); n_rows];
-        for (r, row) in problem.rows.iter().enumerate() {
-            for v in ones(&row.views) {
-                view_rows[v].push(r as u32);
-                set_bit(&mut view_row_bits[v], r);
-                row_views[r].push(v as u32);
+        for (r, views) in row_views.iter().enumerate() {
+            for &v in views {
+                view_rows[v as usize].push(r as u32);
+                set_bit(&mut view_row_bits[v as usize], r);
             }
         }
         let conflicts = problem.conflict_sets(beta);
