@@ -230,13 +230,25 @@ fn angle_bin(y: f32, x: f32) -> u8 {
 
 /// PCL's pair bins for the ordered pair `(a, b)`: `(geometric bin, colour bin − 125)`, or `None`
 /// where PCL skips the pair.
-#[inline]
 pub fn pair_bins(
     pa: [f32; 3],
     na: [f32; 3],
     ca: [u8; 3],
     pb: [f32; 3],
     nb: [f32; 3],
+    cb: [u8; 3],
+) -> Option<(u8, u8)> {
+    pair_bins_with(ratio_bins(), [pa, na, pb, nb], ca, cb)
+}
+
+/// [`pair_bins`] with the colour-ratio table ([`ratio_bins`]) passed in, so the histogram loop
+/// looks the table up once instead of once per pair. Forced inline: with two callers the
+/// compiler otherwise keeps it a call, which costs that loop more than the lookup.
+#[inline(always)]
+fn pair_bins_with(
+    ratios: &[u8],
+    [pa, na, pb, nb]: [[f32; 3]; 4],
+    ca: [u8; 3],
     cb: [u8; 3],
 ) -> Option<(u8, u8)> {
     let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
@@ -256,7 +268,6 @@ pub fn pair_bins(
     let i1 = angle_bin(dot4(w, nb), dot4(na, nb));
     let i2 = bin5((f64::from(f2) + 1.0) * 0.5);
     let i3 = bin5((f64::from(f3) + 1.0) * 0.5);
-    let ratios = ratio_bins();
     let c = |k: usize| ratios[usize::from(ca[k]) << 8 | usize::from(cb[k])];
     Some((i1 + 5 * i2 + 25 * i3, c(0) + 5 * c(1) + 25 * c(2)))
 }
@@ -404,6 +415,7 @@ impl<'a> Pfhrgb<'a> {
         );
         let centre = self.cache.centre();
         let slots = self.cache.slots;
+        let ratios = ratio_bins();
         // Counts per byte of the cached entry, so no count needs a test: the bins below 125 are
         // PCL's, and a skipped pair's bytes (a point paired with itself is one: its points
         // coincide) land above them.
@@ -416,12 +428,10 @@ impl<'a> Pfhrgb<'a> {
                 let slot = self.cache.slot_of[(code_b + to_slot) as usize] as usize;
                 let mut entry = row[slot];
                 if entry == NOT_COMPUTED {
-                    entry = match pair_bins(
-                        self.positions[a],
-                        normals[a],
+                    entry = match pair_bins_with(
+                        ratios,
+                        [self.positions[a], normals[a], self.positions[b], normals[b]],
                         points[a].color,
-                        self.positions[b],
-                        normals[b],
                         points[b].color,
                     ) {
                         Some((g, c)) => u16::from(g) | (u16::from(c) << 8),
