@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use serde::{Deserialize, Serialize};
 
 use super::bits::from_views;
-use super::linear::LinearModel;
+use super::linear::{count_floor, LinearModel};
 use super::{
     bit, ones, popcount, set_bit, without_dominated, CoverRow, CoveringError, CoveringProblem,
     HighsOutcome,
@@ -433,7 +433,7 @@ impl CoveringProblem {
             // No selection within the cap at all.
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         };
-        let lp_floor = lp.count_bound();
+        let lp_floor = count_floor(lp.columns.iter().sum());
         if k <= lp_floor {
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         }

@@ -64,12 +64,11 @@ pub(super) struct Relaxation {
     pub row_duals: Vec<f64>,
 }
 
-impl Relaxation {
-    /// The objective's lower bound on an integral solution when every cost is 1: the sum of
-    /// the columns, rounded up (less a tolerance for the simplex's rounding).
-    pub fn count_bound(&self) -> usize {
-        (self.columns.iter().sum::<f64>() - 1e-6).ceil().max(0.0) as usize
-    }
+/// The fewest views an integral selection can have when a solver bounds its count from below
+/// by `bound` (a relaxation's objective, a MIP's dual bound): `bound` rounded up, less a
+/// tolerance for the solver's rounding.
+pub(super) fn count_floor(bound: f64) -> usize {
+    (bound - 1e-6).ceil().max(0.0) as usize
 }
 
 impl LinearModel {

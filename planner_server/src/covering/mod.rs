@@ -65,6 +65,7 @@ mod problem;
 use bits::{bit, clear_bit, ones, popcount, set_bit};
 pub use coverage::CoverageRule;
 use heuristic::Guess;
+use linear::count_floor;
 use local_search::LocalSearch;
 use model::{run_mip, HighsOutcome, MipGoal};
 use problem::without_dominated;
@@ -539,7 +540,7 @@ impl CoveringProblem {
         let guide = self.solve_lp(beta, &forced)?.ok_or_else(|| {
             CoveringError::Solver("feasible β has an infeasible relaxation".into())
         })?;
-        let lp_bound = (guide.iter().sum::<f64>() - 1e-6).ceil().max(0.0) as usize;
+        let lp_bound = count_floor(guide.iter().sum());
         if let Some(s) = self.guided_greedy(
             beta,
             &forced,
@@ -634,7 +635,7 @@ impl CoveringProblem {
                         best = s;
                         t_incumbent = ms(t0);
                     }
-                    floor = floor.max((bound - 1e-6).ceil().max(0.0) as usize);
+                    floor = floor.max(count_floor(bound));
                     optimal = best.len() <= floor;
                     if !optimal {
                         let k = best.len() as f64;
