@@ -42,6 +42,11 @@ struct Row {
 }
 
 impl Row {
+    /// The row's terms on HiGHS's columns `cols`.
+    fn terms_in(&self, cols: &[highs::Col]) -> Vec<(highs::Col, f64)> {
+        self.terms.iter().map(|&(c, a)| (cols[c], a)).collect()
+    }
+
     /// How far `x` is outside the row's bounds, over the norm of its coefficients (the
     /// distance of `x` to the row's half-space); zero inside (within the tolerance).
     fn violation(&self, x: &[f64]) -> f64 {
@@ -104,35 +109,37 @@ impl LinearModel {
 
     /// The whole model as a HiGHS problem, columns and rows in their order.
     pub fn problem(&self) -> RowProblem {
+        self.row_problem(false, &self.rows).0
+    }
+
+    /// A HiGHS problem with every column (integrality dropped where `relaxed`) and `rows`, and
+    /// its columns.
+    fn row_problem<'r>(
+        &self,
+        relaxed: bool,
+        rows: impl IntoIterator<Item = &'r Row>,
+    ) -> (RowProblem, Vec<highs::Col>) {
         let mut pb = RowProblem::default();
         let cols: Vec<highs::Col> = self
             .columns
             .iter()
             .map(|c| {
-                if c.integer {
+                if c.integer && !relaxed {
                     pb.add_integer_column(c.cost, c.lower..=c.upper)
                 } else {
                     pb.add_column(c.cost, c.lower..=c.upper)
                 }
             })
             .collect();
-        for r in &self.rows {
-            let terms: Vec<(highs::Col, f64)> =
-                r.terms.iter().map(|&(c, a)| (cols[c], a)).collect();
-            pb.add_row(r.lower..=r.upper, &terms);
+        for r in rows {
+            pb.add_row(r.lower..=r.upper, r.terms_in(&cols));
         }
-        pb
+        (pb, cols)
     }
 
     /// The LP relaxation (integrality dropped), minimised by row generation: `None` when it is
     /// infeasible. Deterministic: the rows enter in the same order on every run.
     pub fn solve_relaxation(&self) -> Result<Option<Relaxation>, CoveringError> {
-        let mut pb = RowProblem::default();
-        let cols: Vec<highs::Col> = self
-            .columns
-            .iter()
-            .map(|c| pb.add_column(c.cost, c.lower..=c.upper))
-            .collect();
         // Without rows the optimum has every column at its cheaper bound.
         let start: Vec<f64> = self
             .columns
@@ -141,17 +148,8 @@ impl LinearModel {
             .collect();
         let mut inside = vec![false; self.rows.len()];
         // The model's rows, in the order they entered: indices into `self.rows`.
-        let mut entered = Vec::new();
-        let terms = |r: &Row| -> Vec<(highs::Col, f64)> {
-            r.terms.iter().map(|&(c, a)| (cols[c], a)).collect()
-        };
-        for r in self.most_violated(&start, &mut inside) {
-            pb.add_row(
-                self.rows[r].lower..=self.rows[r].upper,
-                terms(&self.rows[r]),
-            );
-            entered.push(r);
-        }
+        let mut entered = self.most_violated(&start, &mut inside);
+        let (pb, cols) = self.row_problem(true, entered.iter().map(|&r| &self.rows[r]));
         let mut model = pb.optimise(Sense::Minimise);
         let _ = model.try_set_option("threads", 1);
         // Presolve finds little in these models and costs more than it saves (README, covering
@@ -188,7 +186,7 @@ impl LinearModel {
             for r in more {
                 let row = &self.rows[r];
                 model
-                    .try_add_row(row.lower..=row.upper, terms(row))
+                    .try_add_row(row.lower..=row.upper, row.terms_in(&cols))
                     .map_err(|e| CoveringError::Solver(format!("adding a row: {e:?}")))?;
                 entered.push(r);
             }
