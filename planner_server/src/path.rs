@@ -12,9 +12,11 @@
 //! and cut on that LP (one HiGHS model throughout, warm from the previous basis: branching
 //! changes column bounds, every node separates subtours and blossoms again). The heuristic path
 //! (nearest neighbour, then the iterated 2-opt / Or-opt search of `tour`) is the first
-//! incumbent, and the LP's reduced costs fix at 0 every edge that no path shorter than the
-//! incumbent can use (at the root for the whole tree, at each node for its subtree); the LP
-//! bound alone closes the gap when the heuristic is already optimal.
+//! incumbent; every node's LP point is also rounded to a path (its edges by LP value, then a
+//! 2-opt / Or-opt descent) that becomes the incumbent where it is shorter. The LP's reduced
+//! costs fix at 0 every edge that no path shorter than the incumbent can use (at the root for
+//! the whole tree, at each node for its subtree); the LP bound alone closes the gap when the
+//! heuristic is already optimal.
 
 use std::time::Instant;
 
@@ -395,6 +397,8 @@ fn tsp_highs_from(
     let mut stack: Vec<(Vec<(usize, f64)>, f64)> = vec![(Vec::new(), lp_bound)];
     let mut applied: Vec<(usize, f64)> = Vec::new();
     let mut nodes = 0usize;
+    // Nodes whose rounded path beat the best known.
+    let mut rounded_better = 0usize;
     let t_tree = Instant::now();
     // The best path known when the tree stops early (the safety net), with the root's bound.
     let stopped = |best: Option<(Vec<usize>, f64)>, method: &'static str| {
@@ -460,6 +464,19 @@ fn tsp_highs_from(
         let Some((x, bound, reduced_costs)) = node_lp else {
             continue;
         };
+        // A path rounded from the node's LP point (its edges by LP value, then a descent): the
+        // LPs under the fixings lie near other tours than the search's start, so better paths
+        // turn up here early and every later node prunes against them.
+        let rounded = tour::polish(cost, n, &tour::from_lp(cost, n, start, &edges, &x));
+        let c = path_cost(cost, n, &rounded);
+        if is_path_from(&rounded, n, start) && c < best_cost - 1e-9 * best_cost.max(1.0) {
+            best_cost = c;
+            best = Some((rounded, c));
+            rounded_better += 1;
+            if bound >= best_cost - 1e-9 * best_cost.max(1.0) {
+                continue;
+            }
+        }
         let fractional = x
             .iter()
             .enumerate()
@@ -508,6 +525,7 @@ fn tsp_highs_from(
     tracing::debug!(
         n,
         nodes,
+        rounded_better,
         cuts,
         usable = usable.iter().filter(|&&u| u).count(),
         lp_bound,
@@ -523,6 +541,16 @@ fn tsp_highs_from(
         gap: 0.0,
         method: "branch-and-cut",
     })
+}
+
+/// Whether `order` visits each of the `n` nodes once, from `start`.
+fn is_path_from(order: &[usize], n: usize, start: usize) -> bool {
+    let mut seen = vec![false; n];
+    order.len() == n
+        && order.first() == Some(&start)
+        && order
+            .iter()
+            .all(|&v| v < n && !std::mem::replace(&mut seen[v], true))
 }
 
 /// The path from `start` in the tour of the integral edge values `adj` (over `m = n + 1`

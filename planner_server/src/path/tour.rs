@@ -5,6 +5,8 @@
 //! every node at no cost, with the edge dummy–start kept: the tour is stored as an array whose
 //! first two entries are the dummy and the start, and no move breaks the edge between them.
 //! Seeded and bounded by a number of kicks, so the same costs give the same path everywhere.
+//! [`from_lp`] builds a start from an LP point of the path's TSP instead (the branch and cut
+//! rounds each node's LP point that way and polishes it by a descent without kicks).
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -253,6 +255,16 @@ impl<'a> Tour<'a> {
 
 /// The shortest open path the search finds from `path` (a permutation starting at `start`).
 pub(super) fn improve(cost: &[f64], n: usize, path: &[usize]) -> Vec<usize> {
+    search(cost, n, path, KICKS_PER_NODE * n)
+}
+
+/// The local optimum that 2-opt and Or-opt moves reach from `path`, without kicks.
+pub(super) fn polish(cost: &[f64], n: usize, path: &[usize]) -> Vec<usize> {
+    search(cost, n, path, 0)
+}
+
+/// The descent from `path`, then `kicks` kicks each followed by a descent, keeping the best.
+fn search(cost: &[f64], n: usize, path: &[usize], kicks: usize) -> Vec<usize> {
     if n < 4 {
         return path.to_vec();
     }
@@ -264,7 +276,7 @@ pub(super) fn improve(cost: &[f64], n: usize, path: &[usize]) -> Vec<usize> {
     let mut best = tour.order.clone();
     let mut best_length = tour.length();
     let mut rng = ChaCha8Rng::seed_from_u64(SEED);
-    for _ in 0..KICKS_PER_NODE * n {
+    for _ in 0..kicks {
         tour.kick(&mut rng);
         tour.descend();
         let length = tour.length();
@@ -277,6 +289,85 @@ pub(super) fn improve(cost: &[f64], n: usize, path: &[usize]) -> Vec<usize> {
         }
     }
     best[1..].to_vec()
+}
+
+/// A path from `start` built from an LP point of the path's TSP: `x[k]` is the LP value of edge
+/// `edges[k]` over the nodes plus the dummy `n`. Edges between views join greedily, the largest
+/// LP value first (the shorter edge among equals, then the lower index), wherever both ends
+/// still have a free degree (the start has one: its other edge is the dummy's) and no cycle
+/// closes; the fragments are then chained from the start's, each time to the nearest free end.
+/// The LP after its cuts is usually close to an optimal tour, so this start differs from the
+/// nearest-neighbour one where the search from that one stalls.
+pub(super) fn from_lp(
+    cost: &[f64],
+    n: usize,
+    start: usize,
+    edges: &[(usize, usize)],
+    x: &[f64],
+) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..edges.len().min(x.len()))
+        .filter(|&k| edges[k].1 < n && x[k] > 1e-9)
+        .collect();
+    let length = |k: usize| cost[edges[k].0 * n + edges[k].1];
+    order.sort_by(|&a, &b| {
+        x[b].total_cmp(&x[a])
+            .then(length(a).total_cmp(&length(b)))
+            .then(a.cmp(&b))
+    });
+    let mut adjacent: Vec<Vec<usize>> = vec![Vec::with_capacity(2); n];
+    let free =
+        |adjacent: &[Vec<usize>], v: usize| adjacent[v].len() < if v == start { 1 } else { 2 };
+    // Union–find over fragments, so no edge closes a cycle.
+    let mut parent: Vec<usize> = (0..n).collect();
+    fn root(parent: &mut [usize], mut v: usize) -> usize {
+        while parent[v] != v {
+            parent[v] = parent[parent[v]];
+            v = parent[v];
+        }
+        v
+    }
+    for k in order {
+        let (a, b) = edges[k];
+        if !free(&adjacent, a) || !free(&adjacent, b) {
+            continue;
+        }
+        let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+        if ra == rb {
+            continue;
+        }
+        parent[ra] = rb;
+        adjacent[a].push(b);
+        adjacent[b].push(a);
+    }
+    // Walks a fragment from its end `from`, appending its nodes to `path`.
+    let walk = |path: &mut Vec<usize>, used: &mut [bool], from: usize| {
+        let (mut prev, mut v) = (usize::MAX, from);
+        loop {
+            path.push(v);
+            used[v] = true;
+            match adjacent[v].iter().find(|&&w| w != prev) {
+                Some(&w) => (prev, v) = (v, w),
+                None => break,
+            }
+        }
+    };
+    let mut path = Vec::with_capacity(n);
+    let mut used = vec![false; n];
+    walk(&mut path, &mut used, start);
+    while path.len() < n {
+        let last = path[path.len() - 1];
+        // The nearest end of a fragment not used yet (a fragment's ends have degree < 2).
+        let next = (0..n)
+            .filter(|&v| !used[v] && adjacent[v].len() < 2)
+            .min_by(|&a, &b| {
+                cost[last * n + a]
+                    .total_cmp(&cost[last * n + b])
+                    .then(a.cmp(&b))
+            });
+        let Some(next) = next else { break };
+        walk(&mut path, &mut used, next);
+    }
+    path
 }
 
 #[cfg(test)]
@@ -313,6 +404,78 @@ mod tests {
                 assert!(path_cost(&cost, n, &found) <= path_cost(&cost, n, &from) + 1e-12);
                 // Seeded: the same costs give the same path.
                 assert_eq!(found, improve(&cost, n, &from));
+            }
+        }
+    }
+
+    /// The TSP's edges over `n` nodes and the dummy `n`, as the path stage numbers them.
+    fn tsp_edges(n: usize) -> Vec<(usize, usize)> {
+        (0..=n)
+            .flat_map(|i| (i + 1..=n).map(move |j| (i, j)))
+            .collect()
+    }
+
+    fn is_path_from(path: &[usize], n: usize, start: usize) -> bool {
+        let mut sorted = path.to_vec();
+        sorted.sort_unstable();
+        path.first() == Some(&start) && sorted == (0..n).collect::<Vec<_>>()
+    }
+
+    #[test]
+    fn an_lp_point_of_a_path_rounds_to_that_path() {
+        for n in [4usize, 9, 30] {
+            for seed in 0..4u64 {
+                let cost = plane_instance(n, seed + 7 * n as u64);
+                let mut rng = ChaCha8Rng::seed_from_u64(seed);
+                let start = rng.random_range(0..n);
+                let mut path: Vec<usize> = (0..n).filter(|&v| v != start).collect();
+                for i in (1..path.len()).rev() {
+                    path.swap(i, rng.random_range(0..=i));
+                }
+                path.insert(0, start);
+                let edges = tsp_edges(n);
+                let mut x = vec![0.0; edges.len()];
+                let ends = [(start, n), (path[n - 1], n)];
+                for (k, &(i, j)) in edges.iter().enumerate() {
+                    let on_path = path
+                        .windows(2)
+                        .any(|w| (w[0].min(w[1]), w[0].max(w[1])) == (i, j));
+                    if on_path || ends.contains(&(i, j)) {
+                        x[k] = 1.0;
+                    }
+                }
+                assert_eq!(
+                    from_lp(&cost, n, start, &edges, &x),
+                    path,
+                    "n={n} seed={seed}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn any_lp_point_rounds_to_a_path_from_the_start() {
+        for n in [4usize, 5, 12, 40] {
+            for seed in 0..6u64 {
+                let cost = plane_instance(n, seed * 3 + n as u64);
+                let mut rng = ChaCha8Rng::seed_from_u64(seed + 100);
+                let start = rng.random_range(0..n);
+                let edges = tsp_edges(n);
+                // Values on a random third of the edges, halves and ones among them: subtours,
+                // nodes of degree above two and nodes with no edge at all.
+                let x: Vec<f64> = edges
+                    .iter()
+                    .map(|_| match rng.random_range(0..6) {
+                        0 => 0.5,
+                        1 => 1.0,
+                        _ => 0.0,
+                    })
+                    .collect();
+                let path = from_lp(&cost, n, start, &edges, &x);
+                assert!(is_path_from(&path, n, start), "n={n} seed={seed}: {path:?}");
+                let polished = polish(&cost, n, &path);
+                assert!(is_path_from(&polished, n, start));
+                assert!(path_cost(&cost, n, &polished) <= path_cost(&cost, n, &path) + 1e-12);
             }
         }
     }
