@@ -359,11 +359,8 @@ impl CoveringProblem {
         let reduced = k - 1 <= x_floor;
         let t = Instant::now();
         let (outcome, y_index, calls, start) = if reduced {
-            let whole = self.with_coverage_rows();
-            let model = whole.model(beta, forced, true, 1.0, Some(k - 1));
-            let goal = super::MipGoal::Proof { cap: k - 1 };
-            let outcome = super::run_mip(&model, &[], time_limit, goal)?;
-            (outcome, Vec::new(), 1, start)
+            let (outcome, calls) = self.reduced_proof(beta, forced, &start, time_limit)?;
+            (outcome, Vec::new(), calls, start)
         } else {
             self.joint_proof(beta, forced, start, x_floor, time_limit, seed)?
         };
@@ -454,21 +451,7 @@ impl CoveringProblem {
         if k <= lp_floor {
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         }
-        let start_bits = from_views(self.words, &start.covering_views());
-        // The covering rows come first in the model, in their order.
-        let kept: Vec<bool> = rows
-            .iter()
-            .zip(&lp.row_duals)
-            .map(|(r, dual)| {
-                seen_by(r, &start_bits) <= r.need + KEPT_SLACK || dual.abs() > DUAL_TOLERANCE
-            })
-            .collect();
-        let subset: Vec<CoverRow> = rows
-            .iter()
-            .zip(&kept)
-            .filter(|(_, &kept)| kept)
-            .map(|(r, _)| r.clone())
-            .collect();
+        let subset = proof_rows(self.words, &rows, &lp.row_duals, &start.covering_views());
         let (part, _) = self.joint_model(beta, forced, k, x_floor, &subset);
         let t = Instant::now();
         let outcome = super::run_mip(&part, &[], left(), super::MipGoal::Refute { cap: k - 1 })?;
@@ -501,6 +484,62 @@ impl CoveringProblem {
         let goal = super::MipGoal::Proof { cap: k - 1 };
         let outcome = super::run_mip(&whole, &incumbent, left(), goal)?;
         Ok((outcome, y_index, 2, start))
+    }
+
+    /// The proof that no `k − 1` covering views (`k` = `start`'s count) meet the covering and
+    /// coverage rows together (where the covering views alone need `k − 1`, no extra view can
+    /// be part of a smaller selection), in the joint proof's two steps: HiGHS first decides the
+    /// model over part of the rows ([`proof_rows`], from the relaxation's duals), stopped at its
+    /// first selection within the cap. No such selection proves `start` minimal; otherwise the
+    /// whole model decides, from that selection as incumbent where it meets every row. Returns
+    /// the outcome and the HiGHS solves.
+    fn reduced_proof(
+        &self,
+        beta: f64,
+        forced: &(Vec<u64>, Vec<u64>),
+        start: &CoverageOutcome,
+        time_limit: f64,
+    ) -> Result<(HighsOutcome, usize), CoveringError> {
+        let deadline = Instant::now() + Duration::from_secs_f64(time_limit.max(0.0));
+        let left = || {
+            deadline
+                .saturating_duration_since(Instant::now())
+                .as_secs_f64()
+                .max(0.001)
+        };
+        let k = start.selection.len();
+        let whole = self.with_coverage_rows();
+        let rows = whole.residual_rows(forced);
+        let model = whole.model_with_rows(beta, forced, true, 1.0, Some(k - 1), &rows);
+        let Some(lp) = model.solve_relaxation()? else {
+            return Ok((HighsOutcome::Infeasible, 1));
+        };
+        if count_floor(lp.columns.iter().sum()) > k - 1 {
+            return Ok((HighsOutcome::Infeasible, 1));
+        }
+        let subset = proof_rows(self.words, &rows, &lp.row_duals, &start.selection);
+        let part = whole.model_with_rows(beta, forced, true, 1.0, Some(k - 1), &subset);
+        let t = Instant::now();
+        let outcome = super::run_mip(&part, &[], left(), super::MipGoal::Refute { cap: k - 1 })?;
+        tracing::debug!(
+            ms = t.elapsed().as_secs_f64() * 1e3,
+            k,
+            kept = subset.len(),
+            of = rows.len(),
+            decided = matches!(outcome, HighsOutcome::Infeasible),
+            "reduced proof over part of the rows"
+        );
+        let incumbent = match outcome {
+            HighsOutcome::Solved(cols) if self.meets_rows(&cols, &rows) => cols,
+            HighsOutcome::Solved(_) => Vec::new(),
+            HighsOutcome::TimeLimit { selection, bound } => {
+                let selection = selection.filter(|cols| self.meets_rows(cols, &rows));
+                return Ok((HighsOutcome::TimeLimit { selection, bound }, 1));
+            }
+            HighsOutcome::Infeasible => return Ok((outcome, 1)),
+        };
+        let goal = super::MipGoal::Proof { cap: k - 1 };
+        Ok((super::run_mip(&model, &incumbent, left(), goal)?, 2))
     }
 
     /// Whether a joint selection's covering views (its columns below `n_views`) meet `rows`.
@@ -620,6 +659,21 @@ impl CoveringProblem {
             })
             .collect()
     }
+}
+
+/// The rows a proof's first solve keeps (in their order): those that `start`'s covering views
+/// meet with at most [`KEPT_SLACK`] views to spare, and those with a nonzero dual in the
+/// relaxation (`duals`: the covering rows' come first, in their order), so the smaller model's
+/// relaxation has the same bound.
+fn proof_rows(words: usize, rows: &[CoverRow], duals: &[f64], start: &[usize]) -> Vec<CoverRow> {
+    let start_bits = from_views(words, start);
+    rows.iter()
+        .zip(duals)
+        .filter(|(r, dual)| {
+            seen_by(r, &start_bits) <= r.need + KEPT_SLACK || dual.abs() > DUAL_TOLERANCE
+        })
+        .map(|(r, _)| r.clone())
+        .collect()
 }
 
 /// The joint minimisation's answer from its HiGHS outcome: infeasible under the cap proves
