@@ -296,22 +296,26 @@ fn ratio_bins() -> &'static [u8] {
 }
 
 /// Cached pair bins per point `a`, one slot for every offset `b − a` two neighbours of one
-/// query can have (the differences of two neighbourhood offsets). Keeping only those slots
-/// (≈ 500 instead of the 11³ of the enclosing cube at 2.5 voxels) keeps the table small
-/// enough for the caches, which is what the histogram loop waits on.
+/// query can have (the differences of two neighbourhood offsets) that comes after zero in
+/// key order: a query's neighbours come in key order (the offsets' order), so each unordered
+/// pair is looked up once, at its first point, and its entry holds both orders' bins. Keeping
+/// only those slots (a small part of the enclosing cube) keeps the table small enough for the
+/// caches, which is what the histogram loop waits on.
 struct PairCache {
     reach: i64,
     side: usize,
-    /// Compact slot of each offset in the enclosing cube (`u32::MAX`: impossible offset).
+    /// Compact slot of each offset in the enclosing cube (`u32::MAX`: impossible offset, or one
+    /// that does not come after zero).
     slot_of: Vec<u32>,
     slots: usize,
-    entries: Vec<u16>,
+    entries: Vec<u32>,
 }
 
-// A cache entry holds a pair's geometric bin in its low byte and its colour bin in its high
-// byte (both below 125), or one of these markers, whose bytes are both 125 or more.
-const NOT_COMPUTED: u16 = u16::MAX;
-const SKIPPED: u16 = u16::MAX - 1;
+// A cache entry holds, from its low byte up, the geometric and the colour bin of the pair
+// `(a, b)` (`a` first in key order) and those of `(b, a)`, each below 125 or `SKIPPED_BIN`
+// where PCL skips that order; `NOT_COMPUTED` marks an entry not computed yet.
+const NOT_COMPUTED: u32 = u32::MAX;
+const SKIPPED_BIN: u8 = u8::MAX - 1;
 
 impl PairCache {
     fn new(points: usize, neighbourhood: &Neighbourhood) -> Self {
@@ -323,12 +327,14 @@ impl PairCache {
             ((d[0] + reach) as usize * side + (d[1] + reach) as usize) * side
                 + (d[2] + reach) as usize
         };
+        let centre = cube([0, 0, 0]);
         let mut slot_of = vec![u32::MAX; side * side * side];
         let mut slots = 0usize;
         for oa in offsets {
             for ob in offsets {
                 let at = cube([ob[0] - oa[0], ob[1] - oa[1], ob[2] - oa[2]]);
-                if slot_of[at] == u32::MAX {
+                // The cube index grows with the offset in key order.
+                if at > centre && slot_of[at] == u32::MAX {
                     slot_of[at] = slots as u32;
                     slots += 1;
                 }
@@ -406,42 +412,48 @@ impl<'a> Pfhrgb<'a> {
             .collect(self.surface, q, &mut self.neighbours);
         let normals = self.normals;
         self.neighbours.retain(|&j| finite(&normals[j]));
-        let points = &self.surface.points;
+        let surface_points = &self.surface.points;
         self.codes.clear();
         self.codes.extend(
             self.neighbours
                 .iter()
-                .map(|&j| self.cache.code(points[j].key)),
+                .map(|&j| self.cache.code(surface_points[j].key)),
         );
         let centre = self.cache.centre();
         let slots = self.cache.slots;
         let ratios = ratio_bins();
         // Counts per byte of the cached entry, so no count needs a test: the bins below 125 are
-        // PCL's, and a skipped pair's bytes (a point paired with itself is one: its points
-        // coincide) land above them.
+        // PCL's, and a skipped pair's bytes land above them. A point paired with itself (PCL
+        // skips it) is never looked up.
         let mut geometric = [0u32; 256];
         let mut colour = [0u32; 256];
-        for (&a, &code_a) in self.neighbours.iter().zip(&self.codes) {
+        for (i, (&a, &code_a)) in self.neighbours.iter().zip(&self.codes).enumerate() {
             let to_slot = centre - code_a;
             let row = &mut self.cache.entries[a * slots..(a + 1) * slots];
-            for (&b, &code_b) in self.neighbours.iter().zip(&self.codes) {
+            // The neighbours after `a` in key order: `b − a` comes after zero.
+            for (&b, &code_b) in self.neighbours[i + 1..].iter().zip(&self.codes[i + 1..]) {
                 let slot = self.cache.slot_of[(code_b + to_slot) as usize] as usize;
                 let mut entry = row[slot];
                 if entry == NOT_COMPUTED {
-                    entry = match pair_bins_with(
-                        ratios,
-                        [self.positions[a], normals[a], self.positions[b], normals[b]],
-                        points[a].color,
-                        points[b].color,
-                    ) {
-                        Some((g, c)) => u16::from(g) | (u16::from(c) << 8),
-                        None => SKIPPED,
+                    let bins = |p: usize, q: usize| {
+                        let points = [self.positions[p], normals[p], self.positions[q], normals[q]];
+                        pair_bins_with(
+                            ratios,
+                            points,
+                            surface_points[p].color,
+                            surface_points[q].color,
+                        )
+                        .unwrap_or((SKIPPED_BIN, SKIPPED_BIN))
                     };
+                    let ((g_ab, c_ab), (g_ba, c_ba)) = (bins(a, b), bins(b, a));
+                    entry = u32::from_le_bytes([g_ab, c_ab, g_ba, c_ba]);
                     row[slot] = entry;
                 }
-                let [g, c] = entry.to_le_bytes();
-                geometric[usize::from(g)] += 1;
-                colour[usize::from(c)] += 1;
+                let [g_ab, c_ab, g_ba, c_ba] = entry.to_le_bytes();
+                geometric[usize::from(g_ab)] += 1;
+                colour[usize::from(c_ab)] += 1;
+                geometric[usize::from(g_ba)] += 1;
+                colour[usize::from(c_ba)] += 1;
             }
         }
         hist[..125].copy_from_slice(&geometric[..125]);
