@@ -419,6 +419,11 @@ impl<'a> Pfhrgb<'a> {
                 .iter()
                 .map(|&j| self.cache.code(surface_points[j].key)),
         );
+        // The pair cache's slots are for offsets after zero only.
+        debug_assert!(
+            self.codes.windows(2).all(|w| w[0] < w[1]),
+            "neighbours in key order"
+        );
         let centre = self.cache.centre();
         let slots = self.cache.slots;
         let ratios = ratio_bins();
