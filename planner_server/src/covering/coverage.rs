@@ -414,12 +414,7 @@ impl CoveringProblem {
     ) -> Result<(HighsOutcome, Vec<usize>, usize, CoverageOutcome), CoveringError> {
         // One safety net for the whole proof: each solve gets what is left of it.
         let deadline = Instant::now() + Duration::from_secs_f64(time_limit.max(0.0));
-        let left = || {
-            deadline
-                .saturating_duration_since(Instant::now())
-                .as_secs_f64()
-                .max(0.001)
-        };
+        let left = || seconds_left(deadline);
         let rows = self.residual_rows(forced);
         let k = start.selection.len();
         // The whole model, built once: its relaxation now, the model itself where the round
@@ -453,27 +448,9 @@ impl CoveringProblem {
         }
         let subset = proof_rows(self.words, &rows, &lp.row_duals, &start.covering_views());
         let (part, _) = self.joint_model(beta, forced, k, x_floor, &subset);
-        let t = Instant::now();
-        let outcome = super::run_mip(&part, &[], left(), super::MipGoal::Refute { cap: k - 1 })?;
-        tracing::debug!(
-            ms = t.elapsed().as_secs_f64() * 1e3,
-            k,
-            kept = subset.len(),
-            of = rows.len(),
-            decided = matches!(outcome, HighsOutcome::Infeasible),
-            "joint proof over part of the rows"
-        );
-        let incumbent = match outcome {
-            HighsOutcome::Solved(cols) if self.meets_rows(&cols, &rows) => cols,
-            HighsOutcome::Solved(_) => Vec::new(),
-            HighsOutcome::TimeLimit { selection, bound } => {
-                // The smaller model's bound holds for the whole one; its selection only where
-                // it meets every row.
-                let selection = selection.filter(|cols| self.meets_rows(cols, &rows));
-                let outcome = HighsOutcome::TimeLimit { selection, bound };
-                return Ok((outcome, y_index, 1, start));
-            }
-            HighsOutcome::Infeasible => return Ok((outcome, y_index, 1, start)),
+        let incumbent = match self.solve_part(&part, subset.len(), &rows, k - 1, left(), "joint")? {
+            PartOutcome::Decided(outcome) => return Ok((outcome, y_index, 1, start)),
+            PartOutcome::Undecided(incumbent) => incumbent,
         };
         // The cap goes below the start, which the search may have made smaller.
         let whole = if k < first_k {
@@ -501,12 +478,7 @@ impl CoveringProblem {
         time_limit: f64,
     ) -> Result<(HighsOutcome, usize), CoveringError> {
         let deadline = Instant::now() + Duration::from_secs_f64(time_limit.max(0.0));
-        let left = || {
-            deadline
-                .saturating_duration_since(Instant::now())
-                .as_secs_f64()
-                .max(0.001)
-        };
+        let left = || seconds_left(deadline);
         let k = start.selection.len();
         let whole = self.with_coverage_rows();
         let rows = whole.residual_rows(forced);
@@ -519,27 +491,50 @@ impl CoveringProblem {
         }
         let subset = proof_rows(self.words, &rows, &lp.row_duals, &start.selection);
         let part = whole.model_with_rows(beta, forced, true, 1.0, Some(k - 1), &subset);
-        let t = Instant::now();
-        let outcome = super::run_mip(&part, &[], left(), super::MipGoal::Refute { cap: k - 1 })?;
-        tracing::debug!(
-            ms = t.elapsed().as_secs_f64() * 1e3,
-            k,
-            kept = subset.len(),
-            of = rows.len(),
-            decided = matches!(outcome, HighsOutcome::Infeasible),
-            "reduced proof over part of the rows"
-        );
-        let incumbent = match outcome {
-            HighsOutcome::Solved(cols) if self.meets_rows(&cols, &rows) => cols,
-            HighsOutcome::Solved(_) => Vec::new(),
-            HighsOutcome::TimeLimit { selection, bound } => {
-                let selection = selection.filter(|cols| self.meets_rows(cols, &rows));
-                return Ok((HighsOutcome::TimeLimit { selection, bound }, 1));
-            }
-            HighsOutcome::Infeasible => return Ok((outcome, 1)),
-        };
+        let incumbent =
+            match self.solve_part(&part, subset.len(), &rows, k - 1, left(), "reduced")? {
+                PartOutcome::Decided(outcome) => return Ok((outcome, 1)),
+                PartOutcome::Undecided(incumbent) => incumbent,
+            };
         let goal = super::MipGoal::Proof { cap: k - 1 };
         Ok((super::run_mip(&model, &incumbent, left(), goal)?, 2))
+    }
+
+    /// A proof's first solve: HiGHS on `part`, the model over `kept` of `rows`, stopped at its
+    /// first selection within `cap` (`proof` names the proof in the log).
+    fn solve_part(
+        &self,
+        part: &LinearModel,
+        kept: usize,
+        rows: &[CoverRow],
+        cap: usize,
+        time_limit: f64,
+        proof: &str,
+    ) -> Result<PartOutcome, CoveringError> {
+        let t = Instant::now();
+        let outcome = super::run_mip(part, &[], time_limit, super::MipGoal::Refute { cap })?;
+        tracing::debug!(
+            ms = t.elapsed().as_secs_f64() * 1e3,
+            k = cap + 1,
+            kept,
+            of = rows.len(),
+            decided = matches!(outcome, HighsOutcome::Infeasible),
+            proof,
+            "proof over part of the rows"
+        );
+        Ok(match outcome {
+            HighsOutcome::Solved(cols) if self.meets_rows(&cols, rows) => {
+                PartOutcome::Undecided(cols)
+            }
+            HighsOutcome::Solved(_) => PartOutcome::Undecided(Vec::new()),
+            HighsOutcome::TimeLimit { selection, bound } => {
+                // The smaller model's bound holds for the whole one; its selection only where
+                // it meets every row.
+                let selection = selection.filter(|cols| self.meets_rows(cols, rows));
+                PartOutcome::Decided(HighsOutcome::TimeLimit { selection, bound })
+            }
+            HighsOutcome::Infeasible => PartOutcome::Decided(HighsOutcome::Infeasible),
+        })
     }
 
     /// Whether a joint selection's covering views (its columns below `n_views`) meet `rows`.
@@ -659,6 +654,24 @@ impl CoveringProblem {
             })
             .collect()
     }
+}
+
+/// What a proof's first solve, over part of the rows, leaves.
+enum PartOutcome {
+    /// The proof's outcome: no selection within the cap (the start is minimal), or a time limit.
+    Decided(HighsOutcome),
+    /// The whole model decides, from this selection (one that meets every row; empty: none) as
+    /// its incumbent.
+    Undecided(Vec<usize>),
+}
+
+/// Seconds left until `deadline`, at least a millisecond (so a solve still starts and reports
+/// its time limit).
+fn seconds_left(deadline: Instant) -> f64 {
+    deadline
+        .saturating_duration_since(Instant::now())
+        .as_secs_f64()
+        .max(0.001)
 }
 
 /// The rows a proof's first solve keeps (in their order): those that `start`'s covering views
