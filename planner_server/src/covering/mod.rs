@@ -57,6 +57,7 @@ use serde::Serialize;
 mod bits;
 mod coverage;
 mod heuristic;
+mod joint;
 mod linear;
 mod local_search;
 mod model;
