@@ -112,10 +112,8 @@ impl CoveringProblem {
             // No selection within the cap at all.
             return Ok((HighsOutcome::Infeasible, y_index, 1, start));
         };
+        // Below the cap `k − 1`, which is one of the model's rows.
         let lp_floor = count_floor(lp.columns.iter().sum());
-        if k <= lp_floor {
-            return Ok((HighsOutcome::Infeasible, y_index, 1, start));
-        }
         let mut start = start;
         let covering = start.covering_views();
         if let Some(x) = self.joint_start_search(beta, forced, &covering, k, lp_floor, seed) {
@@ -170,12 +168,10 @@ impl CoveringProblem {
         let whole = self.with_coverage_rows();
         let rows = whole.residual_rows(forced);
         let model = whole.model_with_rows(beta, forced, true, 1.0, Some(k - 1), &rows);
+        // The cap is one of the model's rows: a relaxation above it is infeasible.
         let Some(lp) = model.solve_relaxation()? else {
             return Ok((HighsOutcome::Infeasible, 1));
         };
-        if count_floor(lp.columns.iter().sum()) > k - 1 {
-            return Ok((HighsOutcome::Infeasible, 1));
-        }
         let subset = proof_rows(self.words, &rows, &lp.row_duals, &start.selection);
         let part = whole.model_with_rows(beta, forced, true, 1.0, Some(k - 1), &subset);
         let incumbent =
