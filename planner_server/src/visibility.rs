@@ -308,41 +308,30 @@ impl<'a> Occupancy<'a> {
 
     /// The traversal of the ray from `from` whose axes are `axes`.
     fn walk(&self, from: &Point3<f64>, axes: [&Axis; 3], jumps: bool) -> Option<usize> {
-        let dir = Vector3::new(axes[0].dir, axes[1].dir, axes[2].dir);
-        // Clip the segment to the box of occupied voxels.
-        let mut t0: f64 = 0.0;
-        let mut t1: f64 = 1.0;
-        // Parameter length of one voxel along the longest axis (the smallest per-axis one:
-        // dividing by the largest component rounds to the smallest quotient).
-        let mut t_per_voxel = f64::INFINITY;
-        for axis in axes {
-            match axis.clip {
-                Clip::Outside => return None,
-                Clip::Along => {}
-                Clip::Span(near, far) => {
-                    t0 = t0.max(near);
-                    t1 = t1.min(far);
-                }
-            }
-            t_per_voxel = t_per_voxel.min(axis.t_voxel);
-        }
+        let [ax, ay, az] = axes;
+        // Clip the segment to the box of occupied voxels. Plain comparisons: every bound is a
+        // number (an axis the ray runs along has infinite ones).
+        let t0 = max2(max2(0.0, ax.near), max2(ay.near, az.near));
+        let t1 = min2(min2(1.0, ax.far), min2(ay.far, az.far));
         if t0 > t1 {
             return None;
         }
+        // Parameter length of one voxel along the longest axis (the smallest per-axis one:
+        // dividing by the largest component rounds to the smallest quotient).
+        let t_per_voxel = min2(ax.t_voxel, min2(ay.t_voxel, az.t_voxel));
         let t_last = t1 + 1e-12;
         let mut t_start = t0;
         'restart: loop {
-            let start = from + dir * t_start;
-            let (mut kx, mut tx) = axes[0].enter(start[0], from[0]);
-            let (mut ky, mut ty) = axes[1].enter(start[1], from[1]);
-            let (mut kz, mut tz) = axes[2].enter(start[2], from[2]);
-            let mut li = kx as usize * axes[0].len_stride
-                + ky as usize * axes[1].len_stride
-                + kz as usize * axes[2].len_stride;
+            let (mut kx, mut tx) = ax.enter(from[0] + ax.dir * t_start, from[0]);
+            let (mut ky, mut ty) = ay.enter(from[1] + ay.dir * t_start, from[1]);
+            let (mut kz, mut tz) = az.enter(from[2] + az.dir * t_start, from[2]);
+            let mut li = kx as usize * ax.len_stride
+                + ky as usize * ay.len_stride
+                + kz as usize * az.len_stride;
             // Parameter at which the ray entered the current voxel.
             let mut t_enter = t_start;
             loop {
-                let clearance = self.clearance[li];
+                let clearance = *self.clearance.get(li)?;
                 if clearance == 0 {
                     return Some(li);
                 }
@@ -355,30 +344,40 @@ impl<'a> Occupancy<'a> {
                     }
                     continue 'restart;
                 }
-                // Advance along the axis whose boundary comes first (ties go to the later axis).
-                let (key, t_max, axis) = if tx < ty {
-                    if tx < tz {
-                        (&mut kx, &mut tx, axes[0])
-                    } else {
-                        (&mut kz, &mut tz, axes[2])
-                    }
-                } else if ty < tz {
-                    (&mut ky, &mut ty, axes[1])
+                // Advance along the axis whose boundary comes first (ties go to the later
+                // axis). One branch per axis, so each keeps its state in registers.
+                let moved = if tx < ty && tx < tz {
+                    ax.advance(&mut kx, &mut tx, &mut t_enter, &mut li, t_last)
+                } else if tx >= ty && ty < tz {
+                    ay.advance(&mut ky, &mut ty, &mut t_enter, &mut li, t_last)
                 } else {
-                    (&mut kz, &mut tz, axes[2])
+                    az.advance(&mut kz, &mut tz, &mut t_enter, &mut li, t_last)
                 };
-                if *t_max > t_last {
+                if !moved {
                     return None;
                 }
-                t_enter = *t_max;
-                *key += axis.step;
-                if *key < 0 || *key >= axis.len {
-                    return None;
-                }
-                *t_max += axis.t_delta;
-                li = li.wrapping_add_signed(axis.stride);
             }
         }
+    }
+}
+
+/// The larger of two numbers (neither NaN).
+#[inline]
+fn max2(a: f64, b: f64) -> f64 {
+    if b > a {
+        b
+    } else {
+        a
+    }
+}
+
+/// The smaller of two numbers (neither NaN).
+#[inline]
+fn min2(a: f64, b: f64) -> f64 {
+    if b < a {
+        b
+    } else {
+        a
     }
 }
 
@@ -388,6 +387,10 @@ impl<'a> Occupancy<'a> {
 /// pass the 13 after it. That is exact for this metric (the steps of a shortest path can be
 /// reordered so that every step forward comes before every step back). The passes run on a
 /// copy padded by one voxel of `u8::MAX`, so no neighbour needs a bounds test.
+///
+/// Per row of voxels along z, 12 of the 13 neighbours lie in four rows already final (the
+/// previous plane's three and the previous row), so their minimum is taken a whole row at a
+/// time (byte-wise, which vectorises); only the neighbour along the row itself needs a scan.
 fn chessboard_distance(dims: [usize; 3], occupied: impl Iterator<Item = [u32; 3]>) -> Vec<u8> {
     let padded = [dims[0] + 2, dims[1] + 2, dims[2] + 2];
     let stride = [padded[1] * padded[2], padded[2], 1];
@@ -396,70 +399,81 @@ fn chessboard_distance(dims: [usize; 3], occupied: impl Iterator<Item = [u32; 3]
     for key in occupied {
         field[at(key[0] as usize, key[1] as usize, key[2] as usize)] = 0;
     }
-    // Offsets of the neighbours before a voxel in raster order; those after are their negations.
-    let mut before = Vec::with_capacity(13);
-    for dx in -1isize..=1 {
-        for dy in -1isize..=1 {
-            for dz in -1isize..=1 {
-                let offset = dx * stride[0] as isize + dy * stride[1] as isize + dz;
-                if offset < 0 {
-                    before.push(offset.unsigned_abs());
-                }
+    let n = dims[2];
+    let mut nearest = vec![u8::MAX; n];
+    // One row's pass: `rows` are the four final neighbouring rows (their first voxel's index),
+    // `row` the row itself; `forward` scans it towards +z.
+    let mut pass = |field: &mut Vec<u8>, row: usize, rows: [usize; 4], forward: bool| {
+        nearest.fill(u8::MAX);
+        for r in rows {
+            let (lo, mid, hi) = (
+                &field[r - 1..r - 1 + n],
+                &field[r..r + n],
+                &field[r + 1..r + 1 + n],
+            );
+            for (((m, &a), &b), &c) in nearest.iter_mut().zip(lo).zip(mid).zip(hi) {
+                *m = (*m).min(a).min(b).min(c);
             }
         }
-    }
+        let cells = &mut field[row..row + n];
+        let mut previous = u8::MAX;
+        let mut relax = |cell: &mut u8, near: u8| {
+            *cell = (*cell)
+                .min(near.saturating_add(1))
+                .min(previous.saturating_add(1));
+            previous = *cell;
+        };
+        if forward {
+            for (cell, &near) in cells.iter_mut().zip(nearest.iter()) {
+                relax(cell, near);
+            }
+        } else {
+            for (cell, &near) in cells.iter_mut().zip(nearest.iter()).rev() {
+                relax(cell, near);
+            }
+        }
+    };
+    let (sx, sy) = (stride[0], stride[1]);
     for x in 0..dims[0] {
         for y in 0..dims[1] {
             let row = at(x, y, 0);
-            for i in row..row + dims[2] {
-                let nearest = before
-                    .iter()
-                    .map(|&o| field[i - o])
-                    .min()
-                    .unwrap_or(u8::MAX);
-                field[i] = field[i].min(nearest.saturating_add(1));
-            }
+            pass(
+                &mut field,
+                row,
+                [row - sx - sy, row - sx, row - sx + sy, row - sy],
+                true,
+            );
         }
     }
     for x in (0..dims[0]).rev() {
         for y in (0..dims[1]).rev() {
             let row = at(x, y, 0);
-            for i in (row..row + dims[2]).rev() {
-                let nearest = before
-                    .iter()
-                    .map(|&o| field[i + o])
-                    .min()
-                    .unwrap_or(u8::MAX);
-                field[i] = field[i].min(nearest.saturating_add(1));
-            }
+            pass(
+                &mut field,
+                row,
+                [row + sx - sy, row + sx, row + sx + sy, row + sy],
+                false,
+            );
         }
     }
     let mut out = Vec::with_capacity(dims[0] * dims[1] * dims[2]);
     for x in 0..dims[0] {
         for y in 0..dims[1] {
             let row = at(x, y, 0);
-            out.extend_from_slice(&field[row..row + dims[2]]);
+            out.extend_from_slice(&field[row..row + n]);
         }
     }
     out
-}
-
-/// How one axis limits a ray's segment to the box of occupied voxels.
-#[derive(Clone, Copy, Debug)]
-enum Clip {
-    /// The ray runs along the box's slab without crossing it: no limit.
-    Along,
-    /// The ray runs outside the slab: it misses the box.
-    Outside,
-    /// The parameters where the ray enters and leaves the slab.
-    Span(f64, f64),
 }
 
 /// One axis of a ray's traversal: constant along the ray.
 struct Axis {
     /// The ray's direction component (`to − from`).
     dir: f64,
-    clip: Clip,
+    /// The parameters where the ray enters and leaves the box's slab along this axis: `−∞, ∞`
+    /// where it runs along the slab inside it, `∞, −∞` where it runs outside (it misses).
+    near: f64,
+    far: f64,
     /// Parameter length of one voxel along this axis (infinite where the ray does not move
     /// along it).
     t_voxel: f64,
@@ -492,20 +506,21 @@ impl Axis {
         } else {
             (0, 0.0)
         };
-        let clip = if dir.abs() < 1e-15 {
+        let (near, far) = if dir.abs() < 1e-15 {
             if from < lo || from > hi {
-                Clip::Outside
+                (f64::INFINITY, f64::NEG_INFINITY)
             } else {
-                Clip::Along
+                (f64::NEG_INFINITY, f64::INFINITY)
             }
         } else {
             let ta = (lo - from) * inv;
             let tb = (hi - from) * inv;
-            Clip::Span(ta.min(tb), ta.max(tb))
+            (ta.min(tb), ta.max(tb))
         };
         Self {
             dir,
-            clip,
+            near,
+            far,
             t_voxel: g.voxel_size / dir.abs(),
             len_stride: stride,
             step,
@@ -536,6 +551,30 @@ impl Axis {
             _ => f64::INFINITY,
         };
         (key, t_max)
+    }
+
+    /// Moves the ray across the boundary at `t_max` into the next voxel along this axis;
+    /// false where that boundary lies past the segment's end or the grid's side.
+    #[inline(always)]
+    fn advance(
+        &self,
+        key: &mut i64,
+        t_max: &mut f64,
+        t_enter: &mut f64,
+        li: &mut usize,
+        t_last: f64,
+    ) -> bool {
+        if *t_max > t_last {
+            return false;
+        }
+        *t_enter = *t_max;
+        *key += self.step;
+        if *key < 0 || *key >= self.len {
+            return false;
+        }
+        *t_max += self.t_delta;
+        *li = li.wrapping_add_signed(self.stride);
+        true
     }
 }
 
