@@ -144,9 +144,9 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
                     .project(&Point3::from(rotation * p_world.coords + translation))
                     .is_some_and(|px| camera.intrinsics.contains(&px))
             };
-            // The image region is convex, so when the box of occupied voxels projects inside
-            // the image every point does: the per-point test is then skipped.
-            let whole_box_in_view = occupancy.box_corners().iter().all(in_image);
+            // The image region is convex, so when the box of the points projects inside the
+            // image every point does: the per-point test is then skipped.
+            let whole_box_in_view = occupancy.points_box_corners().iter().all(in_image);
             let lattice = occupancy.lattice.then(|| occupancy.lattice_axes(&eye));
             let mut hit = vec![false; surface.len()];
             for p in &surface.points {
@@ -208,6 +208,10 @@ struct Occupancy<'a> {
     /// Box of the occupied voxels, world frame (rays are clipped to it).
     box_min: Point3<f64>,
     box_max: Point3<f64>,
+    /// Box of the points themselves (their voxels' centres as `SurfaceSet` builds them), half
+    /// a voxel inside the one above: the FOV test's bound.
+    points_min: Point3<f64>,
+    points_max: Point3<f64>,
 }
 
 impl<'a> Occupancy<'a> {
@@ -236,18 +240,31 @@ impl<'a> Occupancy<'a> {
             (corner(key_min, 0.0), corner(key_max, 1.0))
         };
         let lattice = surface.points.iter().all(|p| g.center(p.key) == p.position);
+        let (mut points_min, mut points_max) = (box_min, box_max);
+        for (i, p) in surface.points.iter().enumerate() {
+            for a in 0..3 {
+                if i == 0 || p.position[a] < points_min[a] {
+                    points_min[a] = p.position[a];
+                }
+                if i == 0 || p.position[a] > points_max[a] {
+                    points_max[a] = p.position[a];
+                }
+            }
+        }
         Self {
             surface,
             lattice,
             clearance,
             box_min,
             box_max,
+            points_min,
+            points_max,
         }
     }
 
-    /// The eight corners of the box of occupied voxels.
-    fn box_corners(&self) -> [Point3<f64>; 8] {
-        let (a, b) = (self.box_min, self.box_max);
+    /// The eight corners of the box of the points.
+    fn points_box_corners(&self) -> [Point3<f64>; 8] {
+        let (a, b) = (self.points_min, self.points_max);
         [0, 1, 2, 3, 4, 5, 6, 7].map(|i| {
             Point3::new(
                 if i & 1 == 0 { a.x } else { b.x },
@@ -806,6 +823,60 @@ mod tests {
             .points_of(1)
             .iter()
             .any(|&p| surface.points[p].position.x > 0.35));
+    }
+
+    #[test]
+    fn compute_equals_a_reference_that_tests_every_point_and_steps_every_voxel() {
+        use rand::{Rng, SeedableRng};
+        let (surface, _) = cube_case();
+        let occupancy = Occupancy::new(&surface);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let dirs: Vec<Vector3<f64>> = (0..24)
+            .map(|_| {
+                Vector3::new(
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                    rng.random::<f64>() - 0.5,
+                )
+            })
+            .collect();
+        let params = VisibilityParams {
+            intrinsics: Intrinsics::from_fov(64, 48, 70f64.to_radians()),
+            max_incidence: None,
+        };
+        let (mut partly, mut wholly) = (0, 0);
+        // Near cameras see part of the cube, far ones all of it: both FOV paths.
+        for radius in [1.1, 1.6, 3.5] {
+            let views = ViewSpace::from_directions(Point3::origin(), radius, &dirs);
+            let vis = compute(&surface, &views, &params);
+            for (v, view) in views.views.iter().enumerate() {
+                let camera_from_world = view.world_from_camera.inverse();
+                let rotation = camera_from_world.rotation.to_rotation_matrix().into_inner();
+                let translation = camera_from_world.translation.vector;
+                let mut hit = vec![false; surface.len()];
+                let mut outside = 0;
+                for p in &surface.points {
+                    let pixel = params
+                        .intrinsics
+                        .project(&Point3::from(rotation * p.position.coords + translation));
+                    if !pixel.is_some_and(|px| params.intrinsics.contains(&px)) {
+                        outside += 1;
+                        continue;
+                    }
+                    if let Some(li) = occupancy.traverse(&view.position, &p.position, false) {
+                        hit[surface.index[li] as usize] = true;
+                    }
+                }
+                if outside > 0 {
+                    partly += 1;
+                } else {
+                    wholly += 1;
+                }
+                let expected: Vec<usize> = (0..surface.len()).filter(|&i| hit[i]).collect();
+                assert_eq!(vis.points_of(v), expected, "radius {radius} view {v}");
+            }
+        }
+        assert!(partly > 10 && wholly > 10, "{partly} {wholly}");
     }
 
     #[test]
