@@ -208,8 +208,9 @@ struct Occupancy<'a> {
     /// Box of the occupied voxels, world frame (rays are clipped to it).
     box_min: Point3<f64>,
     box_max: Point3<f64>,
-    /// Box of the points themselves (their voxels' centres as `SurfaceSet` builds them), half
-    /// a voxel inside the one above: the FOV test's bound.
+    /// Box of the points' positions (their voxels' centres as `SurfaceSet` builds them),
+    /// widened by a hair so that rounding in the projection cannot put a point on its faces
+    /// outside an image that its corners are inside: the FOV shortcut's bound.
     points_min: Point3<f64>,
     points_max: Point3<f64>,
 }
@@ -241,15 +242,14 @@ impl<'a> Occupancy<'a> {
         };
         let lattice = surface.points.iter().all(|p| g.center(p.key) == p.position);
         let (mut points_min, mut points_max) = (box_min, box_max);
-        for (i, p) in surface.points.iter().enumerate() {
-            for a in 0..3 {
-                if i == 0 || p.position[a] < points_min[a] {
-                    points_min[a] = p.position[a];
-                }
-                if i == 0 || p.position[a] > points_max[a] {
-                    points_max[a] = p.position[a];
-                }
+        if let Some(first) = surface.points.first() {
+            (points_min, points_max) = (first.position, first.position);
+            for p in &surface.points {
+                points_min = points_min.inf(&p.position);
+                points_max = points_max.sup(&p.position);
             }
+            let hair = Vector3::repeat(1e-6 * g.voxel_size);
+            (points_min, points_max) = (points_min - hair, points_max + hair);
         }
         Self {
             surface,
@@ -326,8 +326,8 @@ impl<'a> Occupancy<'a> {
     /// The traversal of the ray from `from` whose axes are `axes`.
     fn walk(&self, from: &Point3<f64>, axes: [&Axis; 3], jumps: bool) -> Option<usize> {
         let [ax, ay, az] = axes;
-        // Clip the segment to the box of occupied voxels. Plain comparisons: every bound is a
-        // number (an axis the ray runs along has infinite ones).
+        // Clip the segment to the box of occupied voxels. Plain comparisons: a ray between two
+        // finite points has no NaN bound (an axis it runs along has infinite ones).
         let t0 = max2(max2(0.0, ax.near), max2(ay.near, az.near));
         let t1 = min2(min2(1.0, ax.far), min2(ay.far, az.far));
         if t0 > t1 {
@@ -348,7 +348,7 @@ impl<'a> Occupancy<'a> {
             // Parameter at which the ray entered the current voxel.
             let mut t_enter = t_start;
             loop {
-                let clearance = *self.clearance.get(li)?;
+                let clearance = self.clearance[li];
                 if clearance == 0 {
                     return Some(li);
                 }
@@ -405,9 +405,10 @@ fn min2(a: f64, b: f64) -> f64 {
 /// reordered so that every step forward comes before every step back). The passes run on a
 /// copy padded by one voxel of `u8::MAX`, so no neighbour needs a bounds test.
 ///
-/// Per row of voxels along z, 12 of the 13 neighbours lie in four rows already final (the
-/// previous plane's three and the previous row), so their minimum is taken a whole row at a
-/// time (byte-wise, which vectorises); only the neighbour along the row itself needs a scan.
+/// Per row of voxels along z, 12 of the 13 neighbours lie in four rows already final (forward:
+/// the previous plane's three and the previous row; backward: the next plane's three and the
+/// next row), so their minimum is taken a whole row at a time (byte-wise, which vectorises);
+/// only the neighbour along the row itself needs a scan.
 fn chessboard_distance(dims: [usize; 3], occupied: impl Iterator<Item = [u32; 3]>) -> Vec<u8> {
     let padded = [dims[0] + 2, dims[1] + 2, dims[2] + 2];
     let stride = [padded[1] * padded[2], padded[2], 1];
@@ -420,7 +421,7 @@ fn chessboard_distance(dims: [usize; 3], occupied: impl Iterator<Item = [u32; 3]
     let mut nearest = vec![u8::MAX; n];
     // One row's pass: `rows` are the four final neighbouring rows (their first voxel's index),
     // `row` the row itself; `forward` scans it towards +z.
-    let mut pass = |field: &mut Vec<u8>, row: usize, rows: [usize; 4], forward: bool| {
+    let mut pass = |field: &mut [u8], row: usize, rows: [usize; 4], forward: bool| {
         nearest.fill(u8::MAX);
         for r in rows {
             let (lo, mid, hi) = (
@@ -828,9 +829,16 @@ mod tests {
     #[test]
     fn compute_equals_a_reference_that_tests_every_point_and_steps_every_voxel() {
         use rand::{Rng, SeedableRng};
-        let (surface, _) = cube_case();
-        let occupancy = Occupancy::new(&surface);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let (on_lattice, _) = cube_case();
+        // The same voxels with every point moved inside its voxel: the per-ray path.
+        let mut off_lattice = on_lattice.clone();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let voxel = on_lattice.grid.voxel_size;
+        for p in &mut off_lattice.points {
+            for a in 0..3 {
+                p.position[a] += (rng.random::<f64>() - 0.5) * 0.8 * voxel;
+            }
+        }
         let dirs: Vec<Vector3<f64>> = (0..24)
             .map(|_| {
                 Vector3::new(
@@ -844,39 +852,48 @@ mod tests {
             intrinsics: Intrinsics::from_fov(64, 48, 70f64.to_radians()),
             max_incidence: None,
         };
-        let (mut partly, mut wholly) = (0, 0);
-        // Near cameras see part of the cube, far ones all of it: both FOV paths.
-        for radius in [1.1, 1.6, 3.5] {
-            let views = ViewSpace::from_directions(Point3::origin(), radius, &dirs);
-            let vis = compute(&surface, &views, &params);
-            for (v, view) in views.views.iter().enumerate() {
-                let camera_from_world = view.world_from_camera.inverse();
-                let rotation = camera_from_world.rotation.to_rotation_matrix().into_inner();
-                let translation = camera_from_world.translation.vector;
-                let mut hit = vec![false; surface.len()];
-                let mut outside = 0;
-                for p in &surface.points {
-                    let pixel = params
-                        .intrinsics
-                        .project(&Point3::from(rotation * p.position.coords + translation));
-                    if !pixel.is_some_and(|px| params.intrinsics.contains(&px)) {
-                        outside += 1;
-                        continue;
+        for surface in [&on_lattice, &off_lattice] {
+            let occupancy = Occupancy::new(surface);
+            let (mut partly, mut wholly) = (0, 0);
+            // Near cameras see part of the cube, far ones all of it: both FOV paths.
+            for radius in [1.1, 1.6, 3.5] {
+                let views = ViewSpace::from_directions(Point3::origin(), radius, &dirs);
+                let vis = compute(surface, &views, &params);
+                for (v, view) in views.views.iter().enumerate() {
+                    let camera_from_world = view.world_from_camera.inverse();
+                    let rotation = camera_from_world.rotation.to_rotation_matrix().into_inner();
+                    let translation = camera_from_world.translation.vector;
+                    let mut hit = vec![false; surface.len()];
+                    let mut outside = 0;
+                    for p in &surface.points {
+                        let pixel = params
+                            .intrinsics
+                            .project(&Point3::from(rotation * p.position.coords + translation));
+                        if !pixel.is_some_and(|px| params.intrinsics.contains(&px)) {
+                            outside += 1;
+                            continue;
+                        }
+                        if let Some(li) = occupancy.traverse(&view.position, &p.position, false) {
+                            hit[surface.index[li] as usize] = true;
+                        }
                     }
-                    if let Some(li) = occupancy.traverse(&view.position, &p.position, false) {
-                        hit[surface.index[li] as usize] = true;
+                    if outside > 0 {
+                        partly += 1;
+                    } else {
+                        wholly += 1;
                     }
+                    let expected: Vec<usize> = (0..surface.len()).filter(|&i| hit[i]).collect();
+                    assert_eq!(
+                        vis.points_of(v),
+                        expected,
+                        "lattice {} radius {radius} view {v}",
+                        occupancy.lattice
+                    );
                 }
-                if outside > 0 {
-                    partly += 1;
-                } else {
-                    wholly += 1;
-                }
-                let expected: Vec<usize> = (0..surface.len()).filter(|&i| hit[i]).collect();
-                assert_eq!(vis.points_of(v), expected, "radius {radius} view {v}");
             }
+            assert!(partly > 10 && wholly > 10, "{partly} {wholly}");
         }
-        assert!(partly > 10 && wholly > 10, "{partly} {wholly}");
+        assert!(!Occupancy::new(&off_lattice).lattice);
     }
 
     #[test]
