@@ -123,6 +123,7 @@ impl Visibility {
 pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParams) -> Visibility {
     use rayon::prelude::*;
     let occupancy = Occupancy::new(surface);
+    let points_box = points_box_corners(surface);
     let cos_limit = params.max_incidence.map(f64::cos);
     let columns: Vec<Vec<u32>> = views
         .views
@@ -146,7 +147,7 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
             };
             // The image region is convex, so when the box of the points projects inside the
             // image every point does: the per-point test is then skipped.
-            let whole_box_in_view = occupancy.points_box_corners().iter().all(in_image);
+            let whole_box_in_view = points_box.iter().all(in_image);
             let lattice = occupancy.lattice.then(|| occupancy.lattice_axes(&eye));
             let mut hit = vec![false; surface.len()];
             for p in &surface.points {
@@ -190,6 +191,29 @@ pub fn compute(surface: &SurfaceSet, views: &ViewSpace, params: &VisibilityParam
         }
     }
     vis
+}
+
+/// The eight corners of the box of the points' positions, widened by a millionth of a voxel
+/// so that rounding in the projection cannot put a point on its faces outside an image that
+/// its corners are inside: the FOV shortcut's bound.
+fn points_box_corners(surface: &SurfaceSet) -> [Point3<f64>; 8] {
+    let hair = Vector3::repeat(1e-6 * surface.grid.voxel_size);
+    let positions = surface.points.iter().map(|p| p.position);
+    let (Some(a), Some(b)) = (
+        positions.clone().reduce(|a, b| a.inf(&b)),
+        positions.reduce(|a, b| a.sup(&b)),
+    ) else {
+        // No points: nothing to test.
+        return [surface.grid.origin; 8];
+    };
+    let (a, b) = (a - hair, b + hair);
+    [0, 1, 2, 3, 4, 5, 6, 7].map(|i| {
+        Point3::new(
+            if i & 1 == 0 { a.x } else { b.x },
+            if i & 2 == 0 { a.y } else { b.y },
+            if i & 4 == 0 { a.z } else { b.z },
+        )
+    })
 }
 
 mod occupancy;

@@ -1,7 +1,7 @@
 //! The ray traversal of [`super::compute`]: occupied voxels with a Chebyshev distance field,
 //! and the exact 3-D DDA that jumps through empty space.
 
-use nalgebra::{Point3, Vector3};
+use nalgebra::Point3;
 
 use crate::surface_set::{SurfaceSet, VoxelGrid};
 
@@ -21,11 +21,6 @@ pub(super) struct Occupancy<'a> {
     /// Box of the occupied voxels, world frame (rays are clipped to it).
     box_min: Point3<f64>,
     box_max: Point3<f64>,
-    /// Box of the points' positions (their voxels' centres as `SurfaceSet` builds them),
-    /// widened by a hair so that rounding in the projection cannot put a point on its faces
-    /// outside an image that its corners are inside: the FOV shortcut's bound.
-    points_min: Point3<f64>,
-    points_max: Point3<f64>,
 }
 
 impl<'a> Occupancy<'a> {
@@ -54,37 +49,13 @@ impl<'a> Occupancy<'a> {
             (corner(key_min, 0.0), corner(key_max, 1.0))
         };
         let lattice = surface.points.iter().all(|p| g.center(p.key) == p.position);
-        let (mut points_min, mut points_max) = (box_min, box_max);
-        if let Some(first) = surface.points.first() {
-            (points_min, points_max) = (first.position, first.position);
-            for p in &surface.points {
-                points_min = points_min.inf(&p.position);
-                points_max = points_max.sup(&p.position);
-            }
-            let hair = Vector3::repeat(1e-6 * g.voxel_size);
-            (points_min, points_max) = (points_min - hair, points_max + hair);
-        }
         Self {
             surface,
             lattice,
             clearance,
             box_min,
             box_max,
-            points_min,
-            points_max,
         }
-    }
-
-    /// The eight corners of the box of the points.
-    pub(super) fn points_box_corners(&self) -> [Point3<f64>; 8] {
-        let (a, b) = (self.points_min, self.points_max);
-        [0, 1, 2, 3, 4, 5, 6, 7].map(|i| {
-            Point3::new(
-                if i & 1 == 0 { a.x } else { b.x },
-                if i & 2 == 0 { a.y } else { b.y },
-                if i & 4 == 0 { a.z } else { b.z },
-            )
-        })
     }
 
     /// Linear index of the first occupied voxel on the segment from `from` to `to` (inclusive of
@@ -419,6 +390,7 @@ mod tests {
     use super::*;
     use crate::surface_set::SurfaceParams;
     use crate::visibility::tests::cube_case;
+    use nalgebra::Vector3;
     use protocol::shapes;
 
     #[test]
