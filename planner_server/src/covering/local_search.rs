@@ -51,7 +51,9 @@ pub(super) struct LocalSearch<'a> {
     selected: Vec<bool>,
     selected_bits: Vec<u64>,
     members: Vec<usize>,
-    cover: Vec<u32>,
+    /// Per row: selected views in it minus its need (short below 0, tight at 0 or below), kept
+    /// in one array so a move's row updates read nothing else.
+    slack: Vec<i32>,
     weight: Vec<u64>,
     /// Rows with `cover < need` (bitset over rows) and as a list with each row's place in it.
     short_bits: Vec<u64>,
@@ -113,7 +115,11 @@ impl<'a> LocalSearch<'a> {
             selected: vec![false; n],
             selected_bits: vec![0; problem.words],
             members: Vec::new(),
-            cover: vec![0; n_rows],
+            slack: problem
+                .rows
+                .iter()
+                .map(|r| -i32::try_from(r.need).unwrap_or(i32::MAX))
+                .collect(),
             weight: vec![1; n_rows],
             short_bits: vec![0; row_words],
             short: Vec::new(),
@@ -196,28 +202,30 @@ impl<'a> LocalSearch<'a> {
         }
     }
 
-    /// Changes row `r`'s cover by one, keeping the short and tight sets current. Most changes
-    /// leave both unchanged (a view is in many rows that are met several times over), so that
-    /// test is inlined into the moves and the update is not.
+    /// Changes row `r`'s cover by one, keeping the short and tight sets current; returns the
+    /// slack before the change. Most changes leave both sets unchanged (a view is in many
+    /// rows that are met several times over), so that test is inlined into the moves and the
+    /// update is not.
     #[inline]
-    fn cover_changed(&mut self, r: usize, up: bool) {
-        let need = self.problem.rows[r].need;
-        let before = self.cover[r];
+    fn cover_changed(&mut self, r: usize, up: bool) -> i32 {
+        let before = self.slack[r];
         let after = if up { before + 1 } else { before - 1 };
-        self.cover[r] = after;
-        // A cover of one more or one less changes a state only next to the need.
-        if before.abs_diff(need) <= 1 && after.abs_diff(need) <= 1 {
-            self.state_changed(r, before, after, need);
+        self.slack[r] = after;
+        // Short is a slack below 0 and tight one of 0 or below, so a change of one changes a
+        // state only between the slacks −1, 0 and 1.
+        if (-1..=1).contains(&before) && (-1..=1).contains(&after) {
+            self.state_changed(r, before, after);
         }
+        before
     }
 
     #[inline(never)]
-    fn state_changed(&mut self, r: usize, before: u32, after: u32, need: u32) {
-        if (before < need) != (after < need) {
-            self.set_short(r, after < need);
+    fn state_changed(&mut self, r: usize, before: i32, after: i32) {
+        if (before < 0) != (after < 0) {
+            self.set_short(r, after < 0);
         }
-        if (before <= need) != (after <= need) {
-            self.set_tight(r, after <= need);
+        if (before <= 0) != (after <= 0) {
+            self.set_tight(r, after <= 0);
         }
     }
 
@@ -227,8 +235,8 @@ impl<'a> LocalSearch<'a> {
         for i in 0..self.view_rows[v].len() {
             let r = self.view_rows[v][i] as usize;
             // A row only turns loose when covered more: the members before `v` lose its weight.
-            self.cover_changed(r, true);
-            if bit(&self.tight_bits, r) {
+            // It is tight after the change where its slack was below 0 before.
+            if self.cover_changed(r, true) < 0 {
                 loss += self.weight[r];
             }
         }
