@@ -20,7 +20,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use super::{bit, clear_bit, ones, popcount, set_bit, CoveringProblem};
+use super::{bit, clear_bit, ones, set_bit, CoveringProblem};
 
 /// Moves tried by [`LocalSearch::repair`]. Repairs that succeed are quick (at most 70 moves
 /// over the six asset objects at α = 1, 6, 10); a failure is cheaper to settle by the LP
@@ -33,11 +33,17 @@ const TABU_TENURE: usize = 4;
 /// The search state at one β.
 pub(super) struct LocalSearch<'a> {
     problem: &'a CoveringProblem,
-    /// Rows containing each view, as a list and as a bitset over rows.
-    view_rows: Vec<Vec<u32>>,
+    /// Rows containing each view, as a list (`view_row_list[view_start[v]..view_start[v + 1]]`,
+    /// flat like the rows' views) and as a bitset over rows.
+    view_row_list: Vec<u32>,
+    view_start: Vec<usize>,
     view_row_bits: Vec<Vec<u64>>,
-    /// Views of each row.
-    row_views: Vec<Vec<u32>>,
+    /// Views of each row: `row_view_list[row_start[r]..row_start[r + 1]]`, and as bitsets over
+    /// views, `words` per row. Flat arrays, so a row's views are one read away (a move touches
+    /// rows all over the problem).
+    row_view_list: Vec<u32>,
+    row_start: Vec<usize>,
+    row_bits: Vec<u64>,
     /// Per view: total weight of the short rows that contain it; per selected view: of the
     /// tight rows (unused for the others).
     gain: Vec<u64>,
@@ -79,34 +85,49 @@ impl<'a> LocalSearch<'a> {
         let n = problem.n_views;
         let n_rows = problem.rows.len();
         let row_words = n_rows.div_ceil(64).max(1);
-        // Each list allocated once at its length.
-        let row_views: Vec<Vec<u32>> = problem
+        let mut row_start = Vec::with_capacity(n_rows + 1);
+        row_start.push(0);
+        let mut row_view_list = Vec::new();
+        for row in &problem.rows {
+            row_view_list.extend(ones(&row.views).map(|v| v as u32));
+            row_start.push(row_view_list.len());
+        }
+        let words = problem.words;
+        let row_bits: Vec<u64> = problem
             .rows
             .iter()
-            .map(|row| {
-                let mut views = Vec::with_capacity(popcount(&row.views) as usize);
-                views.extend(ones(&row.views).map(|v| v as u32));
-                views
-            })
+            .flat_map(|row| (0..words).map(|w| row.views.get(w).copied().unwrap_or(0)))
             .collect();
         let mut rows_of = vec![0usize; n];
-        for &v in row_views.iter().flatten() {
+        for &v in &row_view_list {
             rows_of[v as usize] += 1;
         }
-        let mut view_rows: Vec<Vec<u32>> = rows_of.iter().map(|&k| Vec::with_capacity(k)).collect();
+        let mut view_start = Vec::with_capacity(n + 1);
+        view_start.push(0);
+        for &k in &rows_of {
+            view_start.push(view_start[view_start.len() - 1] + k);
+        }
+        // Each view's rows in row order: the next free place of each view's list.
+        let mut next = view_start[..n].to_vec();
+        let mut view_row_list = vec![0u32; row_view_list.len()];
         let mut view_row_bits = vec![vec![0u64; row_words]; n];
-        for (r, views) in row_views.iter().enumerate() {
-            for &v in views {
-                view_rows[v as usize].push(r as u32);
-                set_bit(&mut view_row_bits[v as usize], r);
+        for r in 0..n_rows {
+            for &v in &row_view_list[row_start[r]..row_start[r + 1]] {
+                let v = v as usize;
+                view_row_list[next[v]] = r as u32;
+                next[v] += 1;
+                set_bit(&mut view_row_bits[v], r);
             }
         }
         let conflicts = problem.conflict_sets(beta);
         let mut search = Self {
             problem,
-            view_rows,
+            view_row_list,
+            view_start,
             view_row_bits,
-            row_views,
+            row_view_list,
+            row_start,
+            row_bits,
             gain: vec![0; n],
             loss: vec![0; n],
             conflicts,
@@ -141,7 +162,7 @@ impl<'a> LocalSearch<'a> {
     /// Adds (`up`) or removes row `r`'s weight to the gain of each of its views.
     fn spread_gain(&mut self, r: usize, up: bool) {
         let w = self.weight[r];
-        for &v in &self.row_views[r] {
+        for &v in &self.row_view_list[self.row_start[r]..self.row_start[r + 1]] {
             let s = &mut self.gain[v as usize];
             *s = if up { *s + w } else { *s - w };
         }
@@ -150,7 +171,8 @@ impl<'a> LocalSearch<'a> {
     /// Adds (`up`) or removes row `r`'s weight to the loss of each of its selected views.
     fn spread_loss(&mut self, r: usize, up: bool) {
         let w = self.weight[r];
-        let views = &self.problem.rows[r].views;
+        let words = self.selected_bits.len();
+        let views = &self.row_bits[r * words..(r + 1) * words];
         for (word, (&a, &b)) in views.iter().zip(&self.selected_bits).enumerate() {
             let mut bits = a & b;
             while bits != 0 {
@@ -175,7 +197,7 @@ impl<'a> LocalSearch<'a> {
         self.weight.iter_mut().for_each(|x| *x = w);
         self.gain.iter_mut().for_each(|g| *g = 0);
         self.loss.iter_mut().for_each(|l| *l = 0);
-        for r in 0..self.row_views.len() {
+        for r in 0..self.weight.len() {
             if bit(&self.short_bits, r) {
                 self.spread_gain(r, true);
             }
@@ -232,8 +254,8 @@ impl<'a> LocalSearch<'a> {
     fn add(&mut self, v: usize) {
         debug_assert!(!self.selected[v]);
         let mut loss = 0;
-        for i in 0..self.view_rows[v].len() {
-            let r = self.view_rows[v][i] as usize;
+        for i in self.view_start[v]..self.view_start[v + 1] {
+            let r = self.view_row_list[i] as usize;
             // A row only turns loose when covered more: the members before `v` lose its weight.
             // It is tight after the change where its slack was below 0 before.
             if self.cover_changed(r, true) < 0 {
@@ -252,9 +274,9 @@ impl<'a> LocalSearch<'a> {
         self.selected[v] = false;
         clear_bit(&mut self.selected_bits, v);
         self.members.retain(|&m| m != v);
-        for i in 0..self.view_rows[v].len() {
+        for i in self.view_start[v]..self.view_start[v + 1] {
             // A row only turns tight when covered less: the members left gain its weight.
-            self.cover_changed(self.view_rows[v][i] as usize, false);
+            self.cover_changed(self.view_row_list[i] as usize, false);
         }
         self.loss[v] = 0;
         self.changed_at[v] = self.iteration;
@@ -397,7 +419,8 @@ impl<'a> LocalSearch<'a> {
             // them freely makes the search much weaker on real objects), but without them a
             // search can be left with no move at all.
             let mut best: Option<(bool, i64, u64, usize)> = None;
-            for v in ones(&self.problem.rows[r].views) {
+            let words = self.selected_bits.len();
+            for v in ones(&self.row_bits[r * words..(r + 1) * words]) {
                 if self.selected[v] || self.banned[v] || self.recent(v) {
                     continue;
                 }
@@ -405,13 +428,18 @@ impl<'a> LocalSearch<'a> {
                 if displaced.iter().any(|&u| self.locked[u]) {
                     continue;
                 }
+                let few = displaced.len() <= 1;
+                let gain = self.gain(v) as i64;
+                // The gain bounds the score from above (a swap loses nothing or more), so a
+                // candidate whose bound is below the best cannot win and its losses are not
+                // summed. Its random draw still is, so every later choice draws the same.
+                let beaten = best.is_some_and(|b| (few, gain) < (b.0, b.1));
+                let draw = self.rng.random::<u64>();
+                if beaten {
+                    continue;
+                }
                 let lost: u64 = displaced.iter().map(|&u| self.swap_loss(u, v)).sum();
-                let key = (
-                    displaced.len() <= 1,
-                    self.gain(v) as i64 - lost as i64,
-                    self.rng.random::<u64>(),
-                    v,
-                );
+                let key = (few, gain - lost as i64, draw, v);
                 if best.is_none_or(|b| key > b) {
                     best = Some(key);
                 }
@@ -444,11 +472,11 @@ impl<'a> LocalSearch<'a> {
                 // A short row is tight too: its views gain and lose one each.
                 debug_assert!(bit(&self.tight_bits, r));
                 self.weight[r] += 1;
-                for &v in &self.row_views[r] {
+                for &v in &self.row_view_list[self.row_start[r]..self.row_start[r + 1]] {
                     self.gain[v as usize] += 1;
                 }
-                for (word, (&a, &b)) in self.problem.rows[r]
-                    .views
+                let words = self.selected_bits.len();
+                for (word, (&a, &b)) in self.row_bits[r * words..(r + 1) * words]
                     .iter()
                     .zip(&self.selected_bits)
                     .enumerate()
