@@ -151,11 +151,17 @@ impl<'a> LocalSearch<'a> {
             rng: ChaCha8Rng::seed_from_u64(seed),
         };
         search.iteration = TABU_TENURE + 1;
+        // Every row starts short and tight (nothing selected; rows need at least one view):
+        // the state that setting them so one by one leaves, set at once. Each view's gain is
+        // the count of its rows (all of weight 1); with nothing selected there is no loss.
         for r in 0..n_rows {
-            // Every row starts short (nothing selected; rows need at least one view).
-            search.set_short(r, true);
-            search.set_tight(r, true);
+            set_bit(&mut search.short_bits, r);
+            set_bit(&mut search.tight_bits, r);
         }
+        search.short = (0..n_rows).collect();
+        search.short_at = (0..n_rows).collect();
+        search.gain = rows_of.iter().map(|&k| k as u64).collect();
+        debug_assert!(search.scores_consistent());
         search
     }
 
