@@ -430,8 +430,10 @@ impl<'a> Pfhrgb<'a> {
         // Counts per byte of the cached entry, so no count needs a test: the bins below 125 are
         // PCL's, and a skipped pair's bytes land above them. A point paired with itself (PCL
         // skips it) is never looked up.
-        let mut geometric = [0u32; 256];
-        let mut colour = [0u32; 256];
+        // The two orders of a pair count into separate tables (summed at the end), so a pair
+        // whose orders share a bin does not wait on its own first increment.
+        let mut geometric = [[0u32; 256]; 2];
+        let mut colour = [[0u32; 256]; 2];
         for (i, (&a, &code_a)) in self.neighbours.iter().zip(&self.codes).enumerate() {
             let to_slot = centre - code_a;
             let row = &mut self.cache.entries[a * slots..(a + 1) * slots];
@@ -455,14 +457,21 @@ impl<'a> Pfhrgb<'a> {
                     row[slot] = entry;
                 }
                 let [g_ab, c_ab, g_ba, c_ba] = entry.to_le_bytes();
-                geometric[usize::from(g_ab)] += 1;
-                colour[usize::from(c_ab)] += 1;
-                geometric[usize::from(g_ba)] += 1;
-                colour[usize::from(c_ba)] += 1;
+                geometric[0][usize::from(g_ab)] += 1;
+                colour[0][usize::from(c_ab)] += 1;
+                geometric[1][usize::from(g_ba)] += 1;
+                colour[1][usize::from(c_ba)] += 1;
             }
         }
-        hist[..125].copy_from_slice(&geometric[..125]);
-        hist[125..].copy_from_slice(&colour[..125]);
+        for (h, (a, b)) in hist[..125]
+            .iter_mut()
+            .zip(geometric[0].iter().zip(&geometric[1]))
+        {
+            *h = a + b;
+        }
+        for (h, (a, b)) in hist[125..].iter_mut().zip(colour[0].iter().zip(&colour[1])) {
+            *h = a + b;
+        }
         true
     }
 }
