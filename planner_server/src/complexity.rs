@@ -463,14 +463,14 @@ impl<'a> Pfhrgb<'a> {
                 colour[1][usize::from(c_ba)] += 1;
             }
         }
-        for (h, (a, b)) in hist[..125]
+        for (h, (ab, ba)) in hist[..125]
             .iter_mut()
             .zip(geometric[0].iter().zip(&geometric[1]))
         {
-            *h = a + b;
+            *h = ab + ba;
         }
-        for (h, (a, b)) in hist[125..].iter_mut().zip(colour[0].iter().zip(&colour[1])) {
-            *h = a + b;
+        for (h, (ab, ba)) in hist[125..].iter_mut().zip(colour[0].iter().zip(&colour[1])) {
+            *h = ab + ba;
         }
         true
     }

@@ -39,8 +39,8 @@ pub(super) struct LocalSearch<'a> {
     view_start: Vec<usize>,
     view_row_bits: Vec<Vec<u64>>,
     /// Views of each row: `row_view_list[row_start[r]..row_start[r + 1]]`, and as bitsets over
-    /// views, `words` per row. Flat arrays, so a row's views are one read away (a move touches
-    /// rows all over the problem).
+    /// views, `problem.words` words per row. Flat arrays, so a row's views are one read away (a
+    /// move touches rows all over the problem).
     row_view_list: Vec<u32>,
     row_start: Vec<usize>,
     row_bits: Vec<u64>,
@@ -58,14 +58,14 @@ pub(super) struct LocalSearch<'a> {
     selected_bits: Vec<u64>,
     members: Vec<usize>,
     /// Per row: selected views in it minus its need (short below 0, tight at 0 or below), kept
-    /// in one array so a move's row updates read nothing else.
+    /// in one array, so a row update that changes no state reads only this array.
     slack: Vec<i32>,
     weight: Vec<u64>,
-    /// Rows with `cover < need` (bitset over rows) and as a list with each row's place in it.
+    /// Rows with slack below 0 (bitset over rows) and as a list with each row's place in it.
     short_bits: Vec<u64>,
     short: Vec<usize>,
     short_at: Vec<usize>,
-    /// Rows with `cover <= need`: dropping one of their views leaves them short.
+    /// Rows with slack 0 or below: dropping one of their views leaves them short.
     tight_bits: Vec<u64>,
     /// Move at which each view last changed state.
     changed_at: Vec<usize>,
@@ -120,6 +120,14 @@ impl<'a> LocalSearch<'a> {
             }
         }
         let conflicts = problem.conflict_sets(beta);
+        // Every row starts short and tight (nothing selected; rows need at least one view), in
+        // the state that `set_short` and `set_tight` row by row would leave: the rows listed in
+        // order, each view's gain the count of its rows (all of weight 1), and with nothing
+        // selected no view has a loss.
+        let mut all_rows = vec![0u64; row_words];
+        for r in 0..n_rows {
+            set_bit(&mut all_rows, r);
+        }
         let mut search = Self {
             problem,
             view_row_list,
@@ -128,7 +136,7 @@ impl<'a> LocalSearch<'a> {
             row_view_list,
             row_start,
             row_bits,
-            gain: vec![0; n],
+            gain: rows_of.iter().map(|&k| k as u64).collect(),
             loss: vec![0; n],
             conflicts,
             locked: (0..n).map(|v| bit(on, v) || problem.fixed[v]).collect(),
@@ -136,31 +144,23 @@ impl<'a> LocalSearch<'a> {
             selected: vec![false; n],
             selected_bits: vec![0; problem.words],
             members: Vec::new(),
+            // A row's need is at most its view count (the problem keeps no row it cannot meet),
+            // so it fits.
             slack: problem
                 .rows
                 .iter()
                 .map(|r| -i32::try_from(r.need).unwrap_or(i32::MAX))
                 .collect(),
             weight: vec![1; n_rows],
-            short_bits: vec![0; row_words],
-            short: Vec::new(),
-            short_at: vec![usize::MAX; n_rows],
-            tight_bits: vec![0; row_words],
+            short_bits: all_rows.clone(),
+            short: (0..n_rows).collect(),
+            short_at: (0..n_rows).collect(),
+            tight_bits: all_rows,
             changed_at: vec![0; n],
             iteration: 0,
             rng: ChaCha8Rng::seed_from_u64(seed),
         };
         search.iteration = TABU_TENURE + 1;
-        // Every row starts short and tight (nothing selected; rows need at least one view):
-        // the state that setting them so one by one leaves, set at once. Each view's gain is
-        // the count of its rows (all of weight 1); with nothing selected there is no loss.
-        for r in 0..n_rows {
-            set_bit(&mut search.short_bits, r);
-            set_bit(&mut search.tight_bits, r);
-        }
-        search.short = (0..n_rows).collect();
-        search.short_at = (0..n_rows).collect();
-        search.gain = rows_of.iter().map(|&k| k as u64).collect();
         debug_assert!(search.scores_consistent());
         search
     }
@@ -177,7 +177,7 @@ impl<'a> LocalSearch<'a> {
     /// Adds (`up`) or removes row `r`'s weight to the loss of each of its selected views.
     fn spread_loss(&mut self, r: usize, up: bool) {
         let w = self.weight[r];
-        let words = self.selected_bits.len();
+        let words = self.problem.words;
         let views = &self.row_bits[r * words..(r + 1) * words];
         for (word, (&a, &b)) in views.iter().zip(&self.selected_bits).enumerate() {
             let mut bits = a & b;
@@ -425,7 +425,7 @@ impl<'a> LocalSearch<'a> {
             // them freely makes the search much weaker on real objects), but without them a
             // search can be left with no move at all.
             let mut best: Option<(bool, i64, u64, usize)> = None;
-            let words = self.selected_bits.len();
+            let words = self.problem.words;
             for v in ones(&self.row_bits[r * words..(r + 1) * words]) {
                 if self.selected[v] || self.banned[v] || self.recent(v) {
                     continue;
@@ -437,8 +437,9 @@ impl<'a> LocalSearch<'a> {
                 let few = displaced.len() <= 1;
                 let gain = self.gain(v) as i64;
                 // The gain bounds the score from above (a swap loses nothing or more), so a
-                // candidate whose bound is below the best cannot win and its losses are not
-                // summed. Its random draw still is, so every later choice draws the same.
+                // candidate whose (displaces at most one, gain) is below the best's (displaces
+                // at most one, score) cannot win, and its losses are not summed. Its random draw
+                // is still taken, so every later draw is the same.
                 let beaten = best.is_some_and(|b| (few, gain) < (b.0, b.1));
                 let draw = self.rng.random::<u64>();
                 if beaten {
@@ -481,7 +482,7 @@ impl<'a> LocalSearch<'a> {
                 for &v in &self.row_view_list[self.row_start[r]..self.row_start[r + 1]] {
                     self.gain[v as usize] += 1;
                 }
-                let words = self.selected_bits.len();
+                let words = self.problem.words;
                 for (word, (&a, &b)) in self.row_bits[r * words..(r + 1) * words]
                     .iter()
                     .zip(&self.selected_bits)
