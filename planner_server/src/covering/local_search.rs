@@ -33,16 +33,13 @@ const TABU_TENURE: usize = 4;
 /// The search state at one β.
 pub(super) struct LocalSearch<'a> {
     problem: &'a CoveringProblem,
-    /// Rows containing each view, as a list (`view_row_list[view_start[v]..view_start[v + 1]]`,
-    /// flat like the rows' views) and as a bitset over rows.
-    view_row_list: Vec<u32>,
-    view_start: Vec<usize>,
+    /// Rows containing each view, as a list and as a bitset over rows.
+    view_rows: FlatLists,
     view_row_bits: Vec<Vec<u64>>,
-    /// Views of each row: `row_view_list[row_start[r]..row_start[r + 1]]`, and as bitsets over
-    /// views, `problem.words` words per row. Flat arrays, so a row's views are one read away (a
+    /// Views of each row, as a list and as a bitset over views (`problem.words` words per row,
+    /// flat: see [`LocalSearch::row_bits`]). Flat arrays, so a row's views are one read away (a
     /// move touches rows all over the problem).
-    row_view_list: Vec<u32>,
-    row_start: Vec<usize>,
+    row_views: FlatLists,
     row_bits: Vec<u64>,
     /// Per view: total weight of the short rows that contain it; per selected view: of the
     /// tight rows (unused for the others).
@@ -85,12 +82,9 @@ impl<'a> LocalSearch<'a> {
         let n = problem.n_views;
         let n_rows = problem.rows.len();
         let row_words = n_rows.div_ceil(64).max(1);
-        let mut row_start = Vec::with_capacity(n_rows + 1);
-        row_start.push(0);
-        let mut row_view_list = Vec::new();
+        let mut row_views = FlatLists::new();
         for row in &problem.rows {
-            row_view_list.extend(ones(&row.views).map(|v| v as u32));
-            row_start.push(row_view_list.len());
+            row_views.push(ones(&row.views).map(|v| v as u32));
         }
         let words = problem.words;
         let row_bits: Vec<u64> = problem
@@ -99,22 +93,17 @@ impl<'a> LocalSearch<'a> {
             .flat_map(|row| (0..words).map(|w| row.views.get(w).copied().unwrap_or(0)))
             .collect();
         let mut rows_of = vec![0usize; n];
-        for &v in &row_view_list {
+        for &v in &row_views.list {
             rows_of[v as usize] += 1;
         }
-        let mut view_start = Vec::with_capacity(n + 1);
-        view_start.push(0);
-        for &k in &rows_of {
-            view_start.push(view_start[view_start.len() - 1] + k);
-        }
+        let mut view_rows = FlatLists::with_lengths(&rows_of);
         // Each view's rows in row order: the next free place of each view's list.
-        let mut next = view_start[..n].to_vec();
-        let mut view_row_list = vec![0u32; row_view_list.len()];
+        let mut next = view_rows.start[..n].to_vec();
         let mut view_row_bits = vec![vec![0u64; row_words]; n];
         for r in 0..n_rows {
-            for &v in &row_view_list[row_start[r]..row_start[r + 1]] {
+            for &v in row_views.of(r) {
                 let v = v as usize;
-                view_row_list[next[v]] = r as u32;
+                view_rows.list[next[v]] = r as u32;
                 next[v] += 1;
                 set_bit(&mut view_row_bits[v], r);
             }
@@ -130,11 +119,9 @@ impl<'a> LocalSearch<'a> {
         }
         let mut search = Self {
             problem,
-            view_row_list,
-            view_start,
+            view_rows,
             view_row_bits,
-            row_view_list,
-            row_start,
+            row_views,
             row_bits,
             gain: rows_of.iter().map(|&k| k as u64).collect(),
             loss: vec![0; n],
@@ -165,20 +152,24 @@ impl<'a> LocalSearch<'a> {
         search
     }
 
-    /// Adds (`up`) or removes row `r`'s weight to the gain of each of its views.
-    fn spread_gain(&mut self, r: usize, up: bool) {
-        let w = self.weight[r];
-        for &v in &self.row_view_list[self.row_start[r]..self.row_start[r + 1]] {
+    /// Row `r`'s bitset over views.
+    fn row_bits(bits: &[u64], words: usize, r: usize) -> &[u64] {
+        &bits[r * words..(r + 1) * words]
+    }
+
+    /// Adds (`up`) or removes `w` (row `r`'s weight, or a change of it) to the gain of each of
+    /// its views.
+    fn spread_gain(&mut self, r: usize, w: u64, up: bool) {
+        for &v in self.row_views.of(r) {
             let s = &mut self.gain[v as usize];
             *s = if up { *s + w } else { *s - w };
         }
     }
 
-    /// Adds (`up`) or removes row `r`'s weight to the loss of each of its selected views.
-    fn spread_loss(&mut self, r: usize, up: bool) {
-        let w = self.weight[r];
-        let words = self.problem.words;
-        let views = &self.row_bits[r * words..(r + 1) * words];
+    /// Adds (`up`) or removes `w` (row `r`'s weight, or a change of it) to the loss of each of
+    /// its selected views.
+    fn spread_loss(&mut self, r: usize, w: u64, up: bool) {
+        let views = Self::row_bits(&self.row_bits, self.problem.words, r);
         for (word, (&a, &b)) in views.iter().zip(&self.selected_bits).enumerate() {
             let mut bits = a & b;
             while bits != 0 {
@@ -195,7 +186,7 @@ impl<'a> LocalSearch<'a> {
         } else {
             clear_bit(&mut self.tight_bits, r);
         }
-        self.spread_loss(r, tight);
+        self.spread_loss(r, self.weight[r], tight);
     }
 
     /// Sets every row weight to `w` and recomputes the gains and losses.
@@ -205,16 +196,16 @@ impl<'a> LocalSearch<'a> {
         self.loss.iter_mut().for_each(|l| *l = 0);
         for r in 0..self.weight.len() {
             if bit(&self.short_bits, r) {
-                self.spread_gain(r, true);
+                self.spread_gain(r, w, true);
             }
             if bit(&self.tight_bits, r) {
-                self.spread_loss(r, true);
+                self.spread_loss(r, w, true);
             }
         }
     }
 
     fn set_short(&mut self, r: usize, short: bool) {
-        self.spread_gain(r, short);
+        self.spread_gain(r, self.weight[r], short);
         if short {
             set_bit(&mut self.short_bits, r);
             self.short_at[r] = self.short.len();
@@ -260,8 +251,8 @@ impl<'a> LocalSearch<'a> {
     fn add(&mut self, v: usize) {
         debug_assert!(!self.selected[v]);
         let mut loss = 0;
-        for i in self.view_start[v]..self.view_start[v + 1] {
-            let r = self.view_row_list[i] as usize;
+        for i in self.view_rows.range(v) {
+            let r = self.view_rows.list[i] as usize;
             // A row only turns loose when covered more: the members before `v` lose its weight.
             // It is tight after the change where its slack was below 0 before.
             if self.cover_changed(r, true) < 0 {
@@ -280,9 +271,9 @@ impl<'a> LocalSearch<'a> {
         self.selected[v] = false;
         clear_bit(&mut self.selected_bits, v);
         self.members.retain(|&m| m != v);
-        for i in self.view_start[v]..self.view_start[v + 1] {
+        for i in self.view_rows.range(v) {
             // A row only turns tight when covered less: the members left gain its weight.
-            self.cover_changed(self.view_row_list[i] as usize, false);
+            self.cover_changed(self.view_rows.list[i] as usize, false);
         }
         self.loss[v] = 0;
         self.changed_at[v] = self.iteration;
@@ -425,8 +416,7 @@ impl<'a> LocalSearch<'a> {
             // them freely makes the search much weaker on real objects), but without them a
             // search can be left with no move at all.
             let mut best: Option<(bool, i64, u64, usize)> = None;
-            let words = self.problem.words;
-            for v in ones(&self.row_bits[r * words..(r + 1) * words]) {
+            for v in ones(Self::row_bits(&self.row_bits, self.problem.words, r)) {
                 if self.selected[v] || self.banned[v] || self.recent(v) {
                     continue;
                 }
@@ -479,21 +469,8 @@ impl<'a> LocalSearch<'a> {
                 // A short row is tight too: its views gain and lose one each.
                 debug_assert!(bit(&self.tight_bits, r));
                 self.weight[r] += 1;
-                for &v in &self.row_view_list[self.row_start[r]..self.row_start[r + 1]] {
-                    self.gain[v as usize] += 1;
-                }
-                let words = self.problem.words;
-                for (word, (&a, &b)) in self.row_bits[r * words..(r + 1) * words]
-                    .iter()
-                    .zip(&self.selected_bits)
-                    .enumerate()
-                {
-                    let mut bits = a & b;
-                    while bits != 0 {
-                        self.loss[word * 64 + bits.trailing_zeros() as usize] += 1;
-                        bits &= bits - 1;
-                    }
-                }
+                self.spread_gain(r, 1, true);
+                self.spread_loss(r, 1, true);
             }
         }
         debug_assert!(self.scores_consistent());
@@ -569,6 +546,51 @@ impl<'a> LocalSearch<'a> {
             best = self.members.clone();
         }
         best
+    }
+}
+
+/// Lists of several items in one array: item `i`'s list is `list[start[i]..start[i + 1]]`.
+struct FlatLists {
+    list: Vec<u32>,
+    start: Vec<usize>,
+}
+
+impl FlatLists {
+    /// No lists yet.
+    fn new() -> Self {
+        Self {
+            list: Vec::new(),
+            start: vec![0],
+        }
+    }
+
+    /// Lists of the given lengths, zero-filled, to be written in place.
+    fn with_lengths(lengths: &[usize]) -> Self {
+        let mut start = Vec::with_capacity(lengths.len() + 1);
+        start.push(0);
+        for &k in lengths {
+            start.push(start[start.len() - 1] + k);
+        }
+        Self {
+            list: vec![0; start[start.len() - 1]],
+            start,
+        }
+    }
+
+    /// Appends the next item's list.
+    fn push(&mut self, items: impl Iterator<Item = u32>) {
+        self.list.extend(items);
+        self.start.push(self.list.len());
+    }
+
+    /// Where item `i`'s list lies in `list`.
+    fn range(&self, i: usize) -> std::ops::Range<usize> {
+        self.start[i]..self.start[i + 1]
+    }
+
+    /// Item `i`'s list.
+    fn of(&self, i: usize) -> &[u32] {
+        &self.list[self.range(i)]
     }
 }
 
