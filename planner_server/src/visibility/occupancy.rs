@@ -134,17 +134,18 @@ impl<'a> Occupancy<'a> {
             let mut li = kx as usize * ax.len_stride
                 + ky as usize * ay.len_stride
                 + kz as usize * az.len_stride;
-            // Parameter at which the ray entered the current voxel.
-            let mut t_enter = t_start;
             loop {
                 let clearance = self.clearance[li];
                 if clearance == 0 {
                     return Some(li);
                 }
-                if jumps && clearance >= 3 {
-                    // Every voxel within L∞ distance clearance − 1 is empty; stay half a voxel
-                    // inside that box so rounding cannot carry the ray past it.
-                    t_start = t_enter + (f64::from(clearance) - 1.5) * t_per_voxel;
+                if jumps && clearance >= MIN_JUMP_CLEARANCE {
+                    // Every voxel within L∞ distance clearance − 1 is empty. From where the ray
+                    // leaves this voxel it may move clearance − 1 voxels along every axis and
+                    // stay in that box; an eighth of a voxel less, so rounding cannot carry it
+                    // past.
+                    let t_exit = min2(tx, min2(ty, tz));
+                    t_start = t_exit + (f64::from(clearance) - 1.125) * t_per_voxel;
                     if t_start > t1 {
                         return None;
                     }
@@ -153,11 +154,11 @@ impl<'a> Occupancy<'a> {
                 // Advance along the axis whose boundary comes first (ties go to the later
                 // axis). One branch per axis, so each keeps its state in registers.
                 let moved = if tx < ty && tx < tz {
-                    ax.advance(&mut kx, &mut tx, &mut t_enter, &mut li, t_last)
+                    ax.advance(&mut kx, &mut tx, &mut li, t_last)
                 } else if tx >= ty && ty < tz {
-                    ay.advance(&mut ky, &mut ty, &mut t_enter, &mut li, t_last)
+                    ay.advance(&mut ky, &mut ty, &mut li, t_last)
                 } else {
-                    az.advance(&mut kz, &mut tz, &mut t_enter, &mut li, t_last)
+                    az.advance(&mut kz, &mut tz, &mut li, t_last)
                 };
                 if !moved {
                     return None;
@@ -166,6 +167,11 @@ impl<'a> Occupancy<'a> {
         }
     }
 }
+
+/// The least clearance from which a ray jumps: a restart computes the voxel and the next
+/// boundary on every axis again, which costs more than the two or three single steps that a
+/// jump from a clearance of 3 saves.
+const MIN_JUMP_CLEARANCE: u8 = 4;
 
 /// The larger of two numbers (neither NaN).
 #[inline]
@@ -363,18 +369,10 @@ impl Axis {
     /// Moves the ray across the boundary at `t_max` into the next voxel along this axis;
     /// false where that boundary lies past the segment's end or the grid's side.
     #[inline(always)]
-    fn advance(
-        &self,
-        key: &mut i64,
-        t_max: &mut f64,
-        t_enter: &mut f64,
-        li: &mut usize,
-        t_last: f64,
-    ) -> bool {
+    fn advance(&self, key: &mut i64, t_max: &mut f64, li: &mut usize, t_last: f64) -> bool {
         if *t_max > t_last {
             return false;
         }
-        *t_enter = *t_max;
         *key += self.step;
         if *key < 0 || *key >= self.len {
             return false;
