@@ -8,10 +8,11 @@ use crate::surface_set::{SurfaceSet, VoxelGrid};
 /// Occupied voxels with a Chebyshev distance field for fast ray traversal.
 ///
 /// `clearance[li]` is the L∞ distance (in voxels, capped) from voxel `li` to the nearest
-/// occupied voxel: every voxel closer than that is empty, so a ray may jump `clearance − 1`
-/// voxels along its longest axis without passing an occupied voxel. The traversal then meets
-/// exactly the same first occupied voxel as a step-by-step one, in a fraction of the steps
-/// (most of a ray's path lies in the empty margin between the grid box and the surface).
+/// occupied voxel: every voxel closer than that is empty, so from where a ray leaves voxel `li`
+/// it may jump nearly `clearance − 1` voxels along its longest axis without passing an occupied
+/// voxel. The traversal then meets exactly the same first occupied voxel as a step-by-step one,
+/// in a fraction of the steps (most of a ray's path lies in the empty margin between the grid
+/// box and the surface).
 pub(super) struct Occupancy<'a> {
     surface: &'a SurfaceSet,
     /// Every point sits at its voxel's centre (as `SurfaceSet` builds them), so a ray towards
